@@ -1,0 +1,41 @@
+# stlsynth developer commands. Everything runs inside .venv, created on first use.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# OpenMP threads that spin-wait make small kernels ~70x slower on 2-core machines.
+export OMP_WAIT_POLICY ?= passive
+
+.PHONY: install test test-slow bench demo lint format clean
+
+$(VENV)/.installed: pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	touch $@
+
+install: $(VENV)/.installed
+
+test: $(VENV)/.installed
+	$(VENV)/bin/ruff check src tests benchmarks examples
+	$(VENV)/bin/ruff format --check src tests benchmarks examples
+	$(PY) -m pytest -m "not slow" -q
+
+test-slow: $(VENV)/.installed
+	$(PY) -m pytest -m slow -q
+
+bench: $(VENV)/.installed
+	$(PY) benchmarks/bench_robustness.py
+
+demo: $(VENV)/.installed
+	$(PY) examples/stl_basics.py
+
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check src tests benchmarks examples
+	$(VENV)/bin/ruff format --check src tests benchmarks examples
+
+format: $(VENV)/.installed
+	$(VENV)/bin/ruff format src tests benchmarks examples
+	$(VENV)/bin/ruff check --fix src tests benchmarks examples
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

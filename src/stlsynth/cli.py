@@ -1,0 +1,142 @@
+"""The ``stlsynth`` command line.
+
+Errors caused by the user's input (:class:`~stlsynth.errors.StlsynthError`, a missing or
+unreadable file, a bad option) are printed as one line on stderr, and the exit status is 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from stlsynth.errors import SignalError, StlsynthError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors are one line and exit with status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def load_signal(path: str | Path) -> np.ndarray:
+    """Read a signal from ``.npy`` (shape (T+1, n) or (B, T+1, n)) or ``.csv``.
+
+    A CSV file holds one signal: a row per step, a column per component, comma-separated;
+    a first line that is not numeric is taken as a header and skipped.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (B, T+1, n), float64.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SignalError(f"signal file {str(path)!r} does not exist")
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        try:
+            data = np.load(path, allow_pickle=False)
+        except ValueError as exc:
+            raise SignalError(
+                f"signal file {str(path)!r} is not a plain .npy array: {exc}"
+            ) from None
+    elif suffix == ".csv":
+        lines = path.read_text().strip().splitlines()
+        skip = 0
+        if lines:
+            try:
+                [float(v) for v in lines[0].split(",")]
+            except ValueError:
+                skip = 1
+        try:
+            data = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=skip)
+        except ValueError as exc:
+            raise SignalError(f"signal file {str(path)!r}: {exc}") from None
+    else:
+        raise SignalError(f"signal file {str(path)!r} must end in .npy or .csv")
+    if not np.issubdtype(data.dtype, np.number):
+        raise SignalError(f"signal file {str(path)!r} does not hold numbers (dtype {data.dtype})")
+    data = np.asarray(data, dtype=np.float64)
+    if data.ndim == 2:
+        data = data[None]
+    if data.ndim != 3:
+        raise SignalError(
+            f"signal file {str(path)!r} holds shape {data.shape}; expected (T+1, n) or (B, T+1, n)"
+        )
+    return data
+
+
+def _check_spec(args: argparse.Namespace) -> int:
+    from stlsynth.stl import Exact, Smooth, parse, robustness
+
+    phi = parse(args.formula)
+    signal = load_signal(args.signal)
+    semantics = Exact() if args.temperature is None else Smooth(args.temperature)
+    rho = robustness(phi, signal, semantics).numpy()
+    exact = rho if args.temperature is None else robustness(phi, signal).numpy()
+    sat = exact > 0
+    if args.json:
+        for i, (r, s) in enumerate(zip(rho.tolist(), sat.tolist())):
+            print(json.dumps({"signal": i, "robustness": r, "satisfied": s}))
+    else:
+        label = (
+            "robustness"
+            if args.temperature is None
+            else f"smooth robustness (k={args.temperature})"
+        )
+        print(f"formula: {phi}")
+        for i, (r, s) in enumerate(zip(rho.tolist(), sat.tolist())):
+            print(f"signal {i}: {label} = {r:.6g}, {'satisfied' if s else 'violated'}")
+        if len(sat) > 1:
+            print(f"satisfied: {int(sat.sum())} of {len(sat)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``stlsynth`` command."""
+    parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    check = sub.add_parser(
+        "check-spec",
+        help="robustness of a formula on a signal file",
+        description="Print the robustness of FORMULA on each signal in FILE and whether the "
+        "signal satisfies it. Predicates are comparisons on components, e.g. "
+        "'G[0,10] (x[0] > 1 -> F[0,3] x[1] < 2)'.",
+    )
+    check.add_argument("formula", help="STL formula in stlsynth's text syntax")
+    check.add_argument(
+        "--signal", required=True, help=".npy of shape (T+1, n) or (B, T+1, n), or .csv"
+    )
+    check.add_argument(
+        "--temperature",
+        type=float,
+        default=None,
+        help="report the smooth (log-sum-exp) robustness with this temperature",
+    )
+    check.add_argument("--json", action="store_true", help="one JSON object per signal")
+    check.set_defaults(handler=_check_spec)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except (StlsynthError, OSError) as exc:
+        message = " ".join(str(exc).split())
+        print(f"stlsynth: error: {message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

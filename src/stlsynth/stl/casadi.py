@@ -1,0 +1,201 @@
+"""STL robustness compiled to CasADi expressions, for nonlinear programs solved by IPOPT.
+
+The same formulas, predicates and semantics as :mod:`stlsynth.stl.robustness`, on one
+trajectory: a symbolic (or numeric) matrix of shape ``(T+1, n)``. Predicate parameters may be
+CasADi symbols, so a single NLP can be built once and solved for many instances. Values equal
+the torch ones (to rounding; the torch log-sum-exp drops terms below ``exp(-60)``).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import reduce
+from typing import Any
+
+import casadi
+import numpy as np
+
+from stlsynth.errors import SignalError, SpecError
+from stlsynth.stl.formula import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Predicate,
+    Until,
+)
+from stlsynth.stl.semantics import Exact, Semantics, Smooth
+
+__all__ = ["to_casadi", "to_casadi_trace"]
+
+# An entry of a robustness trace: a CasADi scalar, or a float +-inf where a window is empty.
+_Entry = Any
+
+
+def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
+    if isinstance(trajectory, (casadi.SX, casadi.MX, casadi.DM)):
+        traj = trajectory
+    else:
+        try:
+            arr = np.asarray(trajectory, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise SignalError(
+                f"trajectory must be a CasADi matrix or numeric array, got {type(trajectory)}"
+            ) from exc
+        if arr.ndim != 2:
+            raise SignalError(f"trajectory must have shape (T+1, n), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise SignalError("trajectory has non-finite values")
+        traj = casadi.DM(arr)
+    rows, cols = traj.shape
+    if rows == 0 or cols == 0:
+        raise SignalError(f"trajectory has an empty axis: shape {traj.shape}")
+    for node in formula.walk():
+        if isinstance(node, Predicate) and node.required_width > cols:
+            raise SignalError(
+                f"trajectory has {cols} columns but predicate {node} reads component "
+                f"{node.required_width - 1}"
+            )
+    return traj
+
+
+def _check(formula: Any, semantics: Any) -> None:
+    if not isinstance(formula, Formula):
+        raise SpecError(f"formula must be an STL Formula, got {type(formula).__name__}")
+    if not isinstance(semantics, (Exact, Smooth)):
+        raise SpecError(
+            f"semantics must be Exact() or Smooth(temperature), got {type(semantics).__name__}"
+        )
+
+
+def to_casadi(formula: Formula, trajectory: Any, semantics: Semantics = Exact()) -> Any:
+    """Robustness of ``formula`` at step 0 as a CasADi expression.
+
+    Parameters
+    ----------
+    formula
+        The STL formula.
+    trajectory
+        CasADi ``SX``/``MX``/``DM`` or array of shape (T+1, n).
+    semantics
+        :class:`Exact` (``fmin``/``fmax``, non-smooth) or :class:`Smooth` (log-sum-exp).
+
+    Returns
+    -------
+    casadi.SX or casadi.MX or casadi.DM
+        A 1x1 expression (``DM`` when the trajectory is numeric). An empty window gives +-inf.
+    """
+    _check(formula, semantics)
+    traj = _as_casadi_matrix(trajectory, formula)
+    return _to_expr(_evaluate(formula, traj, 0, 0, semantics)[0], traj)
+
+
+def to_casadi_trace(formula: Formula, trajectory: Any, semantics: Semantics = Exact()) -> Any:
+    """Robustness of ``formula`` at every step ``t = 0..T`` as a CasADi column (T+1, 1)."""
+    _check(formula, semantics)
+    traj = _as_casadi_matrix(trajectory, formula)
+    entries = _evaluate(formula, traj, 0, traj.shape[0] - 1, semantics)
+    return casadi.vertcat(*[_to_expr(e, traj) for e in entries])
+
+
+def _to_expr(entry: _Entry, traj: Any) -> Any:
+    if isinstance(entry, float):
+        kind = type(traj) if not isinstance(traj, casadi.DM) else casadi.DM
+        return kind(entry)
+    return entry
+
+
+def _is(entry: _Entry, value: float) -> bool:
+    return isinstance(entry, float) and entry == value
+
+
+def _reduce_max(items: list[_Entry], sem: Semantics) -> _Entry:
+    items = [x for x in items if not _is(x, -math.inf)]
+    if any(_is(x, math.inf) for x in items):
+        return math.inf
+    if not items:
+        return -math.inf
+    if len(items) == 1:
+        return items[0]
+    v = casadi.vertcat(*items)
+    m = casadi.mmax(v)
+    if isinstance(sem, Smooth):
+        k = sem.temperature
+        return m + casadi.log(casadi.sum1(casadi.exp(k * (v - m)))) / k
+    return m
+
+
+def _neg(entry: _Entry) -> _Entry:
+    return -entry
+
+
+def _reduce_min(items: list[_Entry], sem: Semantics) -> _Entry:
+    return _neg(_reduce_max([_neg(x) for x in items], sem))
+
+
+def _columns_min(cols: list[Any], sem: Semantics) -> Any:
+    """Elementwise min of CasADi columns (used inside predicates such as Box)."""
+    if len(cols) == 1:
+        return cols[0]
+    if isinstance(sem, Smooth):
+        k = sem.temperature
+        neg = [-c for c in cols]
+        m = reduce(casadi.fmax, neg)
+        total = reduce(lambda s, c: s + casadi.exp(k * (c - m)), neg, 0)
+        return -(m + casadi.log(total) / k)
+    return reduce(casadi.fmin, cols)
+
+
+def _evaluate(phi: Formula, traj: Any, lo: int, hi: int, sem: Semantics) -> list[_Entry]:
+    """Robustness entries of ``phi`` at steps ``lo..hi``."""
+    last = traj.shape[0] - 1
+    if isinstance(phi, Predicate):
+        col = phi.evaluate_casadi(traj[lo : hi + 1, :], lambda cols: _columns_min(cols, sem))
+        return [col[i] for i in range(hi - lo + 1)]
+    if isinstance(phi, Not):
+        return [_neg(e) for e in _evaluate(phi.arg, traj, lo, hi, sem)]
+    if isinstance(phi, (And, Or)):
+        parts = [_evaluate(a, traj, lo, hi, sem) for a in phi.args]
+        op = _reduce_min if isinstance(phi, And) else _reduce_max
+        return [op(list(vals), sem) for vals in zip(*parts)]
+    if isinstance(phi, Implies):
+        left = _evaluate(phi.left, traj, lo, hi, sem)
+        right = _evaluate(phi.right, traj, lo, hi, sem)
+        return [_reduce_max([_neg(x), y], sem) for x, y in zip(left, right)]
+    if isinstance(phi, (Eventually, Always)):
+        is_f = isinstance(phi, Eventually)
+        a, b = phi.interval.window(last - lo)
+        if a > b:
+            return [-math.inf if is_f else math.inf] * (hi - lo + 1)
+        clo, chi = lo + a, min(hi + b, last)
+        child = _evaluate(phi.arg, traj, clo, chi, sem)
+        op = _reduce_max if is_f else _reduce_min
+        out = []
+        for t in range(lo, hi + 1):
+            window = child[t + a - clo : min(t + b, last) - clo + 1]
+            out.append(op(window, sem))
+        return out
+    if isinstance(phi, Until):
+        a, b = phi.interval.window(last - lo)
+        if a > b:
+            return [-math.inf] * (hi - lo + 1)
+        chi = min(hi + b, last)
+        left = _evaluate(phi.left, traj, lo, chi, sem)
+        right = _evaluate(phi.right, traj, lo, chi, sem)
+        out = []
+        for t in range(lo, hi + 1):
+            candidates = []
+            running: _Entry = math.inf
+            for j in range(0, b + 1):
+                t1 = t + j
+                if t1 > last:
+                    break
+                running = left[t1 - lo] if j == 0 else _reduce_min([running, left[t1 - lo]], sem)
+                if j >= a:
+                    candidates.append(_reduce_min([right[t1 - lo], running], sem))
+            out.append(_reduce_max(candidates, sem))
+        return out
+    raise SpecError(f"unknown formula node {type(phi).__name__}")

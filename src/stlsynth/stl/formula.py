@@ -1,0 +1,402 @@
+"""STL formulas as an immutable abstract syntax tree.
+
+Formulas are frozen dataclasses, so they compare by value, hash, and can be shared freely.
+Time is discrete: intervals are in steps, ``[a, b]`` with integers ``0 <= a <= b``, and ``b``
+may be ``None`` (unbounded: to the end of the signal). Build formulas with the classes or with
+the operators ``&`` (and), ``|`` (or), ``~`` (not) and :meth:`Formula.implies`, or parse them
+from text with :func:`stlsynth.stl.parse`. ``str(phi)`` is text that parses back to ``phi``.
+
+The semantics (paper section II, with predicates true when ``h(x) > 0``) live in
+:mod:`stlsynth.stl.robustness` and :mod:`stlsynth.stl.casadi`.
+"""
+
+from __future__ import annotations
+
+import re
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from stlsynth.errors import SpecError
+
+__all__ = [
+    "RESERVED_NAMES",
+    "Always",
+    "And",
+    "Eventually",
+    "Formula",
+    "Implies",
+    "Interval",
+    "Not",
+    "Or",
+    "Predicate",
+    "Until",
+    "as_interval",
+]
+
+#: Words of the text syntax that cannot name a predicate.
+RESERVED_NAMES = frozenset({"F", "G", "U", "x", "inf"})
+_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def _check_int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        try:
+            import numpy as np
+
+            if isinstance(value, np.integer):
+                return int(value)
+        except ImportError:  # pragma: no cover - numpy is a dependency
+            pass
+        raise SpecError(f"{what} must be an integer number of steps, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A discrete time interval ``[start, end]`` in steps, both ends included.
+
+    Parameters
+    ----------
+    start
+        First step offset, an integer ``>= 0``.
+    end
+        Last step offset, an integer ``>= start``, or ``None`` for "to the end of the signal".
+    """
+
+    start: int = 0
+    end: int | None = None
+
+    def __post_init__(self) -> None:
+        start = _check_int(self.start, "interval start")
+        object.__setattr__(self, "start", start)
+        if start < 0:
+            raise SpecError(f"interval start must be >= 0, got {start}")
+        if self.end is not None:
+            end = _check_int(self.end, "interval end")
+            object.__setattr__(self, "end", end)
+            if end < start:
+                raise SpecError(f"interval [{start}, {end}] has start > end")
+
+    def window(self, horizon: int) -> tuple[int, int]:
+        """Offsets ``(a, b)`` of the interval cut at a signal's last step.
+
+        Parameters
+        ----------
+        horizon
+            The largest offset that can matter (the last step index ``T``).
+
+        Returns
+        -------
+        tuple of int
+            ``(a, min(b, horizon))``; the window is empty when ``a > b``.
+        """
+        end = horizon if self.end is None else min(self.end, horizon)
+        return self.start, end
+
+    def __str__(self) -> str:
+        end = "inf" if self.end is None else str(self.end)
+        return f"[{self.start},{end}]"
+
+
+def as_interval(value: Interval | tuple[int, int | None] | list | None) -> Interval:
+    """Convert ``None``, ``(a, b)`` or an :class:`Interval` to an :class:`Interval`.
+
+    ``None`` means ``[0, inf)``: the whole remaining signal.
+    """
+    if value is None:
+        return Interval(0, None)
+    if isinstance(value, Interval):
+        return value
+    if isinstance(value, (tuple, list)) and len(value) == 2:
+        return Interval(value[0], value[1])
+    raise SpecError(f"interval must be (start, end) or an Interval, got {value!r}")
+
+
+class Formula(ABC):
+    """Base class of all STL formulas (abstract).
+
+    Subclasses are frozen dataclasses. ``precedence`` orders the binding strength of the text
+    syntax, from ``->`` (0, weakest) to atoms (5).
+    """
+
+    precedence: ClassVar[int]
+
+    @property
+    @abstractmethod
+    def children(self) -> tuple[Formula, ...]:
+        """The direct sub-formulas, in order."""
+
+    def __and__(self, other: Formula) -> And:
+        _check_formula(other, "right operand of &")
+        left = self.args if isinstance(self, And) else (self,)
+        right = other.args if isinstance(other, And) else (other,)
+        return And(*left, *right)
+
+    def __or__(self, other: Formula) -> Or:
+        _check_formula(other, "right operand of |")
+        left = self.args if isinstance(self, Or) else (self,)
+        right = other.args if isinstance(other, Or) else (other,)
+        return Or(*left, *right)
+
+    def __invert__(self) -> Not:
+        return Not(self)
+
+    def implies(self, other: Formula) -> Implies:
+        """The formula ``self -> other``."""
+        return Implies(self, other)
+
+    def walk(self) -> Iterator[Formula]:
+        """Every node of the formula, parents before children (pre-order)."""
+        yield self
+        for child in self.children:
+            yield from child.walk()
+
+    @property
+    def depth(self) -> int:
+        """Number of nodes on the longest root-to-leaf path (a predicate has depth 1)."""
+        return 1 + max((c.depth for c in self.children), default=0)
+
+    def __str__(self) -> str:
+        return _format(self)
+
+
+def _check_formula(value: Any, what: str) -> None:
+    if not isinstance(value, Formula):
+        raise SpecError(f"{what} must be an STL Formula, got {type(value).__name__}")
+
+
+class Predicate(Formula):
+    """An atomic proposition ``h(x) > 0`` (abstract; see :mod:`stlsynth.stl.predicates`).
+
+    Concrete predicates are frozen dataclasses with a ``name`` field; a named predicate prints
+    as its name, so it round-trips through :func:`~stlsynth.stl.parse` when the same name is
+    passed in ``predicates=``. Parameters may be arrays, so equality compares values with
+    :func:`numpy.array_equal` rather than the dataclass default.
+    """
+
+    precedence: ClassVar[int] = 5
+    name: str | None
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return ()
+
+    @property
+    def required_width(self) -> int:
+        """The smallest number of signal components the predicate can read (0 if unknown)."""
+        return 0
+
+    @abstractmethod
+    def describe(self) -> str:
+        """A description of the predicate for messages and unnamed printing."""
+
+    def _check_name(self) -> None:
+        name = self.name
+        if name is None:
+            return
+        if not isinstance(name, str) or not _NAME_RE.match(name) or name in RESERVED_NAMES:
+            raise SpecError(
+                f"predicate name {name!r} is not usable in the text syntax: it must be an "
+                f"identifier and not one of {sorted(RESERVED_NAMES)}"
+            )
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        from dataclasses import fields
+
+        return all(
+            _values_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
+        )
+
+    def __hash__(self) -> int:
+        return hash((type(self).__name__, self.name))
+
+    def __str__(self) -> str:
+        return self.name if self.name is not None else self.describe()
+
+
+def _values_equal(a: Any, b: Any) -> bool:
+    if a is b:
+        return True
+    import numpy as np
+
+    try:
+        import torch
+
+        if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+            if not (isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor)):
+                return False
+            return a.shape == b.shape and bool(torch.equal(a.cpu(), b.cpu()))
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+            return False
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    if isinstance(a, (int, float, str, tuple, type(None), bool)):
+        return bool(a == b)
+    return False  # symbolic (CasADi) or opaque values: only identical objects are equal
+
+
+@dataclass(frozen=True)
+class Not(Formula):
+    """Negation: robustness ``-rho(arg)``."""
+
+    arg: Formula
+    precedence: ClassVar[int] = 4
+
+    def __post_init__(self) -> None:
+        _check_formula(self.arg, "argument of Not")
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True, init=False)
+class And(Formula):
+    """Conjunction of two or more formulas: robustness ``min`` of the arguments."""
+
+    args: tuple[Formula, ...]
+    precedence: ClassVar[int] = 2
+
+    def __init__(self, *args: Formula) -> None:
+        _check_nary(args, "And")
+        object.__setattr__(self, "args", tuple(args))
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return self.args
+
+
+@dataclass(frozen=True, init=False)
+class Or(Formula):
+    """Disjunction of two or more formulas: robustness ``max`` of the arguments."""
+
+    args: tuple[Formula, ...]
+    precedence: ClassVar[int] = 1
+
+    def __init__(self, *args: Formula) -> None:
+        _check_nary(args, "Or")
+        object.__setattr__(self, "args", tuple(args))
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return self.args
+
+
+def _check_nary(args: tuple[Any, ...], name: str) -> None:
+    if len(args) < 2:
+        raise SpecError(f"{name} needs at least two arguments, got {len(args)}")
+    for i, a in enumerate(args):
+        _check_formula(a, f"argument {i} of {name}")
+
+
+@dataclass(frozen=True)
+class Implies(Formula):
+    """Implication ``left -> right``, i.e. ``~left | right``."""
+
+    left: Formula
+    right: Formula
+    precedence: ClassVar[int] = 0
+
+    def __post_init__(self) -> None:
+        _check_formula(self.left, "left side of Implies")
+        _check_formula(self.right, "right side of Implies")
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+
+@dataclass(frozen=True)
+class Eventually(Formula):
+    """``F[a,b] arg``: ``arg`` holds at some step of ``t + [a, b]``; robustness the max."""
+
+    arg: Formula
+    interval: Interval = field(default_factory=Interval)
+    precedence: ClassVar[int] = 4
+
+    def __post_init__(self) -> None:
+        _check_formula(self.arg, "argument of Eventually")
+        object.__setattr__(self, "interval", as_interval(self.interval))
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True)
+class Always(Formula):
+    """``G[a,b] arg``: ``arg`` holds at every step of ``t + [a, b]``; robustness the min."""
+
+    arg: Formula
+    interval: Interval = field(default_factory=Interval)
+    precedence: ClassVar[int] = 4
+
+    def __post_init__(self) -> None:
+        _check_formula(self.arg, "argument of Always")
+        object.__setattr__(self, "interval", as_interval(self.interval))
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+
+@dataclass(frozen=True)
+class Until(Formula):
+    """``left U[a,b] right``, with the paper's semantics (``t1`` included).
+
+    ``rho(t) = max over t1 in t+[a,b] of min(rho_right(t1), min over t2 in [t, t1] of
+    rho_left(t2))``. RTAMT and some other tools take ``t2`` in ``[t, t1)`` instead; the two
+    agree whenever ``rho_left(t1) >= rho_right(t1)``.
+    """
+
+    left: Formula
+    right: Formula
+    interval: Interval = field(default_factory=Interval)
+    precedence: ClassVar[int] = 3
+
+    def __post_init__(self) -> None:
+        _check_formula(self.left, "left side of Until")
+        _check_formula(self.right, "right side of Until")
+        object.__setattr__(self, "interval", as_interval(self.interval))
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+
+def _wrap(phi: Formula, min_precedence: int) -> str:
+    text = _format(phi)
+    return text if phi.precedence >= min_precedence else f"({text})"
+
+
+def _format(phi: Formula) -> str:
+    """Text of ``phi`` in the grammar of :func:`stlsynth.stl.parse`, minimally parenthesised."""
+    if isinstance(phi, Predicate):
+        return str(phi)
+    if isinstance(phi, Not):
+        return "!" + _unary_operand(phi.arg)
+    if isinstance(phi, (Eventually, Always)):
+        op = "F" if isinstance(phi, Eventually) else "G"
+        return f"{op}{phi.interval} " + _unary_operand(phi.arg)
+    if isinstance(phi, And):
+        return " & ".join(_wrap(a, 3) for a in phi.args)
+    if isinstance(phi, Or):
+        return " | ".join(_wrap(a, 2) for a in phi.args)
+    if isinstance(phi, Implies):
+        return f"{_wrap(phi.left, 1)} -> {_wrap(phi.right, 0)}"
+    if isinstance(phi, Until):
+        return f"{_wrap(phi.left, 4)} U{phi.interval} {_wrap(phi.right, 4)}"
+    raise SpecError(f"cannot print formula node of type {type(phi).__name__}")
+
+
+def _unary_operand(arg: Formula) -> str:
+    # Unnamed comparisons are atoms, but "!(x[0] > 1.0)" reads better than "!x[0] > 1.0".
+    if isinstance(arg, Predicate) and arg.name is None:
+        return f"({arg})"
+    return _wrap(arg, 4)

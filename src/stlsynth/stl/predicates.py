@@ -1,0 +1,352 @@
+"""Geometric predicates with batched parameters, evaluated in PyTorch and in CasADi.
+
+A predicate is true at a step when ``h(x_k) > 0``; its robustness is ``h(x_k)``. Parameters
+(box corners, disc centres and radii, half-space normals) are either shared by the whole batch
+(shape ``tail``) or given per batch element (shape ``(B, *tail)``), because every instance of a
+scenario has its own obstacles. For CasADi the parameters may be numbers or CasADi symbols
+(one instance at a time), so one NLP serves every instance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import numpy as np
+import torch
+
+from stlsynth.errors import SignalError, SpecError
+from stlsynth.stl.formula import Predicate
+
+__all__ = ["Box", "Circle", "FunctionPredicate", "Halfspace", "comparison"]
+
+_CASADI_TYPES = (casadi.SX, casadi.MX, casadi.DM)
+
+
+def _static_param(value: Any, what: str) -> Any:
+    """Normalise a parameter: numbers and sequences become float64 arrays; others stay."""
+    if isinstance(value, (torch.Tensor, *_CASADI_TYPES)):
+        return value
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(f"{what} must be numeric, got {value!r}") from exc
+    if not np.all(np.isfinite(arr)):
+        raise SpecError(f"{what} must be finite, got {value!r}")
+    return arr
+
+
+def _dims(dims: Any, what: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(d) for d in dims)
+    except TypeError:
+        out = (int(dims),)
+    if any(d < 0 for d in out) or len(out) == 0:
+        raise SpecError(f"{what} must be non-negative component indices, got {dims!r}")
+    return out
+
+
+def _torch_param(
+    value: Any, signal: torch.Tensor, tail: tuple[int, ...], what: str
+) -> torch.Tensor:
+    """``value`` as a tensor of shape ``(B or 1, 1, *tail)`` on the signal's dtype and device."""
+    if isinstance(value, _CASADI_TYPES):
+        raise SignalError(f"{what} is a CasADi value and cannot be evaluated with torch")
+    t = torch.as_tensor(value, dtype=signal.dtype, device=signal.device)
+    batch = signal.shape[0]
+    if tuple(t.shape) == tail:
+        return t.reshape(1, 1, *tail)
+    if t.ndim == len(tail) + 1 and tuple(t.shape[1:]) == tail and t.shape[0] in (1, batch):
+        return t.reshape(t.shape[0], 1, *tail)
+    raise SignalError(
+        f"{what} has shape {tuple(t.shape)}; expected {tail} or ({batch}, *{tail}) "
+        f"for a batch of {batch} signals"
+    )
+
+
+def _casadi_param(value: Any, size: int, what: str) -> Any:
+    """``value`` as a CasADi column of ``size`` entries (a single instance)."""
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    if isinstance(value, np.ndarray):
+        if value.size != size:
+            raise SignalError(
+                f"{what} has shape {value.shape}; CasADi evaluates one instance, "
+                f"so it needs exactly {size} value(s)"
+            )
+        return casadi.DM(value.reshape(size, 1))
+    if value.numel() != size:
+        raise SignalError(f"{what} has {value.numel()} entries, expected {size}")
+    return casadi.reshape(value, size, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class Halfspace(Predicate):
+    """``h(x) = normal . x[dims] - offset``: the half-space beyond a hyperplane.
+
+    Parameters
+    ----------
+    dims
+        Indices of the signal components the normal applies to, length ``d``.
+    normal
+        Shape ``(d,)`` or ``(B, d)``.
+    offset
+        Shape ``()`` or ``(B,)``.
+    name
+        Name used when printing; ``None`` prints ``x[i] > c`` for single-component comparisons.
+    """
+
+    dims: tuple[int, ...]
+    normal: Any
+    offset: Any
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dims", _dims(self.dims, "Halfspace.dims"))
+        object.__setattr__(self, "normal", _static_param(self.normal, "Halfspace.normal"))
+        object.__setattr__(self, "offset", _static_param(self.offset, "Halfspace.offset"))
+        self._check_name()
+
+    @property
+    def required_width(self) -> int:
+        return max(self.dims) + 1
+
+    def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
+        """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
+        d = len(self.dims)
+        normal = _torch_param(self.normal, signal, (d,), "Halfspace.normal")
+        offset = _torch_param(self.offset, signal, (), "Halfspace.offset")
+        return (signal[..., list(self.dims)] * normal).sum(-1) - offset
+
+    def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
+        """``h`` at every step: ``traj`` (L, n) CasADi matrix -> (L, 1)."""
+        d = len(self.dims)
+        normal = _casadi_param(self.normal, d, "Halfspace.normal")
+        offset = _casadi_param(self.offset, 1, "Halfspace.offset")
+        out = -offset[0] * casadi.DM.ones(traj.shape[0], 1)
+        for i, dim in enumerate(self.dims):
+            out = out + normal[i] * traj[:, dim]
+        return out
+
+    def _comparison_text(self) -> str | None:
+        if (
+            len(self.dims) == 1
+            and isinstance(self.normal, np.ndarray)
+            and isinstance(self.offset, np.ndarray)
+            and self.normal.shape in ((), (1,))
+            and self.offset.shape == ()
+        ):
+            a = float(self.normal.reshape(()))
+            b = float(self.offset)
+            if a == 1.0:
+                return f"x[{self.dims[0]}] > {b!r}"
+            if a == -1.0:
+                return f"x[{self.dims[0]}] < {-b!r}"
+        return None
+
+    def describe(self) -> str:
+        text = self._comparison_text()
+        if text is not None:
+            return text
+        return f"halfspace(dims={self.dims}, normal={self.normal}, offset={self.offset})"
+
+
+def comparison(index: int, op: str, value: float, name: str | None = None) -> Halfspace:
+    """The predicate ``x[index] > value`` (``op=">"``) or ``x[index] < value`` (``op="<"``).
+
+    Robustness is ``x[index] - value`` or ``value - x[index]``. ``>=`` and ``<=`` are accepted
+    as synonyms: in robustness semantics they coincide with the strict forms.
+    """
+    value = float(value)
+    if not np.isfinite(value):
+        raise SpecError(f"comparison threshold must be finite, got {value!r}")
+    if op in (">", ">="):
+        return Halfspace((index,), (1.0,), value, name=name)
+    if op in ("<", "<="):
+        return Halfspace((index,), (-1.0,), -value, name=name)
+    raise SpecError(f"comparison operator must be one of > >= < <=, got {op!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Box(Predicate):
+    """An axis-aligned box: ``h(x) = min_i min(x[dims_i] - lower_i, upper_i - x[dims_i])``.
+
+    Positive inside. Under :class:`~stlsynth.stl.Smooth` semantics the min over the ``2d``
+    margins is the smooth min, as for the conjunction of the box's half-spaces.
+
+    Parameters
+    ----------
+    lower, upper
+        Corners, shape ``(d,)`` or ``(B, d)``.
+    dims
+        The signal components of the box's axes (default the first two, a planar position).
+    name
+        Name used when printing.
+    """
+
+    lower: Any
+    upper: Any
+    dims: tuple[int, ...] = (0, 1)
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dims", _dims(self.dims, "Box.dims"))
+        lower = _static_param(self.lower, "Box.lower")
+        upper = _static_param(self.upper, "Box.upper")
+        if isinstance(lower, np.ndarray) and isinstance(upper, np.ndarray):
+            if lower.shape != upper.shape or lower.shape[-1:] != (len(self.dims),):
+                raise SpecError(
+                    f"Box.lower {lower.shape} and Box.upper {upper.shape} must both have "
+                    f"last axis of length len(dims) = {len(self.dims)}"
+                )
+            if np.any(lower > upper):
+                raise SpecError(f"Box.lower {lower} exceeds Box.upper {upper}")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+        self._check_name()
+
+    @property
+    def required_width(self) -> int:
+        return max(self.dims) + 1
+
+    def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
+        """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
+        d = len(self.dims)
+        lower = _torch_param(self.lower, signal, (d,), "Box.lower")
+        upper = _torch_param(self.upper, signal, (d,), "Box.upper")
+        x = signal[..., list(self.dims)]
+        margins = torch.cat([x - lower, upper - x], dim=-1)
+        return minimum(margins, -1)
+
+    def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
+        """``h`` at every step: ``traj`` (L, n) CasADi matrix -> (L, 1)."""
+        d = len(self.dims)
+        lower = _casadi_param(self.lower, d, "Box.lower")
+        upper = _casadi_param(self.upper, d, "Box.upper")
+        cols = []
+        for i, dim in enumerate(self.dims):
+            cols.append(traj[:, dim] - lower[i])
+            cols.append(upper[i] - traj[:, dim])
+        return minimum(cols)
+
+    def describe(self) -> str:
+        return f"box(dims={self.dims}, lower={self.lower}, upper={self.upper})"
+
+
+@dataclass(frozen=True, eq=False)
+class Circle(Predicate):
+    """A disc (ball): ``h(x) = radius - ||x[dims] - center||``, positive inside.
+
+    With ``inside=False`` the sign flips: ``h(x) = ||x[dims] - center|| - radius``, positive
+    outside (the robustness of "not in the obstacle").
+
+    Parameters
+    ----------
+    center
+        Shape ``(d,)`` or ``(B, d)``.
+    radius
+        Shape ``()`` or ``(B,)``.
+    dims
+        The signal components of the position (default ``(0, 1)``).
+    inside
+        Whether the predicate holds inside (default) or outside the disc.
+    name
+        Name used when printing.
+    """
+
+    center: Any
+    radius: Any
+    dims: tuple[int, ...] = (0, 1)
+    inside: bool = True
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dims", _dims(self.dims, "Circle.dims"))
+        object.__setattr__(self, "center", _static_param(self.center, "Circle.center"))
+        radius = _static_param(self.radius, "Circle.radius")
+        if isinstance(radius, np.ndarray) and np.any(radius < 0):
+            raise SpecError(f"Circle.radius must be >= 0, got {radius}")
+        object.__setattr__(self, "radius", radius)
+        self._check_name()
+
+    @property
+    def required_width(self) -> int:
+        return max(self.dims) + 1
+
+    def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
+        """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
+        d = len(self.dims)
+        center = _torch_param(self.center, signal, (d,), "Circle.center")
+        radius = _torch_param(self.radius, signal, (), "Circle.radius")
+        dist = torch.linalg.vector_norm(signal[..., list(self.dims)] - center, dim=-1)
+        return radius - dist if self.inside else dist - radius
+
+    def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
+        """``h`` at every step: ``traj`` (L, n) CasADi matrix -> (L, 1)."""
+        d = len(self.dims)
+        center = _casadi_param(self.center, d, "Circle.center")
+        radius = _casadi_param(self.radius, 1, "Circle.radius")[0]
+        sq = 0
+        for i, dim in enumerate(self.dims):
+            sq = sq + (traj[:, dim] - center[i]) ** 2
+        dist = casadi.sqrt(sq)
+        return radius - dist if self.inside else dist - radius
+
+    def describe(self) -> str:
+        where = "inside" if self.inside else "outside"
+        return f"circle(dims={self.dims}, center={self.center}, radius={self.radius}, {where})"
+
+
+@dataclass(frozen=True, eq=False)
+class FunctionPredicate(Predicate):
+    """A user-defined predicate ``h`` given as a batched torch function.
+
+    Parameters
+    ----------
+    fn
+        Maps a signal of shape (B, L, n) to ``h`` of shape (B, L). It must be differentiable
+        in torch where gradients are wanted.
+    name
+        Name used when printing and parsing.
+    casadi_fn
+        Optional: maps a CasADi (L, n) matrix to an (L, 1) column, so the predicate can also be
+        compiled with :func:`stlsynth.stl.to_casadi`.
+    width
+        The number of signal components ``fn`` reads at least (checked before evaluating).
+    """
+
+    fn: Callable[[torch.Tensor], torch.Tensor]
+    name: str | None = None
+    casadi_fn: Callable[[Any], Any] | None = None
+    width: int = 0
+
+    def __post_init__(self) -> None:
+        if not callable(self.fn):
+            raise SpecError(f"FunctionPredicate.fn must be callable, got {self.fn!r}")
+        self._check_name()
+
+    @property
+    def required_width(self) -> int:
+        return self.width
+
+    def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
+        """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
+        out = self.fn(signal)
+        if not isinstance(out, torch.Tensor) or tuple(out.shape) != tuple(signal.shape[:2]):
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise SignalError(
+                f"predicate {self} returned {got}; expected a tensor of shape "
+                f"{tuple(signal.shape[:2])} (batch, steps)"
+            )
+        return out
+
+    def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
+        """``h`` at every step through ``casadi_fn``: (L, n) -> (L, 1)."""
+        if self.casadi_fn is None:
+            raise SpecError(f"predicate {self} has no casadi_fn, so it cannot go to CasADi")
+        return self.casadi_fn(traj)
+
+    def describe(self) -> str:
+        return f"function({getattr(self.fn, '__name__', 'h')})"
