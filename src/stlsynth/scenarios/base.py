@@ -1,0 +1,92 @@
+"""The scenario interface: a system, a horizon, an instance sampler, a specification template
+and a stage cost. Solvers and trainers see a problem only through this interface."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import casadi
+import numpy as np
+import torch
+
+from stlsynth.data import Instances, instance_rng
+from stlsynth.stl import Formula
+from stlsynth.systems import System
+
+__all__ = ["Scenario"]
+
+
+class Scenario(ABC):
+    """A family of optimal-control problems (abstract).
+
+    For parameters ``params`` and initial state ``x0`` the problem is paper eq. (12):
+    minimise ``-rho(spec(params), X) + gamma * sum_k g(x_k, u_k)`` subject to the dynamics
+    and the control bounds.
+
+    Subclasses define ``name``, ``system``, ``horizon``, ``gamma`` and the abstract methods.
+    """
+
+    name: ClassVar[str]
+    system: System
+    horizon: int
+    gamma: float
+
+    @abstractmethod
+    def sample(self, n: int, rng: np.random.Generator) -> Instances:
+        """Draw ``n`` instances (x0 (n, n_x), params (n, N_obs, 3)) from ``rng``."""
+
+    @abstractmethod
+    def spec(self, params: Any) -> Formula:
+        """The specification for environment parameters.
+
+        Parameters
+        ----------
+        params
+            Torch tensor or array of shape (B, N_obs, 3) (batched predicates), an array of
+            shape (N_obs, 3), or a CasADi matrix (N_obs, 3) of symbols for an NLP.
+        """
+
+    @abstractmethod
+    def stage_cost(self, u: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
+        """``g(x_k, u_k)`` for controls (..., n_u) -> (...); ``eps`` smooths it at 0."""
+
+    @abstractmethod
+    def stage_cost_casadi(self, u: Any, eps: float) -> Any:
+        """``g`` of one CasADi control column (n_u, 1) -> scalar."""
+
+    def initial_guesses(self, x0: np.ndarray, params: np.ndarray) -> dict[str, np.ndarray]:
+        """Named control sequences (T, n_u) to start a local solver from, for one instance.
+
+        The default is zero control only; scenarios with several homotopy classes should
+        return one guess per class they can anticipate.
+        """
+        return {"zero": np.zeros((self.horizon, self.system.n_u))}
+
+    def plot(self, ax: Any, params: np.ndarray | None = None) -> Any:
+        """Draw the environment (for ``params`` (N_obs, 3) if given) on a matplotlib Axes."""
+        return ax
+
+    # ------------------------------------------------------------------ shared helpers
+
+    def instances(self, seed: int, stage: str, indices: Any) -> Instances:
+        """Instances numbered ``indices``, instance ``i`` drawn from ``instance_rng(seed,
+        stage, i)``: the same instance whatever else is drawn, in any order or process."""
+        parts = [self.sample(1, instance_rng(seed, stage, int(i))) for i in indices]
+        idx = np.asarray(list(indices), dtype=np.int64)
+        inst = Instances.concatenate(parts)
+        return Instances(inst.x0, inst.params, idx)
+
+    def control_cost(self, u: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
+        """``sum_k g(x_k, u_k)``: controls (B, T, n_u) -> (B,)."""
+        return self.stage_cost(u, eps).sum(-1)
+
+    def control_cost_casadi(self, u: Any, eps: float) -> Any:
+        """``sum_k g`` of a CasADi control matrix (T, n_u)."""
+        return casadi.sum1(
+            casadi.vertcat(*[self.stage_cost_casadi(u[k, :].T, eps) for k in range(u.shape[0])])
+        )
+
+    def objective(self, robustness: Any, control_cost: Any) -> Any:
+        """``-robustness + gamma * control_cost`` (paper eq. (12))."""
+        return -robustness + self.gamma * control_cost

@@ -1,0 +1,7 @@
+"""Dynamical systems: the :class:`System` interface, the paper's :class:`Vehicle`, and a
+:class:`DoubleIntegrator` for tests and other scenarios."""
+
+from stlsynth.systems.base import System, rollout, rollout_casadi
+from stlsynth.systems.vehicle import DoubleIntegrator, Vehicle
+
+__all__ = ["DoubleIntegrator", "System", "Vehicle", "rollout", "rollout_casadi"]

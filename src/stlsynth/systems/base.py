@@ -1,0 +1,96 @@
+"""The discrete-time dynamical system interface: ``x_{k+1} = f(x_k, u_k)``."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import casadi
+import numpy as np
+import torch
+
+from stlsynth.errors import SignalError
+
+__all__ = ["System", "rollout", "rollout_casadi"]
+
+
+class System(ABC):
+    """A batched discrete-time system with box-bounded controls (abstract).
+
+    Subclasses set ``n_x``, ``n_u``, ``u_min`` and ``u_max`` (tuples of floats) and implement
+    :meth:`step` (torch, batched, differentiable) and :meth:`step_casadi` (one state).
+    """
+
+    n_x: int
+    n_u: int
+    u_min: tuple[float, ...]
+    u_max: tuple[float, ...]
+    #: Names of the state components, for plots and messages.
+    state_names: tuple[str, ...] = ()
+    #: Indices of the planar position in the state (used by plots and distance costs).
+    position_dims: tuple[int, int] = (0, 1)
+
+    @abstractmethod
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One step: ``x`` (B, n_x), ``u`` (B, n_u) -> next state (B, n_x)."""
+
+    @abstractmethod
+    def step_casadi(self, x: Any, u: Any) -> Any:
+        """One step on CasADi columns: ``x`` (n_x, 1), ``u`` (n_u, 1) -> (n_x, 1)."""
+
+    def u_bounds(self, like: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(u_min, u_max)`` as tensors of shape (n_u,), on ``like``'s dtype and device."""
+        dtype = like.dtype if like is not None else torch.float64
+        device = like.device if like is not None else None
+        lo = torch.tensor(self.u_min, dtype=dtype, device=device)
+        hi = torch.tensor(self.u_max, dtype=dtype, device=device)
+        return lo, hi
+
+    def clip(self, u: torch.Tensor) -> torch.Tensor:
+        """Controls projected onto the bounds, shape preserved."""
+        lo, hi = self.u_bounds(u)
+        return torch.maximum(torch.minimum(u, hi), lo)
+
+
+def rollout(system: System, x0: Any, controls: Any) -> torch.Tensor:
+    """Roll controls out through the dynamics.
+
+    Parameters
+    ----------
+    system
+        The system.
+    x0
+        Initial states, shape (B, n_x).
+    controls
+        Shape (B, T, n_u).
+
+    Returns
+    -------
+    torch.Tensor
+        States, shape (B, T+1, n_x), ``X[:, 0] = x0``; differentiable in both inputs.
+    """
+    x = torch.as_tensor(x0)
+    u = torch.as_tensor(controls, dtype=x.dtype, device=x.device)
+    if x.ndim != 2 or x.shape[1] != system.n_x:
+        raise SignalError(f"x0 must have shape (B, {system.n_x}), got {tuple(x.shape)}")
+    if u.ndim != 3 or u.shape[0] != x.shape[0] or u.shape[2] != system.n_u:
+        raise SignalError(
+            f"controls must have shape ({x.shape[0]}, T, {system.n_u}), got {tuple(u.shape)}"
+        )
+    states = [x]
+    for k in range(u.shape[1]):
+        x = system.step(x, u[:, k])
+        states.append(x)
+    return torch.stack(states, dim=1)
+
+
+def rollout_casadi(system: System, x0: Any, controls: Any) -> Any:
+    """Roll a CasADi control matrix (T, n_u) out from ``x0`` (n_x,): states (T+1, n_x)."""
+    if not isinstance(x0, (casadi.SX, casadi.MX, casadi.DM)):
+        x0 = casadi.DM(np.asarray(x0, dtype=float))
+    x = casadi.reshape(x0, system.n_x, 1)
+    rows = [x.T]
+    for k in range(controls.shape[0]):
+        x = system.step_casadi(x, controls[k, :].T)
+        rows.append(x.T)
+    return casadi.vertcat(*rows)

@@ -1,0 +1,276 @@
+"""Batched trajectory optimisation in PyTorch, and a hybrid that polishes with IPOPT.
+
+Thousands of instances, each from several starts, are optimised at once: the controls of
+every (instance, start) pair are one row of a batch, normalised to ``[-1, 1]`` and kept there
+by projection after each Adam step. The loss is the problem's objective with the smooth
+robustness, whose temperature is annealed geometrically from ``temperature_start`` to
+``temperature_end``; the best exact objective seen for each row is kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from stlsynth.errors import ConfigError
+from stlsynth.scenarios import Scenario
+from stlsynth.stl import Exact, Smooth, robustness
+from stlsynth.systems import rollout
+from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver, _best
+from stlsynth.trajopt.result import SolveResult, StartResult
+
+__all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver"]
+
+
+@dataclass(frozen=True)
+class BatchedOptions:
+    """Options of :class:`BatchedSolver`.
+
+    Parameters
+    ----------
+    iterations
+        Adam steps.
+    lr
+        Adam's learning rate on controls normalised to ``[-1, 1]``; cosine-decayed to 0.
+    temperature_start, temperature_end
+        Geometric annealing of the smooth robustness' temperature.
+    control_eps
+        ``eps`` under the square root of the control cost.
+    heuristic_starts, zero_start, random_starts, random_scale
+        The starts of each instance (as for IPOPT; all heuristic guesses are used).
+    check_every
+        Exact objective evaluated every this many steps to keep each row's best.
+    chunk
+        Instances optimised together (each with all its starts).
+    dtype
+        ``"float32"`` (fast) or ``"float64"``; results are always re-scored in float64.
+    """
+
+    iterations: int = 400
+    lr: float = 0.05
+    temperature_start: float = 3.0
+    temperature_end: float = 30.0
+    control_eps: float = 1e-4
+    heuristic_starts: bool = True
+    zero_start: bool = True
+    random_starts: int = 2
+    random_scale: float = 0.3
+    check_every: int = 25
+    chunk: int = 256
+    dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        Smooth(self.temperature_start)
+        Smooth(self.temperature_end)
+        checks = {
+            "iterations": isinstance(self.iterations, int) and self.iterations >= 1,
+            "lr": self.lr > 0,
+            "control_eps": self.control_eps > 0,
+            "random_starts": isinstance(self.random_starts, int) and self.random_starts >= 0,
+            "random_scale": 0 < self.random_scale <= 1,
+            "check_every": isinstance(self.check_every, int) and self.check_every >= 1,
+            "chunk": isinstance(self.chunk, int) and self.chunk >= 1,
+            "dtype": self.dtype in ("float32", "float64"),
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"batched.{name} is out of range: {getattr(self, name)!r}")
+        if not (self.zero_start or self.heuristic_starts or self.random_starts):
+            raise ConfigError("batched: no starts enabled (zero, heuristic and random are all off)")
+
+
+class BatchedSolver:
+    """Adam on many instances and starts at once (see the module docstring).
+
+    Parameters
+    ----------
+    scenario
+        The problem family.
+    options
+        Solver options.
+    """
+
+    method = "batched"
+
+    def __init__(self, scenario: Scenario, options: BatchedOptions = BatchedOptions()):
+        self.scenario = scenario
+        self.options = options
+
+    def start_controls(
+        self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
+    ) -> tuple[list[str], np.ndarray]:
+        """Initial controls of every start: names (S,) and controls (B, S, T, n_u)."""
+        sc, opt = self.scenario, self.options
+        b, T, nu = len(x0), sc.horizon, sc.system.n_u
+        names: list[str] = []
+        parts: list[np.ndarray] = []
+        if opt.heuristic_starts and hasattr(sc, "guess_waypoints"):
+            g_names, wps, _ = sc.guess_waypoints(x0, params)
+            xs = torch.as_tensor(x0)[:, None].expand(-1, len(g_names), -1)
+            with torch.no_grad():
+                parts.append(sc.follow_waypoints(xs, torch.as_tensor(wps)).numpy())
+            names += g_names
+        if opt.zero_start:
+            parts.append(np.zeros((b, 1, T, nu)))
+            names.append("zero")
+        lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
+        mid, half = (lo + hi) / 2, (hi - lo) / 2 * opt.random_scale
+        if opt.random_starts:
+            rand = np.stack([r.uniform(-1, 1, size=(opt.random_starts, T, nu)) for r in rngs])
+            parts.append(mid + half * rand)
+            names += [f"random{i}" for i in range(opt.random_starts)]
+        return names, np.concatenate(parts, axis=1)
+
+    def optimise(
+        self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
+    ) -> tuple[list[str], np.ndarray, np.ndarray, float]:
+        """Optimise every start of every instance.
+
+        Returns
+        -------
+        tuple
+            Start names (S,), best controls (B, S, T, n_u), their exact objectives (B, S),
+            and the wall time in seconds.
+        """
+        t0 = time.perf_counter()
+        sc, opt = self.scenario, self.options
+        dtype = torch.float32 if opt.dtype == "float32" else torch.float64
+        names, u0 = self.start_controls(x0, params, rngs)
+        b, s, T, nu = u0.shape
+        lo, hi = (t.to(dtype) for t in sc.system.u_bounds())
+        mid, half = (lo + hi) / 2, (hi - lo) / 2
+        z = ((torch.as_tensor(u0, dtype=dtype) - mid) / half).clamp(-1, 1).reshape(b * s, T, nu)
+        z.requires_grad_(True)
+        xs = torch.as_tensor(x0, dtype=dtype).repeat_interleave(s, 0)
+        ps = torch.as_tensor(params, dtype=dtype).repeat_interleave(s, 0)
+        spec = sc.spec(ps)
+        spec64 = sc.spec(ps.double())
+        adam = torch.optim.Adam([z], lr=opt.lr)
+        best_obj = torch.full((b * s,), math.inf, dtype=torch.float64)
+        best_u = (mid + half * z.detach()).double().clone()
+        ratio = opt.temperature_end / opt.temperature_start
+
+        def check() -> None:
+            with torch.no_grad():
+                u = (mid + half * z.detach()).double()
+                X = rollout(sc.system, xs.double(), u)
+                obj = sc.objective(robustness(spec64, X, Exact()), sc.control_cost(u))
+                better = obj < best_obj
+                best_obj[better] = obj[better]
+                best_u[better] = u[better]
+
+        for it in range(opt.iterations):
+            if it % opt.check_every == 0:
+                check()
+            frac = it / max(opt.iterations - 1, 1)
+            k = opt.temperature_start * ratio**frac
+            for group in adam.param_groups:
+                group["lr"] = opt.lr * 0.5 * (1 + math.cos(math.pi * frac))
+            u = mid + half * z
+            X = rollout(sc.system, xs, u)
+            rho = robustness(spec, X, Smooth(k))
+            loss = sc.objective(rho, sc.control_cost(u, opt.control_eps)).sum()
+            adam.zero_grad(set_to_none=True)
+            loss.backward()
+            adam.step()
+            with torch.no_grad():
+                z.clamp_(-1, 1)
+        check()
+        return (
+            names,
+            best_u.reshape(b, s, T, nu).numpy(),
+            best_obj.reshape(b, s).numpy(),
+            time.perf_counter() - t0,
+        )
+
+    def solve_batch(
+        self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
+    ) -> list[SolveResult]:
+        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3), in chunks.
+
+        ``rngs`` holds one generator per instance (for its random starts).
+        """
+        out: list[SolveResult] = []
+        for lo in range(0, len(x0), self.options.chunk):
+            sl = slice(lo, lo + self.options.chunk)
+            names, u, obj, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
+            per = elapsed / len(u)
+            for i in range(len(u)):
+                candidates = [(n, u[i, j], "adam", self.options.iterations) for j, n in enumerate(names)]
+                records = [[n, "adam", self.options.iterations, per / len(names)] for n in names]
+                out.append(_best(self.scenario, x0[sl][i], params[sl][i], candidates, records, per, self.method))
+        return out
+
+
+@dataclass(frozen=True)
+class HybridOptions:
+    """Options of :class:`HybridSolver`: the batched screening, the IPOPT polish, and how
+    many of each instance's best batched candidates (``polish``) IPOPT starts from."""
+
+    batched: BatchedOptions = BatchedOptions()
+    ipopt: IpoptOptions = IpoptOptions()
+    polish: int = 2
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.polish, int) or self.polish < 1:
+            raise ConfigError(f"hybrid.polish must be an integer >= 1, got {self.polish!r}")
+
+
+class HybridSolver:
+    """Batched screening, then IPOPT from each instance's ``polish`` best candidates.
+
+    The kept solution is the best exact objective among the batched candidates and the
+    polished ones, so polishing never makes a result worse.
+    """
+
+    method = "hybrid"
+
+    def __init__(self, scenario: Scenario, options: HybridOptions = HybridOptions()):
+        self.scenario = scenario
+        self.options = options
+        self.batched = BatchedSolver(scenario, options.batched)
+        self.ipopt = IpoptSolver(scenario, options.ipopt)
+
+    def solve_batch(
+        self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
+    ) -> list[SolveResult]:
+        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3)."""
+        out: list[SolveResult] = []
+        chunk = self.options.batched.chunk
+        for lo in range(0, len(x0), chunk):
+            sl = slice(lo, lo + chunk)
+            names, u, obj, elapsed = self.batched.optimise(x0[sl], params[sl], rngs[sl])
+            per = elapsed / len(u)
+            for i in range(len(u)):
+                order = np.argsort(obj[i], kind="stable")[: self.options.polish]
+                guesses = {f"{names[j]}>ipopt": u[i, j] for j in order}
+                polished = self.ipopt.solve(x0[sl][i], params[sl][i], guesses=guesses)
+                j = int(order[0])
+                screened = StartResult(names[j], "adam", self.options.batched.iterations, per, float(obj[i, j]))
+                if polished.failed or obj[i, j] < polished.objective:
+                    keep = _best(
+                        self.scenario,
+                        x0[sl][i],
+                        params[sl][i],
+                        [(names[j], u[i, j], "adam", self.options.batched.iterations)],
+                        [[names[j], "adam", self.options.batched.iterations, per]],
+                        per,
+                        self.method,
+                    )
+                else:
+                    keep = polished
+                out.append(
+                    SolveResult(
+                        **{
+                            **keep.__dict__,
+                            "method": self.method,
+                            "solve_time": per + polished.solve_time,
+                            "starts": (screened, *polished.starts),
+                        }
+                    )
+                )
+        return out

@@ -1,0 +1,127 @@
+"""Results of trajectory optimisation, per instance and per start."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from stlsynth.data import OptimalSet
+from stlsynth.scenarios import Scenario
+from stlsynth.stl import robustness
+from stlsynth.systems import rollout
+
+__all__ = ["SolveResult", "StartResult", "evaluate_controls", "to_optimal_set"]
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """One local solve from one initial guess.
+
+    Attributes
+    ----------
+    start
+        Name of the initial guess (``"zero"``, ``"transit1+obs2L"``, ``"random0"``, ...).
+    status
+        The solver's status string, or ``"error: ..."`` if it raised.
+    iterations
+        Iterations used.
+    solve_time
+        Wall time of this solve in seconds.
+    objective
+        Exact objective of the rolled-out solution (``inf`` when it failed).
+    """
+
+    start: str
+    status: str
+    iterations: int
+    solve_time: float
+    objective: float
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """The best solution found for one instance, with what every start gave.
+
+    Attributes
+    ----------
+    X, U
+        States (T+1, n_x), recomputed by rolling ``U`` out from ``x0``; controls (T, n_u).
+    robustness, control_cost, objective
+        Exact values on the rollout (no smoothing anywhere).
+    status, iterations
+        Of the kept start.
+    failed
+        True when no start gave a usable solution.
+    solve_time
+        Wall time of all starts, in seconds.
+    method
+        ``"ipopt"``, ``"batched"`` or ``"hybrid"``.
+    start
+        Name of the kept start.
+    starts
+        Every start's :class:`StartResult`.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    robustness: float
+    control_cost: float
+    objective: float
+    status: str
+    failed: bool
+    iterations: int
+    solve_time: float
+    method: str
+    start: str
+    starts: tuple[StartResult, ...]
+
+
+def evaluate_controls(
+    scenario: Scenario, x0: np.ndarray, params: np.ndarray, controls: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Clip controls to the bounds, roll them out in float64, and score them exactly.
+
+    Parameters
+    ----------
+    x0, params, controls
+        Shapes (B, n_x), (B, N_obs, 3), (B, T, n_u).
+
+    Returns
+    -------
+    tuple
+        ``(U, X, robustness, control_cost, objective)`` with shapes (B, T, n_u),
+        (B, T+1, n_x), (B,), (B,), (B,).
+    """
+    x0_t = torch.as_tensor(np.asarray(x0, dtype=np.float64))
+    u = scenario.system.clip(torch.as_tensor(np.asarray(controls, dtype=np.float64)))
+    with torch.no_grad():
+        X = rollout(scenario.system, x0_t, u)
+        rho = robustness(scenario.spec(torch.as_tensor(np.asarray(params, float))), X)
+        cost = scenario.control_cost(u)
+        obj = scenario.objective(rho, cost)
+    return u.numpy(), X.numpy(), rho.numpy(), cost.numpy(), obj.numpy()
+
+
+def to_optimal_set(
+    results: Sequence[SolveResult], x0: np.ndarray, params: np.ndarray, index: np.ndarray
+) -> OptimalSet:
+    """Stack per-instance results into an :class:`~stlsynth.data.OptimalSet`."""
+    return OptimalSet(
+        index=np.asarray(index, dtype=np.int64),
+        x0=np.asarray(x0, dtype=np.float64),
+        params=np.asarray(params, dtype=np.float64),
+        X=np.stack([r.X for r in results]),
+        U=np.stack([r.U for r in results]),
+        robustness=np.array([r.robustness for r in results]),
+        control_cost=np.array([r.control_cost for r in results]),
+        objective=np.array([r.objective for r in results]),
+        status=np.array([r.status for r in results]),
+        failed=np.array([r.failed for r in results]),
+        iterations=np.array([r.iterations for r in results], dtype=np.int64),
+        solve_time=np.array([r.solve_time for r in results]),
+        method=np.array([r.method for r in results]),
+        start=np.array([r.start for r in results]),
+    )
