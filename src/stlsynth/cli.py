@@ -100,6 +100,38 @@ def _check_spec(args: argparse.Namespace) -> int:
     return 0
 
 
+def _solve(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from stlsynth.config import config_from_dict, read_config_dict
+    from stlsynth.pipeline import solve_stage
+    from stlsynth.progress import TqdmProgress
+
+    data = read_config_dict(args.config) if args.config else {}
+    solve = dict(data.get("solve", {}))
+    for key in ("n", "solver", "executor", "workers", "ray_address"):
+        value = getattr(args, key)
+        if value is not None:
+            solve[key] = value
+    data["solve"] = solve
+    config = config_from_dict(data)
+    bar = TqdmProgress("solve", unit="solved")
+    try:
+        result = solve_stage(config, args.out, force=args.force, progress=bar)
+    finally:
+        bar.close()
+    sat = result.satisfied
+    print(
+        f"solved {len(result)} instances with {config.solve.solver}: "
+        f"{sat.mean():.1%} satisfied, median robustness {np.median(result.robustness):.3f}, "
+        f"median control cost {np.median(result.control_cost):.2f}, "
+        f"median objective {np.median(result.objective):.3f}, "
+        f"{int(result.failed.sum())} failed"
+    )
+    print(f"wrote {Path(args.out) / 'optimal.npz'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stlsynth`` command."""
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
@@ -123,6 +155,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("--json", action="store_true", help="one JSON object per signal")
     check.set_defaults(handler=_check_spec)
+
+    solve = sub.add_parser(
+        "solve",
+        help="solve the optimal-control problem for many random instances",
+        description="Solve paper eq. (12) for random instances of the configured scenario, "
+        "in parallel and resumably (rerunning continues an interrupted run).",
+    )
+    solve.add_argument("--config", help="TOML configuration (default: built-in quick config)")
+    solve.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
+    solve.add_argument("--n", type=int, help="number of instances (overrides solve.n)")
+    solve.add_argument("--solver", help="ipopt, batched or hybrid (overrides solve.solver)")
+    solve.add_argument("--executor", help="local or ray (overrides solve.executor)")
+    solve.add_argument("--workers", type=int, help="local processes, 0 = all cores")
+    solve.add_argument("--ray-address", dest="ray_address", help="Ray cluster address")
+    solve.add_argument("--force", action="store_true", help="discard previous results")
+    solve.set_defaults(handler=_solve)
     return parser
 
 
@@ -132,6 +180,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
+    except KeyboardInterrupt:
+        print("stlsynth: interrupted; finished work is saved, rerun to resume", file=sys.stderr)
+        return 130
     except (StlsynthError, OSError) as exc:
         message = " ".join(str(exc).split())
         print(f"stlsynth: error: {message}", file=sys.stderr)

@@ -210,10 +210,7 @@ class OptimalSet:
         if not parts:
             raise StlsynthError("cannot concatenate an empty list of optimal sets")
         return cls(
-            **{
-                f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                for f in fields(cls)
-            }
+            **{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)}
         )
 
     def sorted(self) -> OptimalSet:

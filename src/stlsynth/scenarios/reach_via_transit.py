@@ -32,7 +32,9 @@ def _rect(value: Any, field: str) -> _Rect:
         (a, b), (c, d) = value
         lo, hi = (float(a), float(b)), (float(c), float(d))
     except (TypeError, ValueError):
-        raise ConfigError(f"{field} must be [[x_min, y_min], [x_max, y_max]], got {value!r}") from None
+        raise ConfigError(
+            f"{field} must be [[x_min, y_min], [x_max, y_max]], got {value!r}"
+        ) from None
     if not (lo[0] < hi[0] and lo[1] < hi[1]):
         raise ConfigError(f"{field}: min {lo} must be below max {hi}")
     return lo, hi
@@ -139,7 +141,9 @@ class ReachViaTransit(Scenario):
         # Validates mass, inertia and bounds with messages that name them.
         set_("u_min", tuple(float(v) for v in self.u_min))
         set_("u_max", tuple(float(v) for v in self.u_max))
-        object.__setattr__(self, "_vehicle", Vehicle(self.mass, self.inertia, self.u_min, self.u_max))
+        object.__setattr__(
+            self, "_vehicle", Vehicle(self.mass, self.inertia, self.u_min, self.u_max)
+        )
 
     @property
     def system(self) -> Vehicle:  # type: ignore[override]
@@ -398,7 +402,13 @@ class ReachViaTransit(Scenario):
             ax.add_patch(rect(t, color="yellowgreen", alpha=0.5, label=label))
         ax.add_patch(rect(self.goal, color="tab:green", alpha=0.5, label="goal"))
         ax.add_patch(
-            rect(self.obstacle_region, fill=False, linestyle=":", color="gray", label="obstacle region")
+            rect(
+                self.obstacle_region,
+                fill=False,
+                linestyle=":",
+                color="gray",
+                label="obstacle region",
+            )
         )
         if params is not None:
             for i, (cx, cy, r) in enumerate(np.asarray(params).reshape(-1, 3)):

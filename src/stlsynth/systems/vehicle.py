@@ -46,7 +46,9 @@ class Vehicle(System):
 
     def __post_init__(self) -> None:
         if not (self.mass > 0 and self.inertia > 0):
-            raise ConfigError(f"Vehicle: mass and inertia must be > 0, got {self.mass}, {self.inertia}")
+            raise ConfigError(
+                f"Vehicle: mass and inertia must be > 0, got {self.mass}, {self.inertia}"
+            )
         object.__setattr__(self, "u_min", tuple(float(v) for v in self.u_min))
         object.__setattr__(self, "u_max", tuple(float(v) for v in self.u_max))
         _check_bounds(self.u_min, self.u_max, 2, "Vehicle")

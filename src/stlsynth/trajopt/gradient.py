@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -197,12 +197,24 @@ class BatchedSolver:
         out: list[SolveResult] = []
         for lo in range(0, len(x0), self.options.chunk):
             sl = slice(lo, lo + self.options.chunk)
-            names, u, obj, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
+            names, u, _, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
             per = elapsed / len(u)
             for i in range(len(u)):
-                candidates = [(n, u[i, j], "adam", self.options.iterations) for j, n in enumerate(names)]
+                candidates = [
+                    (n, u[i, j], "adam", self.options.iterations) for j, n in enumerate(names)
+                ]
                 records = [[n, "adam", self.options.iterations, per / len(names)] for n in names]
-                out.append(_best(self.scenario, x0[sl][i], params[sl][i], candidates, records, per, self.method))
+                out.append(
+                    _best(
+                        self.scenario,
+                        x0[sl][i],
+                        params[sl][i],
+                        candidates,
+                        records,
+                        per,
+                        self.method,
+                    )
+                )
         return out
 
 
@@ -211,8 +223,8 @@ class HybridOptions:
     """Options of :class:`HybridSolver`: the batched screening, the IPOPT polish, and how
     many of each instance's best batched candidates (``polish``) IPOPT starts from."""
 
-    batched: BatchedOptions = BatchedOptions()
-    ipopt: IpoptOptions = IpoptOptions()
+    batched: BatchedOptions = field(default_factory=BatchedOptions)
+    ipopt: IpoptOptions = field(default_factory=IpoptOptions)
     polish: int = 2
 
     def __post_init__(self) -> None:
@@ -250,7 +262,9 @@ class HybridSolver:
                 guesses = {f"{names[j]}>ipopt": u[i, j] for j in order}
                 polished = self.ipopt.solve(x0[sl][i], params[sl][i], guesses=guesses)
                 j = int(order[0])
-                screened = StartResult(names[j], "adam", self.options.batched.iterations, per, float(obj[i, j]))
+                screened = StartResult(
+                    names[j], "adam", self.options.batched.iterations, per, float(obj[i, j])
+                )
                 if polished.failed or obj[i, j] < polished.objective:
                     keep = _best(
                         self.scenario,

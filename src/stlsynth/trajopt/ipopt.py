@@ -200,7 +200,9 @@ class IpoptSolver:
             t0 = time.perf_counter()
             try:
                 with torch.no_grad():
-                    xg = rollout(sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None]))
+                    xg = rollout(
+                        sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None])
+                    )
                 w0 = np.concatenate(
                     [xg[0].numpy().reshape(-1, order="F"), u_guess.reshape(-1, order="F")]
                 )
@@ -210,11 +212,18 @@ class IpoptSolver:
                 u = w[(T + 1) * nx :].reshape(T, -1, order="F")
                 status = str(stats.get("return_status", "unknown"))
                 iters = int(stats.get("iter_count", -1))
-                candidates.append((name, u, status, iters))
+                if np.all(np.isfinite(u)):
+                    candidates.append((name, u, status, iters))
+                else:
+                    status = f"{status} (non-finite solution)"
                 records.append([name, status, iters, time.perf_counter() - t0])
             except Exception as exc:  # a failed start is recorded, never fatal
-                records.append([name, f"error: {type(exc).__name__}: {exc}", 0, time.perf_counter() - t0])
-        return _best(sc, x0, params, candidates, records, time.perf_counter() - t_start, self.method)
+                records.append(
+                    [name, f"error: {type(exc).__name__}: {exc}", 0, time.perf_counter() - t0]
+                )
+        return _best(
+            sc, x0, params, candidates, records, time.perf_counter() - t_start, self.method
+        )
 
 
 def _best(

@@ -1,0 +1,146 @@
+"""Executors that run independent tasks: a local process pool (the default) or Ray.
+
+Tasks are pure functions of their arguments (every random draw inside comes from seeds in
+the arguments), so the results are the same whichever executor runs them, in any order.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from typing import Any
+
+from stlsynth.errors import ConfigError
+
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+
+
+def _init_worker() -> None:
+    """Worker set-up: OpenMP must not spin, and torch uses one thread per process (small
+    per-step tensors are slower on two threads than on one)."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+class Executor(ABC):
+    """Runs ``fn(*args)`` for many argument tuples (abstract)."""
+
+    @abstractmethod
+    def map_unordered(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple]
+    ) -> Iterator[tuple[int, Any]]:
+        """Yield ``(task number, result)`` as tasks finish, in any order.
+
+        An exception in a task is raised here; tasks already yielded are unaffected.
+        """
+
+    def close(self) -> None:  # noqa: B027 - optional hook, a no-op by default
+        """Release workers (a no-op where there are none)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """A pool of ``workers`` processes (``spawn``); with one worker, tasks run in-process.
+
+    Parameters
+    ----------
+    workers
+        Number of processes, >= 1.
+    """
+
+    def __init__(self, workers: int):
+        if not isinstance(workers, int) or workers < 1:
+            raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+
+    def map_unordered(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple]
+    ) -> Iterator[tuple[int, Any]]:
+        if self.workers == 1:
+            for i, args in enumerate(tasks):
+                yield i, fn(*args)
+            return
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=get_context("spawn"), initializer=_init_worker
+            )
+        # Keep at most 2 tasks per worker in flight so an interrupt loses little work.
+        pending: dict[Any, int] = {}
+        queue = list(enumerate(tasks))[::-1]
+        while queue or pending:
+            while queue and len(pending) < 2 * self.workers:
+                i, args = queue.pop()
+                pending[self._pool.submit(fn, *args)] = i
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield pending.pop(fut), fut.result()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class RayExecutor(Executor):
+    """Tasks as Ray remote functions (one CPU each).
+
+    Parameters
+    ----------
+    address
+        Address of an existing Ray cluster (e.g. ``"ray://head:10001"`` or ``"auto"``);
+        empty to start a local one.
+    num_cpus
+        CPUs of a local cluster (ignored when connecting to an existing one).
+    """
+
+    def __init__(self, address: str = "", num_cpus: int | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError(
+                "solve.executor = 'ray' needs Ray: pip install 'stlsynth[ray]'"
+            ) from None
+        self._ray = ray
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
+            if address:
+                kwargs["address"] = address
+            else:
+                kwargs["num_cpus"] = num_cpus
+            ray.init(**kwargs, runtime_env={"env_vars": {"OMP_WAIT_POLICY": "passive"}})
+
+    def map_unordered(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple]
+    ) -> Iterator[tuple[int, Any]]:
+        ray = self._ray
+
+        def run(*args: Any) -> Any:
+            _init_worker()
+            return fn(*args)
+
+        remote = ray.remote(num_cpus=1)(run)
+        refs = {remote.remote(*args): i for i, args in enumerate(tasks)}
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for ref in done:
+                yield refs.pop(ref), ray.get(ref)
+
+
+def make_executor(name: str, workers: int = 1, ray_address: str = "") -> Executor:
+    """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`."""
+    if name == "local":
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(ray_address, num_cpus=workers)
+    raise ConfigError(f"solve.executor: unknown executor {name!r} (known: local, ray)")

@@ -1,0 +1,142 @@
+"""The paper's scenario: the sampler's constraints, the specification, costs and guesses."""
+
+from __future__ import annotations
+
+import math
+
+import casadi
+import matplotlib
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.errors import ConfigError
+from stlsynth.scenarios import ReachViaTransit, make_scenario
+from stlsynth.stl import Smooth, parse, robustness, to_casadi
+
+matplotlib.use("Agg")
+
+
+def _box_distance(points, rect):
+    lo, hi = np.asarray(rect[0]), np.asarray(rect[1])
+    return np.linalg.norm(np.maximum(np.maximum(lo - points, points - hi), 0), axis=-1)
+
+
+def test_sampler_constraints_hold_on_10000_samples():
+    sc = ReachViaTransit()
+    inst = sc.sample(10_000, np.random.default_rng(0))
+    x0, obs = inst.x0, inst.params
+    assert x0.shape == (10_000, 5) and obs.shape == (10_000, 2, 3)
+    assert np.all((x0[:, 0] >= 2) & (x0[:, 0] <= 12) & (x0[:, 1] >= 1) & (x0[:, 1] <= 2))
+    assert np.all(np.abs(x0[:, 2]) <= math.pi) and np.all(x0[:, 4] == 0)
+    assert np.all((x0[:, 3] >= 0.5) & (x0[:, 3] <= 1.0))
+    c, r = obs[..., :2], obs[..., 2]
+    assert np.all((c[..., 0] >= 2) & (c[..., 0] <= 14) & (c[..., 1] >= 3) & (c[..., 1] <= 14))
+    assert np.all((r >= 1.5) & (r <= 2.0))
+    assert np.all(np.linalg.norm(c[:, 0] - c[:, 1], axis=-1) > r[:, 0] + r[:, 1])
+    for region in (*sc.transits, sc.goal):
+        assert np.all(_box_distance(c, region) > r)
+    assert np.all(np.linalg.norm(x0[:, None, :2] - c, axis=-1) >= r + 0.25)
+    # The draws cover their ranges (not stuck in a corner).
+    assert c[..., 0].min() < 2.5 and c[..., 0].max() > 13.5 and x0[:, 2].std() > 1.5
+
+
+def test_instances_depend_only_on_their_own_seed():
+    sc = ReachViaTransit()
+    a = sc.instances(7, "solve", [3, 4, 5])
+    b = sc.instances(7, "solve", [5, 3])
+    np.testing.assert_array_equal(a.x0[[2, 0]], b.x0)
+    np.testing.assert_array_equal(a.params[[2, 0]], b.params)
+    c = sc.instances(7, "test", [3])
+    assert not np.array_equal(a.x0[0], c.x0[0])
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"obstacle_radius": (3.0, 2.0)}, "obstacle_radius"),
+        ({"obstacle_radius": (9.0, 9.5)}, "obstacle_radius"),
+        ({"init_position": ((12.0, 1.0), (2.0, 2.0))}, "init_position"),
+        ({"goal": "the top"}, "goal"),
+        ({"horizon": 0}, "horizon"),
+        ({"gamma": -1.0}, "gamma"),
+        ({"R": (10.0, -1.0)}, "R"),
+        ({"max_tries": 0}, "max_tries"),
+    ],
+)
+def test_impossible_configurations_name_the_field(options, field):
+    with pytest.raises(ConfigError, match=field):
+        ReachViaTransit(**options)
+
+
+def test_unsatisfiable_sampler_gives_a_clear_error_in_bounded_time():
+    sc = ReachViaTransit(n_obstacles=12, max_tries=200)
+    with pytest.raises(ConfigError, match="could not place 12 obstacles"):
+        sc.sample(1, np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="n must be"):
+        ReachViaTransit().sample(0, np.random.default_rng(0))
+
+
+def test_registry():
+    assert isinstance(make_scenario("reach_via_transit", horizon=10), ReachViaTransit)
+    with pytest.raises(ConfigError, match="unknown scenario 'maze'"):
+        make_scenario("maze")
+    with pytest.raises(ConfigError, match="unknown option"):
+        make_scenario("reach_via_transit", speed=3)
+
+
+def test_spec_is_the_papers_and_batched_params_match_casadi():
+    sc = ReachViaTransit()
+    assert sc.spec_text() == (
+        "(F[0,25] transit1 | F[0,25] transit2) & F[0,25] goal & G[0,25] !obs1 & G[0,25] !obs2"
+    )
+    inst = sc.sample(5, np.random.default_rng(1))
+    X = torch.from_numpy(np.random.default_rng(2).uniform(0, 16, size=(5, 26, 5)))
+    batched = robustness(sc.spec(torch.from_numpy(inst.params)), X, Smooth(10.0))
+    traj, P = casadi.SX.sym("X", 26, 5), casadi.SX.sym("P", 2, 3)
+    f = casadi.Function("rho", [traj, P], [to_casadi(sc.spec(P), traj, Smooth(10.0))])
+    for i in range(5):
+        single = robustness(sc.spec(inst.params[i]), X[i : i + 1], Smooth(10.0))
+        assert single.item() == pytest.approx(batched[i].item(), abs=1e-12)
+        assert float(f(X[i].numpy(), inst.params[i])) == pytest.approx(batched[i].item(), abs=1e-9)
+    # The text is the paper's formula over the named predicates.
+    assert parse(sc.spec_text(), sc.predicates(inst.params)) == sc.spec(inst.params)
+
+
+def test_stage_cost_is_the_R_norm():
+    sc = ReachViaTransit()
+    u = torch.tensor([[[1.0, 2.0], [0.0, 0.0]]], dtype=torch.float64)
+    assert sc.control_cost(u).item() == pytest.approx(math.sqrt(10 + 4))
+    c = sc.control_cost_casadi(casadi.DM([[1.0, 2.0], [0.0, 0.0]]), 0.0)
+    assert float(c) == pytest.approx(math.sqrt(14))
+    assert sc.objective(0.5, 10.0) == pytest.approx(-0.5 + 0.01 * 10)
+
+
+def test_initial_guesses_are_homotopy_aware_and_bounded():
+    sc = ReachViaTransit()
+    inst = sc.sample(50, np.random.default_rng(3))
+    names, wps, blocking = sc.guess_waypoints(inst.x0, inst.params)
+    assert names[0] == "transit1" and "transit2+obs2R" in names and len(names) == 10
+    assert wps.shape == (50, 10, 3, 2) and blocking[:, [0, 5]].all()
+    g = sc.initial_guesses(inst.x0[0], inst.params[0])
+    assert {"zero", "transit1", "transit2"} <= set(g)
+    for u in g.values():
+        assert u.shape == (25, 2)
+        assert np.all(u >= np.array(sc.u_min) - 1e-12) and np.all(u <= np.array(sc.u_max) + 1e-12)
+    # Left and right detours of an obstacle pass it on opposite sides.
+    i = names.index("transit1+obs1L")
+    left, right = wps[:, i], wps[:, i + 1]
+    c = inst.params[:, 0, :2]
+    assert np.all(np.linalg.norm(left - right, axis=-1).max(-1) > 2 * 1.5)
+    mid = (left + right) / 2
+    assert np.allclose(mid[np.arange(50), np.argmax(np.linalg.norm(left - right, axis=-1), 1)], c)
+
+
+def test_plot_returns_the_axes():
+    import matplotlib.pyplot as plt
+
+    sc = ReachViaTransit()
+    fig, ax = plt.subplots()
+    out = sc.plot(ax, sc.sample(1, np.random.default_rng(0)).params[0])
+    assert out is ax and len(ax.patches) == 2 + 1 + 1 + 1 + 2
+    plt.close(fig)

@@ -1,0 +1,54 @@
+"""Configuration: validation that names the key, TOML round trip."""
+
+from __future__ import annotations
+
+import pytest
+
+from stlsynth.config import (
+    ExperimentConfig,
+    config_from_dict,
+    dump_config,
+    load_config,
+)
+from stlsynth.errors import ConfigError
+
+
+def test_defaults_round_trip_through_toml(tmp_path):
+    cfg = config_from_dict({"scenario": {"horizon": 20, "goal": [[6, 14], [10, 16]]}})
+    path = tmp_path / "c.toml"
+    path.write_text(dump_config(cfg))
+    assert load_config(path) == cfg
+    assert config_from_dict({}) == ExperimentConfig()
+    assert cfg.scenario.build().horizon == 20
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"solve": {"n": "many"}}, r"solve\.n: must be an integer"),
+        ({"solve": {"n": 0}}, r"solve\.n must be >= 1"),
+        ({"solve": {"colour": 1}}, r"solve\.colour: unknown key"),
+        ({"solve": {"solver": "newton"}}, r"solve\.solver: must be one of ipopt, batched, hybrid"),
+        ({"solve": {"ipopt": {"max_iter": 0}}}, r"solve\.ipopt\.max_iter"),
+        ({"solve": {"ipopt": {"tol": "small"}}}, r"solve\.ipopt\.tol: must be a number"),
+        ({"solve": {"batched": {"dtype": "float16"}}}, r"solve\.batched\.dtype"),
+        ({"solve": {"executor": "slurm"}}, r"solve\.executor"),
+        ({"scenario": {"horizon": 0}}, r"scenario: horizon"),
+        ({"scenario": {"name": "maze"}}, r"scenario\.name: unknown scenario"),
+        ({"scenario": {"wind": 3}}, r"scenario: unknown option\(s\) wind"),
+        ({"scenario": {"R": "ten"}}, r"^scenario"),
+        ({"train": {}}, r"train: unknown section"),
+    ],
+)
+def test_bad_values_name_the_key(data, match):
+    with pytest.raises(ConfigError, match=match):
+        config_from_dict(data)
+
+
+def test_missing_and_malformed_files(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[solve\nn = 3")
+    with pytest.raises(ConfigError, match=r"bad\.toml"):
+        load_config(bad)
