@@ -66,6 +66,14 @@ def _torch_param(
     )
 
 
+def _select(signal: torch.Tensor, dims: tuple[int, ...]) -> torch.Tensor:
+    """``signal[..., dims]``; a slice (a view, much faster than fancy indexing) when the
+    dims are consecutive."""
+    if dims == tuple(range(dims[0], dims[0] + len(dims))):
+        return signal[..., dims[0] : dims[0] + len(dims)]
+    return signal[..., list(dims)]
+
+
 def _casadi_param(value: Any, size: int, what: str) -> Any:
     """``value`` as a CasADi column of ``size`` entries (a single instance)."""
     if isinstance(value, torch.Tensor):
@@ -118,7 +126,7 @@ class Halfspace(Predicate):
         d = len(self.dims)
         normal = _torch_param(self.normal, signal, (d,), "Halfspace.normal")
         offset = _torch_param(self.offset, signal, (), "Halfspace.offset")
-        return (signal[..., list(self.dims)] * normal).sum(-1) - offset
+        return (_select(signal, self.dims) * normal).sum(-1) - offset
 
     def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
         """``h`` at every step: ``traj`` (L, n) CasADi matrix -> (L, 1)."""
@@ -216,7 +224,7 @@ class Box(Predicate):
         d = len(self.dims)
         lower = _torch_param(self.lower, signal, (d,), "Box.lower")
         upper = _torch_param(self.upper, signal, (d,), "Box.upper")
-        x = signal[..., list(self.dims)]
+        x = _select(signal, self.dims)
         margins = torch.cat([x - lower, upper - x], dim=-1)
         return minimum(margins, -1)
 
@@ -280,7 +288,7 @@ class Circle(Predicate):
         d = len(self.dims)
         center = _torch_param(self.center, signal, (d,), "Circle.center")
         radius = _torch_param(self.radius, signal, (), "Circle.radius")
-        dist = torch.linalg.vector_norm(signal[..., list(self.dims)] - center, dim=-1)
+        dist = torch.linalg.vector_norm(_select(signal, self.dims) - center, dim=-1)
         return radius - dist if self.inside else dist - radius
 
     def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:

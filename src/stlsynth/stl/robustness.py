@@ -26,6 +26,7 @@ from stlsynth.stl.formula import (
     Predicate,
     Until,
 )
+from stlsynth.stl.predicates import FunctionPredicate
 from stlsynth.stl.semantics import Exact, Semantics, Smooth
 
 __all__ = ["check_signal", "robustness", "robustness_trace", "satisfied"]
@@ -151,17 +152,23 @@ def satisfied(formula: Formula, signal: Any) -> torch.Tensor:
 # --------------------------------------------------------------------------- reductions
 
 
-def _smooth_max(v: torch.Tensor, dim: int, k: float) -> torch.Tensor:
+def _smooth_max(v: torch.Tensor, dim: int, k: float, finite: bool = False) -> torch.Tensor:
     """``(1/k) log sum exp(k v)`` along ``dim``, exact for infinite entries.
 
     ``-inf`` entries are absent (they contribute ``exp(-inf) = 0``); any ``+inf`` entry makes
-    the result ``+inf``. Gradients stay finite: infinite entries get zero gradient.
+    the result ``+inf``. Gradients stay finite: infinite entries get zero gradient. With
+    ``finite=True`` (known statically by the caller) the infinity handling is skipped.
     """
-    finite = torch.isfinite(v)
+    if finite:
+        m = v.detach().amax(dim, keepdim=True)
+        # z <= 0 with a 0 at the max, so the sum is >= 1 and its log is stable.
+        z = ((v - m) * k).clamp(min=_EXP_FLOOR)
+        return (m + torch.log(torch.exp(z).sum(dim, keepdim=True)) / k).squeeze(dim)
+    is_finite = torch.isfinite(v)
     neg_inf = torch.tensor(-torch.inf, dtype=v.dtype, device=v.device)
-    m = torch.where(finite, v, neg_inf).detach().amax(dim, keepdim=True)
+    m = torch.where(is_finite, v, neg_inf).detach().amax(dim, keepdim=True)
     shift = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    z = torch.where(finite, (v - shift) * k, torch.full_like(v, _EXP_FLOOR))
+    z = torch.where(is_finite, (v - shift) * k, torch.full_like(v, _EXP_FLOOR))
     lse = torch.logsumexp(z.clamp(min=_EXP_FLOOR), dim=dim, keepdim=True)
     out = shift + lse / k
     # No finite entry: the result is +inf if some entry is +inf, else -inf.
@@ -171,15 +178,15 @@ def _smooth_max(v: torch.Tensor, dim: int, k: float) -> torch.Tensor:
     return out.squeeze(dim)
 
 
-def _max(v: torch.Tensor, dim: int, semantics: Semantics) -> torch.Tensor:
+def _max(v: torch.Tensor, dim: int, semantics: Semantics, finite: bool = False) -> torch.Tensor:
     if isinstance(semantics, Smooth):
-        return _smooth_max(v, dim, semantics.temperature)
+        return _smooth_max(v, dim, semantics.temperature, finite)
     return v.amax(dim)
 
 
-def _min(v: torch.Tensor, dim: int, semantics: Semantics) -> torch.Tensor:
+def _min(v: torch.Tensor, dim: int, semantics: Semantics, finite: bool = False) -> torch.Tensor:
     if isinstance(semantics, Smooth):
-        return -_smooth_max(-v, dim, semantics.temperature)
+        return -_smooth_max(-v, dim, semantics.temperature, finite)
     return v.amin(dim)
 
 
@@ -199,18 +206,32 @@ def _windows(values: torch.Tensor, length: int, width: int, fill: float) -> torc
 
 def _evaluate(phi: Formula, signal: torch.Tensor, lo: int, hi: int, sem: Semantics) -> torch.Tensor:
     """Robustness of ``phi`` at steps ``lo..hi``: returns (B, hi - lo + 1)."""
+    return _eval(phi, signal, lo, hi, sem)[0]
+
+
+def _eval(
+    phi: Formula, signal: torch.Tensor, lo: int, hi: int, sem: Semantics
+) -> tuple[torch.Tensor, bool]:
+    """``(values (B, hi - lo + 1), finite)``: ``finite`` is True when every value is known
+    to be finite (no window reached past the end of the signal), which lets the smooth
+    reductions skip their infinity handling."""
     last = signal.shape[1] - 1
     if isinstance(phi, Predicate):
-        return phi.evaluate(signal[:, lo : hi + 1], lambda v, d: _min(v, d, sem))
+        values = phi.evaluate(signal[:, lo : hi + 1], lambda v, d: _min(v, d, sem, True))
+        return values, not isinstance(phi, FunctionPredicate)
     if isinstance(phi, Not):
-        return -_evaluate(phi.arg, signal, lo, hi, sem)
+        values, finite = _eval(phi.arg, signal, lo, hi, sem)
+        return -values, finite
     if isinstance(phi, (And, Or)):
-        vals = torch.stack([_evaluate(a, signal, lo, hi, sem) for a in phi.args], dim=-1)
-        return _min(vals, -1, sem) if isinstance(phi, And) else _max(vals, -1, sem)
+        parts = [_eval(a, signal, lo, hi, sem) for a in phi.args]
+        vals = torch.stack([p[0] for p in parts], dim=-1)
+        finite = all(p[1] for p in parts)
+        op = _min if isinstance(phi, And) else _max
+        return op(vals, -1, sem, finite), finite
     if isinstance(phi, Implies):
-        left = -_evaluate(phi.left, signal, lo, hi, sem)
-        right = _evaluate(phi.right, signal, lo, hi, sem)
-        return _max(torch.stack([left, right], dim=-1), -1, sem)
+        left, f1 = _eval(phi.left, signal, lo, hi, sem)
+        right, f2 = _eval(phi.right, signal, lo, hi, sem)
+        return _max(torch.stack([-left, right], dim=-1), -1, sem, f1 and f2), f1 and f2
     if isinstance(phi, (Eventually, Always)):
         return _temporal(phi, signal, lo, hi, sem, last)
     if isinstance(phi, Until):
@@ -220,33 +241,38 @@ def _evaluate(phi: Formula, signal: torch.Tensor, lo: int, hi: int, sem: Semanti
 
 def _temporal(
     phi: Eventually | Always, signal: torch.Tensor, lo: int, hi: int, sem: Semantics, last: int
-) -> torch.Tensor:
+) -> tuple[torch.Tensor, bool]:
     is_f = isinstance(phi, Eventually)
     empty = -torch.inf if is_f else torch.inf
     a, b = phi.interval.window(last - lo)
     length = hi - lo + 1
     if a > b:  # every window lies past the end of the signal
-        return torch.full(
+        full = torch.full(
             (signal.shape[0], length), empty, dtype=signal.dtype, device=signal.device
         )
+        return full, False
     clo, chi = lo + a, min(hi + b, last)
-    child = _evaluate(phi.arg, signal, clo, chi, sem)
+    child, finite = _eval(phi.arg, signal, clo, chi, sem)
+    finite = finite and hi + b <= last  # otherwise some windows are padded with +-inf
     win = _windows(child, length, b - a + 1, empty)  # (B, length, width)
-    return _max(win, -1, sem) if is_f else _min(win, -1, sem)
+    op = _max if is_f else _min
+    return op(win, -1, sem, finite), finite
 
 
 def _until(
     phi: Until, signal: torch.Tensor, lo: int, hi: int, sem: Semantics, last: int
-) -> torch.Tensor:
+) -> tuple[torch.Tensor, bool]:
     a, b = phi.interval.window(last - lo)
     length = hi - lo + 1
     if a > b:
-        return torch.full(
+        full = torch.full(
             (signal.shape[0], length), -torch.inf, dtype=signal.dtype, device=signal.device
         )
+        return full, False
     chi = min(hi + b, last)
-    left = _evaluate(phi.left, signal, lo, chi, sem)
-    right = _evaluate(phi.right, signal, lo, chi, sem)
+    left, f1 = _eval(phi.left, signal, lo, chi, sem)
+    right, f2 = _eval(phi.right, signal, lo, chi, sem)
+    finite = f1 and f2 and hi + b <= last
     width = b + 1  # offsets j = 0..b of t1 = t + j
     lw = _windows(left, length, width, torch.inf)  # (B, length, width)
     rw = _windows(right, length, width, -torch.inf)
@@ -254,9 +280,9 @@ def _until(
     if isinstance(sem, Smooth):
         cols = [lw[..., 0]]
         for j in range(1, width):
-            cols.append(_min(torch.stack([cols[-1], lw[..., j]], -1), -1, sem))
+            cols.append(_min(torch.stack([cols[-1], lw[..., j]], -1), -1, sem, finite))
         running = torch.stack(cols[a:], dim=-1)
     else:
         running = torch.cummin(lw, dim=-1).values[..., a:]
-    candidates = _min(torch.stack([rw[..., a:], running], dim=-1), -1, sem)
-    return _max(candidates, -1, sem)
+    candidates = _min(torch.stack([rw[..., a:], running], dim=-1), -1, sem, finite)
+    return _max(candidates, -1, sem, finite), finite

@@ -50,7 +50,7 @@ class BatchedOptions:
         ``"float32"`` (fast) or ``"float64"``; results are always re-scored in float64.
     """
 
-    iterations: int = 400
+    iterations: int = 1000
     lr: float = 0.05
     temperature_start: float = 3.0
     temperature_end: float = 30.0
@@ -102,55 +102,74 @@ class BatchedSolver:
 
     def start_controls(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
-    ) -> tuple[list[str], np.ndarray]:
-        """Initial controls of every start: names (S,) and controls (B, S, T, n_u)."""
+    ) -> tuple[np.ndarray, list[str], np.ndarray]:
+        """The starts of every instance, one row each.
+
+        Heuristic detours are kept only where their obstacle lies near the undetoured path
+        (as for IPOPT), so instances have different numbers of starts.
+
+        Returns
+        -------
+        tuple
+            Instance of each row (R,), start names (R,), initial controls (R, T, n_u).
+        """
         sc, opt = self.scenario, self.options
         b, T, nu = len(x0), sc.horizon, sc.system.n_u
+        rows: list[int] = []
         names: list[str] = []
         parts: list[np.ndarray] = []
         if opt.heuristic_starts and hasattr(sc, "guess_waypoints"):
-            g_names, wps, _ = sc.guess_waypoints(x0, params)
+            g_names, wps, keep = sc.guess_waypoints(x0, params)
             xs = torch.as_tensor(x0)[:, None].expand(-1, len(g_names), -1)
             with torch.no_grad():
-                parts.append(sc.follow_waypoints(xs, torch.as_tensor(wps)).numpy())
-            names += g_names
+                guesses = sc.follow_waypoints(xs, torch.as_tensor(wps)).numpy()
+            inst, start = np.nonzero(keep)
+            rows += inst.tolist()
+            names += [g_names[j] for j in start]
+            parts.append(guesses[inst, start])
         if opt.zero_start:
-            parts.append(np.zeros((b, 1, T, nu)))
-            names.append("zero")
+            rows += list(range(b))
+            names += ["zero"] * b
+            parts.append(np.zeros((b, T, nu)))
         lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
         mid, half = (lo + hi) / 2, (hi - lo) / 2 * opt.random_scale
+        for i in range(opt.random_starts):
+            rows += list(range(b))
+            names += [f"random{i}"] * b
         if opt.random_starts:
             rand = np.stack([r.uniform(-1, 1, size=(opt.random_starts, T, nu)) for r in rngs])
-            parts.append(mid + half * rand)
-            names += [f"random{i}" for i in range(opt.random_starts)]
-        return names, np.concatenate(parts, axis=1)
+            parts.append((mid + half * rand).transpose(1, 0, 2, 3).reshape(-1, T, nu))
+        rows_a = np.asarray(rows, dtype=np.int64)
+        order = np.argsort(rows_a, kind="stable")  # group each instance's rows together
+        u0 = np.concatenate(parts)[order]
+        return rows_a[order], [names[k] for k in order], u0
 
     def optimise(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
-    ) -> tuple[list[str], np.ndarray, np.ndarray, float]:
+    ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray, float]:
         """Optimise every start of every instance.
 
         Returns
         -------
         tuple
-            Start names (S,), best controls (B, S, T, n_u), their exact objectives (B, S),
-            and the wall time in seconds.
+            Instance of each row (R,), start names (R,), best controls (R, T, n_u), their
+            exact objectives (R,), and the wall time in seconds.
         """
         t0 = time.perf_counter()
         sc, opt = self.scenario, self.options
         dtype = torch.float32 if opt.dtype == "float32" else torch.float64
-        names, u0 = self.start_controls(x0, params, rngs)
-        b, s, T, nu = u0.shape
+        rows, names, u0 = self.start_controls(x0, params, rngs)
+        r, T, nu = u0.shape
         lo, hi = (t.to(dtype) for t in sc.system.u_bounds())
         mid, half = (lo + hi) / 2, (hi - lo) / 2
-        z = ((torch.as_tensor(u0, dtype=dtype) - mid) / half).clamp(-1, 1).reshape(b * s, T, nu)
+        z = ((torch.as_tensor(u0, dtype=dtype) - mid) / half).clamp(-1, 1)
         z.requires_grad_(True)
-        xs = torch.as_tensor(x0, dtype=dtype).repeat_interleave(s, 0)
-        ps = torch.as_tensor(params, dtype=dtype).repeat_interleave(s, 0)
+        xs = torch.as_tensor(x0, dtype=dtype)[rows]
+        ps = torch.as_tensor(params, dtype=dtype)[rows]
         spec = sc.spec(ps)
         spec64 = sc.spec(ps.double())
         adam = torch.optim.Adam([z], lr=opt.lr)
-        best_obj = torch.full((b * s,), math.inf, dtype=torch.float64)
+        best_obj = torch.full((r,), math.inf, dtype=torch.float64)
         best_u = (mid + half * z.detach()).double().clone()
         ratio = opt.temperature_end / opt.temperature_start
 
@@ -180,12 +199,7 @@ class BatchedSolver:
             with torch.no_grad():
                 z.clamp_(-1, 1)
         check()
-        return (
-            names,
-            best_u.reshape(b, s, T, nu).numpy(),
-            best_obj.reshape(b, s).numpy(),
-            time.perf_counter() - t0,
-        )
+        return rows, names, best_u.numpy(), best_obj.numpy(), time.perf_counter() - t0
 
     def solve_batch(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
@@ -195,15 +209,15 @@ class BatchedSolver:
         ``rngs`` holds one generator per instance (for its random starts).
         """
         out: list[SolveResult] = []
+        its = self.options.iterations
         for lo in range(0, len(x0), self.options.chunk):
             sl = slice(lo, lo + self.options.chunk)
-            names, u, _, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
-            per = elapsed / len(u)
-            for i in range(len(u)):
-                candidates = [
-                    (n, u[i, j], "adam", self.options.iterations) for j, n in enumerate(names)
-                ]
-                records = [[n, "adam", self.options.iterations, per / len(names)] for n in names]
+            rows, names, u, _, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
+            per = elapsed / (rows.max() + 1)
+            for i in range(rows.max() + 1):
+                mine = np.nonzero(rows == i)[0]
+                candidates = [(names[j], u[j], "adam", its) for j in mine]
+                records = [[names[j], "adam", its, per / len(mine)] for j in mine]
                 out.append(
                     _best(
                         self.scenario,
@@ -223,7 +237,7 @@ class HybridOptions:
     """Options of :class:`HybridSolver`: the batched screening, the IPOPT polish, and how
     many of each instance's best batched candidates (``polish``) IPOPT starts from."""
 
-    batched: BatchedOptions = field(default_factory=BatchedOptions)
+    batched: BatchedOptions = field(default_factory=lambda: BatchedOptions(iterations=400))
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
     polish: int = 2
 
@@ -253,25 +267,25 @@ class HybridSolver:
         """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3)."""
         out: list[SolveResult] = []
         chunk = self.options.batched.chunk
+        its = self.options.batched.iterations
         for lo in range(0, len(x0), chunk):
             sl = slice(lo, lo + chunk)
-            names, u, obj, elapsed = self.batched.optimise(x0[sl], params[sl], rngs[sl])
-            per = elapsed / len(u)
-            for i in range(len(u)):
-                order = np.argsort(obj[i], kind="stable")[: self.options.polish]
-                guesses = {f"{names[j]}>ipopt": u[i, j] for j in order}
+            rows, names, u, obj, elapsed = self.batched.optimise(x0[sl], params[sl], rngs[sl])
+            per = elapsed / (rows.max() + 1)
+            for i in range(rows.max() + 1):
+                mine = np.nonzero(rows == i)[0]
+                order = mine[np.argsort(obj[mine], kind="stable")][: self.options.polish]
+                guesses = {f"{names[j]}>ipopt": u[j] for j in order}
                 polished = self.ipopt.solve(x0[sl][i], params[sl][i], guesses=guesses)
                 j = int(order[0])
-                screened = StartResult(
-                    names[j], "adam", self.options.batched.iterations, per, float(obj[i, j])
-                )
-                if polished.failed or obj[i, j] < polished.objective:
+                screened = StartResult(names[j], "adam", its, per, float(obj[j]))
+                if polished.failed or obj[j] < polished.objective:
                     keep = _best(
                         self.scenario,
                         x0[sl][i],
                         params[sl][i],
-                        [(names[j], u[i, j], "adam", self.options.batched.iterations)],
-                        [[names[j], "adam", self.options.batched.iterations, per]],
+                        [(names[j], u[j], "adam", its)],
+                        [[names[j], "adam", its, per]],
                         per,
                         self.method,
                     )

@@ -1,0 +1,83 @@
+"""Optimal-control solvers on the same instances: quality and throughput.
+
+For each solver (IPOPT single-start from zero control, the baseline; IPOPT multi-start;
+batched Adam; hybrid batched + IPOPT polish) the same N instances of reach_via_transit are
+solved through the real solve stage with a process pool over both cores, and one JSON line
+reports the fraction satisfied (exact robustness > 0), the median exact robustness, control
+cost and objective, and the wall time per instance, with ratios against IPOPT multi-start.
+
+Run: ``python benchmarks/bench_trajopt.py [--n 200] [--workers 2] [--solvers ...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from stlsynth.config import config_from_dict
+from stlsynth.pipeline import solve_stage
+
+SOLVERS = {
+    "ipopt_single_start": {
+        "solver": "ipopt",
+        "ipopt": {"heuristic_starts": False, "random_starts": 0, "zero_start": True},
+    },
+    "ipopt_multi_start": {"solver": "ipopt"},
+    "batched": {"solver": "batched"},
+    "hybrid": {"solver": "hybrid", "batched": {"iterations": 400}, "polish": 2},
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=200)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
+    args = parser.parse_args()
+    rows = {}
+    for name in args.solvers:
+        solve = {"n": args.n, "seed": args.seed, "workers": args.workers, "shard_size": 10}
+        solve.update(SOLVERS[name])
+        if solve["solver"] != "ipopt":
+            solve["shard_size"] = max(10, args.n // max(args.workers, 1))
+        cfg = config_from_dict({"solve": solve})
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            res = solve_stage(cfg, tmp)
+            wall = time.perf_counter() - t0
+        row = {
+            "bench": "trajopt",
+            "solver": name,
+            "n": args.n,
+            "workers": args.workers,
+            "satisfied": round(float(res.satisfied.mean()), 4),
+            "median_robustness": round(float(np.median(res.robustness)), 4),
+            "median_control_cost": round(float(np.median(res.control_cost)), 3),
+            "median_objective": round(float(np.median(res.objective)), 4),
+            "failed": int(res.failed.sum()),
+            "wall_s": round(wall, 2),
+            "s_per_instance": round(wall / args.n, 4),
+        }
+        base = rows.get("ipopt_multi_start")
+        if base is not None:
+            row["throughput_vs_ipopt_multi_start"] = round(base["wall_s"] / wall, 2)
+            row["satisfied_points_vs_ipopt_multi_start"] = round(
+                100 * (row["satisfied"] - base["satisfied"]), 2
+            )
+            row["objective_rel_diff_vs_ipopt_multi_start"] = round(
+                (row["median_objective"] - base["median_objective"])
+                / abs(base["median_objective"]),
+                4,
+            )
+        rows[name] = row
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
