@@ -42,10 +42,10 @@ def main() -> None:
     args = parser.parse_args()
     rows = {}
     for name in args.solvers:
-        solve = {"n": args.n, "seed": args.seed, "workers": args.workers, "shard_size": 10}
+        solve = {"n": args.n, "seed": args.seed, "workers": args.workers}
         solve.update(SOLVERS[name])
-        if solve["solver"] != "ipopt":
-            solve["shard_size"] = max(10, args.n // max(args.workers, 1))
+        if solve["solver"] != "ipopt":  # one shard per worker: the largest batches
+            solve["shard_size"] = max(10, -(-args.n // max(args.workers, 1)))
         cfg = config_from_dict({"solve": solve})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()

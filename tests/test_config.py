@@ -38,6 +38,9 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"scenario": {"wind": 3}}, r"scenario: unknown option\(s\) wind"),
         ({"scenario": {"R": "ten"}}, r"^scenario"),
         ({"train": {}}, r"train: unknown section"),
+        ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion: must be one of"),
+        ({"cluster": {"weights": [1, "a"]}}, r"cluster\.weights\[1\]: must be a number"),
+        ({"cluster": {"k_init": 5, "kmax": 3}}, r"cluster\.k_init"),
     ],
 )
 def test_bad_values_name_the_key(data, match):

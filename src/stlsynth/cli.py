@@ -132,6 +132,29 @@ def _solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_config(args: argparse.Namespace) -> object:
+    """The configuration of a run folder: ``--config`` if given, else its config.toml."""
+    from stlsynth.config import load_config
+
+    path = Path(args.config) if args.config else Path(args.run) / "config.toml"
+    if not args.config and not path.is_file():
+        raise SignalError(f"{path} does not exist: run 'stlsynth solve --out {args.run}' first")
+    return load_config(path)
+
+
+def _cluster(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import cluster_stage
+
+    summary = cluster_stage(_run_config(args), args.run, force=args.force)
+    print(
+        f"{summary['n_clusters']} clusters of {summary['n_trajectories']} optimal trajectories "
+        f"(sizes {', '.join(map(str, summary['sizes']))}; {summary['criterion']} on "
+        f"{summary['features']})"
+    )
+    print(f"wrote {Path(args.run) / 'clusters.npz'} and {Path(args.run) / 'fig_clusters.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stlsynth`` command."""
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
@@ -171,6 +194,17 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--ray-address", dest="ray_address", help="Ray cluster address")
     solve.add_argument("--force", action="store_true", help="discard previous results")
     solve.set_defaults(handler=_solve)
+
+    cluster = sub.add_parser(
+        "cluster",
+        help="cluster the optimal trajectories of a run (Algorithm 1, X-means)",
+        description="Compute the Algorithm 1 features of the run's optimal trajectories, "
+        "cluster them with X-means, and draw them by cluster (the paper's Fig. 5).",
+    )
+    cluster.add_argument("--run", required=True, help="run folder written by 'stlsynth solve'")
+    cluster.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+    cluster.add_argument("--force", action="store_true", help="recompute even if up to date")
+    cluster.set_defaults(handler=_cluster)
     return parser
 
 

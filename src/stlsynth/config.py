@@ -26,6 +26,7 @@ from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
 
 __all__ = [
+    "ClusterConfig",
     "ExperimentConfig",
     "ScenarioConfig",
     "SolveConfig",
@@ -88,7 +89,8 @@ class SolveConfig:
     ray_address
         Address of a Ray cluster (``""``: start a local one).
     shard_size
-        Instances per task and per stored shard (the unit of resumption).
+        Instances per task and per stored shard (the unit of resumption); 0 (default)
+        means 10 for IPOPT and 100 for the batched solvers, which need larger batches.
     polish
         Hybrid solver: how many batched candidates of each instance IPOPT starts from.
     ipopt, batched
@@ -101,17 +103,26 @@ class SolveConfig:
     executor: Literal["local", "ray"] = "local"
     workers: int = 0
     ray_address: str = ""
-    shard_size: int = 10
+    shard_size: int = 0
     polish: int = 2
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
     batched: BatchedOptions = field(default_factory=BatchedOptions)
 
     def __post_init__(self) -> None:
-        for name in ("n", "shard_size", "polish"):
+        for name in ("n", "polish"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"solve.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.shard_size < 0:
+            raise ConfigError(f"solve.shard_size must be >= 0, got {self.shard_size!r}")
         if self.workers < 0:
             raise ConfigError(f"solve.workers must be >= 0, got {self.workers!r}")
+
+    @property
+    def resolved_shard_size(self) -> int:
+        """``shard_size``, with 0 resolved by solver (10 for IPOPT, 100 otherwise)."""
+        if self.shard_size:
+            return self.shard_size
+        return 10 if self.solver == "ipopt" else 100
 
     @property
     def n_workers(self) -> int:
@@ -123,6 +134,7 @@ class SolveConfig:
         d = dataclasses.asdict(self)
         for key in ("n", "executor", "workers", "ray_address"):
             d.pop(key)
+        d["shard_size"] = self.resolved_shard_size
         if self.solver == "ipopt":
             d.pop("batched")
         if self.solver != "hybrid":
@@ -133,11 +145,68 @@ class SolveConfig:
 
 
 @dataclass(frozen=True)
+class ClusterConfig:
+    """The clustering stage (Algorithm 1's features, then X-means).
+
+    Parameters
+    ----------
+    features
+        ``"landmark_mds"`` (default: an embedding of the Algorithm 1 distances through
+        landmark trajectories) or ``"distance_rows"`` (the paper's rows of ``D``).
+    criterion
+        ``"pyclustering_bic"`` (default: the criterion the paper ran, and the one that found
+        planted trajectory families reliably in our measurements), ``"bic"`` (Pelleg and
+        Moore), ``"aic"`` or ``"mic"`` (the paper's appendix).
+    covariance
+        Likelihood model of the criterion: ``"spherical"`` (Pelleg and Moore) or
+        ``"diagonal"``.
+    kmax, k_init, n_split_trials
+        X-means' largest and initial number of clusters and restarts of each local 2-means.
+    seed
+        Seed of the landmarks and of k-means.
+    n_landmarks, mds_dims
+        Landmark trajectories and embedding dimension of ``landmark_mds``.
+    weights
+        Diagonal of ``M`` in ``||x||_M``, one weight per state component; empty for the
+        position components (the default).
+    max_samples
+        X-means chooses the number of clusters on at most this many trajectories (then
+        k-means labels all of them); 0 for no limit.
+    """
+
+    features: Literal["landmark_mds", "distance_rows"] = "landmark_mds"
+    criterion: Literal["bic", "aic", "mic", "pyclustering_bic"] = "pyclustering_bic"
+    covariance: Literal["spherical", "diagonal"] = "spherical"
+    kmax: int = 20
+    k_init: int = 1
+    n_split_trials: int = 10
+    seed: int = 0
+    n_landmarks: int = 200
+    mds_dims: int = 20
+    weights: tuple[float, ...] = ()
+    max_samples: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.max_samples < 0 or self.max_samples == 1:
+            raise ConfigError(f"cluster.max_samples must be 0 or >= 2, got {self.max_samples!r}")
+        for name in ("kmax", "k_init", "n_split_trials", "mds_dims"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"cluster.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.n_landmarks < 2:
+            raise ConfigError(f"cluster.n_landmarks must be >= 2, got {self.n_landmarks!r}")
+        if self.k_init > self.kmax:
+            raise ConfigError(f"cluster.k_init ({self.k_init}) exceeds cluster.kmax ({self.kmax})")
+        if any(w < 0 for w in self.weights):
+            raise ConfigError(f"cluster.weights must be >= 0, got {self.weights!r}")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment: one section per stage."""
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     solve: SolveConfig = field(default_factory=SolveConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
 
 
 # ------------------------------------------------------------------------------ parsing
@@ -175,6 +244,15 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: must be a string, got {value!r}")
         return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: must be a list, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{where}: must have {len(args)} entries, got {len(value)}")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(args, value)))
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: must be a table, got {value!r}")
@@ -216,15 +294,17 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     scenario = ScenarioConfig(name, tuple(sorted((k, _freeze(v)) for k, v in scen.items())))
     scenario.build()  # validate now, naming the key
     solve = _build(SolveConfig, dict(data.get("solve", {})), "solve")
-    return ExperimentConfig(scenario=scenario, solve=solve)
+    cluster = _build(ClusterConfig, dict(data.get("cluster", {})), "cluster")
+    return ExperimentConfig(scenario=scenario, solve=solve, cluster=cluster)
 
 
 def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The configuration as nested dicts (the inverse of :func:`config_from_dict`)."""
-    solve = dataclasses.asdict(config.solve)
     scenario = {"name": config.scenario.name}
     scenario.update({k: _thaw(v) for k, v in config.scenario.options})
-    return {"scenario": scenario, "solve": solve}
+    cluster = dataclasses.asdict(config.cluster)
+    cluster["weights"] = list(cluster["weights"])
+    return {"scenario": scenario, "solve": dataclasses.asdict(config.solve), "cluster": cluster}
 
 
 def _thaw(value: Any) -> Any:

@@ -99,29 +99,30 @@ def test_same_random_state_same_labels():
 
 def _path_families(n_per=60, seed=0):
     """Four families of planar paths (left or right around an obstacle, to one of two
-    goals), with noise; 26 steps each."""
+    goals), with independent noise at every step; 26 steps each."""
     rng = np.random.default_rng(seed)
     s = np.linspace(0, 1, 26)
     paths, labels = [], []
     for fam, (side, goal) in enumerate([(-1, -4), (1, -4), (-1, 4), (1, 4)]):
         for _ in range(n_per):
-            x = goal * s + side * 3 * np.sin(np.pi * s) + rng.normal(0, 0.3)
-            y = 12 * s + rng.normal(0, 0.3)
-            p = np.stack([x, y], -1) + rng.normal(0, 0.1, size=(26, 2))
+            x = goal * s + side * 3 * np.sin(np.pi * s)
+            p = np.stack([x, 12 * s], -1) + rng.normal(0, 0.3, size=(26, 2))
             paths.append(np.concatenate([p, np.zeros((26, 3))], -1))
             labels.append(fam)
     return np.array(paths), np.array(labels)
 
 
-def test_four_path_families_through_distances_and_embedding():
-    X, truth = _path_families()
-    emb = landmark_mds(X, n_landmarks=60, dims=10)
-    xm = XMeans(BIC(), random_state=0).fit(emb)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_four_path_families_through_distances_and_embedding(seed):
+    # The pipeline's defaults: landmark MDS (200 landmarks, 20 dims), PyClustering's BIC.
+    X, truth = _path_families(seed=seed)
+    emb = landmark_mds(X, n_landmarks=200, dims=20)
+    xm = XMeans(PyclusteringBIC(), random_state=0).fit(emb)
     assert xm.n_clusters_ == 4
     assert adjusted_rand_score(truth, xm.labels_) == 1.0
-    # The paper's raw distance rows of the same paths, for comparison, over-split.
-    rows = XMeans(BIC(), random_state=0).fit(distance_features(X)).n_clusters_
-    assert rows >= 4
+    # The paper's raw distance rows of the same paths over-split under the same criterion
+    # (as measured while planning): the reason landmark_mds is the default features.
+    assert XMeans(PyclusteringBIC(), random_state=0).fit(distance_features(X)).n_clusters_ > 4
 
 
 def test_contract_and_errors():
@@ -134,3 +135,11 @@ def test_contract_and_errors():
     with pytest.raises(StlsynthError, match="non-finite"):
         XMeans().fit(np.array([[0.0], [np.nan]]))
     assert XMeans(kmax=1).fit(X4).n_clusters_ == 1
+
+
+def test_max_samples_keeps_the_choice_stable_at_large_n():
+    X, truth = _path_families(n_per=1500, seed=3)
+    emb = landmark_mds(X, n_landmarks=200, dims=20)
+    xm = XMeans(PyclusteringBIC(), random_state=0, max_samples=800).fit(emb)
+    assert xm.n_clusters_ == 4 and len(xm.labels_) == len(X)
+    assert adjusted_rand_score(truth, xm.labels_) == 1.0

@@ -286,6 +286,11 @@ class XMeans:
         k-means about 70x slower on 2-core machines).
     max_iter
         Iterations of each k-means.
+    max_samples
+        If set and the data has more points, the number of clusters is chosen on a random
+        subsample of this size, and the final k-means runs on all points from the centres
+        found. Likelihood criteria grow more eager to split as N grows when clusters are not
+        exactly Gaussian; a fixed sample size keeps the choice stable and the cost bounded.
 
     Attributes
     ----------
@@ -308,6 +313,7 @@ class XMeans:
         random_state: int | None = 0,
         n_threads: int = 1,
         max_iter: int = 300,
+        max_samples: int | None = None,
     ):
         self.criterion = criterion
         self.kmax = kmax
@@ -316,6 +322,7 @@ class XMeans:
         self.random_state = random_state
         self.n_threads = n_threads
         self.max_iter = max_iter
+        self.max_samples = max_samples
 
     def _check(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
@@ -327,6 +334,8 @@ class XMeans:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"XMeans.{name} must be an integer >= 1, got {value!r}")
+        if self.max_samples is not None and self.max_samples < 2:
+            raise ConfigError(f"XMeans.max_samples must be >= 2, got {self.max_samples!r}")
         if self.k_init > self.kmax:
             raise ConfigError(f"XMeans.k_init ({self.k_init}) exceeds kmax ({self.kmax})")
         return X
@@ -345,9 +354,12 @@ class XMeans:
 
     def fit(self, X: np.ndarray) -> XMeans:
         """Cluster ``X`` (N, M); sets ``labels_``, ``cluster_centers_``, ``n_clusters_``."""
-        X = self._check(X)
+        X_all = self._check(X)
         criterion = self.criterion if self.criterion is not None else BIC()
         rng = np.random.default_rng(self.random_state)
+        X = X_all
+        if self.max_samples is not None and len(X_all) > self.max_samples:
+            X = X_all[rng.choice(len(X_all), self.max_samples, replace=False)]
         n_distinct = len(np.unique(X, axis=0))
         history: list[int] = []
         with threadpool_limits(limits=self.n_threads, user_api="openmp"):
@@ -380,6 +392,8 @@ class XMeans:
                 centers = np.array(new_centers)
                 km = self._kmeans(X, len(centers), rng, init=centers)
                 centers = km.cluster_centers_
+            if X is not X_all:
+                km = self._kmeans(X_all, len(centers), rng, init=centers)
         self.labels_ = km.labels_.astype(np.int64)
         self.cluster_centers_ = km.cluster_centers_
         self.n_clusters_ = len(km.cluster_centers_)

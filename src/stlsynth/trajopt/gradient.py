@@ -159,7 +159,7 @@ class BatchedSolver:
         sc, opt = self.scenario, self.options
         dtype = torch.float32 if opt.dtype == "float32" else torch.float64
         rows, names, u0 = self.start_controls(x0, params, rngs)
-        r, T, nu = u0.shape
+        r = u0.shape[0]
         lo, hi = (t.to(dtype) for t in sc.system.u_bounds())
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         z = ((torch.as_tensor(u0, dtype=dtype) - mid) / half).clamp(-1, 1)

@@ -1,0 +1,59 @@
+"""The cluster stage: artifacts, skipping when up to date, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from stlsynth.config import config_from_dict
+from stlsynth.errors import StlsynthError
+from stlsynth.pipeline import cluster_stage, solve_stage
+
+TINY = {
+    "solve": {"n": 12, "solver": "batched", "workers": 1, "batched": {"iterations": 30}},
+    "cluster": {"n_landmarks": 8, "mds_dims": 4},
+}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("run")
+    solve_stage(config_from_dict(TINY), path)
+    return path
+
+
+def test_cluster_stage_writes_labels_summary_and_figure(run):
+    cfg = config_from_dict(TINY)
+    summary = cluster_stage(cfg, run)
+    with np.load(run / "clusters.npz") as data:
+        labels, index = data["labels"], data["index"]
+    assert index.tolist() == list(range(12))
+    assert labels.min() >= 0 and labels.max() == summary["n_clusters"] - 1
+    assert summary["sizes"] == np.bincount(labels).tolist()
+    assert summary["sizes"] == sorted(summary["sizes"], reverse=True)
+    assert json.loads((run / "clusters.json").read_text()) == summary
+    assert (run / "fig_clusters.png").stat().st_size > 10_000
+    # Up to date: returned without recomputing; another criterion recomputes.
+    stamp = (run / "clusters.npz").stat().st_mtime_ns
+    assert cluster_stage(cfg, run) == summary
+    assert (run / "clusters.npz").stat().st_mtime_ns == stamp
+    other = config_from_dict({**TINY, "cluster": {**TINY["cluster"], "criterion": "mic"}})
+    assert cluster_stage(other, run)["criterion"] == "mic"
+
+
+def test_cluster_needs_the_solve_stage(tmp_path):
+    with pytest.raises(StlsynthError, match="run the solve stage first"):
+        cluster_stage(config_from_dict(TINY), tmp_path)
+
+
+def test_cli_cluster(run, tmp_path):
+    cmd = [sys.executable, "-m", "stlsynth", "cluster", "--run"]
+    proc = subprocess.run([*cmd, str(run), "--force"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "clusters of 12 optimal trajectories" in proc.stdout
+    missing = subprocess.run([*cmd, str(tmp_path / "none")], capture_output=True, text=True)
+    assert missing.returncode == 2 and "config.toml does not exist" in missing.stderr
