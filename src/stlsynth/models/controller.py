@@ -1,0 +1,123 @@
+"""The RNN controller (paper eqs. (6)-(7)), seeing the state and the obstacles."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from stlsynth.errors import ConfigError
+from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
+
+__all__ = ["RNNController"]
+
+_CELLS = {"lstm": nn.LSTMCell, "gru": nn.GRUCell, "rnn": nn.RNNCell}
+
+
+class RNNController(nn.Module):
+    """``h_k = cell(h_{k-1}, [x_k, e_k])``, ``u_k = (u_max - u_min)/2 tanh(W h_k) + (u_max +
+    u_min)/2``.
+
+    ``e_k = sum_j phi([c_j - p_k, r_j])`` encodes the obstacles relative to the current
+    position, summed over them (so the controller is invariant to their order); without it
+    the controller could not avoid obstacles it was never told about.
+
+    Parameters
+    ----------
+    n_x, n_u
+        State and control dimensions.
+    u_min, u_max
+        Control bounds (eq. (7) keeps ``u`` inside them for any input).
+    hidden
+        Recurrent state size (paper: 32).
+    cell
+        ``"lstm"`` (default), ``"gru"`` or ``"rnn"``.
+    n_param
+        Parameters per obstacle ``[c1, c2, r]``.
+    position_dims
+        The position components of the state (relative obstacle encoding).
+    obstacle_features
+        Size of ``e_k``.
+    """
+
+    def __init__(
+        self,
+        n_x: int,
+        n_u: int,
+        u_min: Sequence[float],
+        u_max: Sequence[float],
+        hidden: int = 32,
+        cell: str = "lstm",
+        n_param: int = 3,
+        position_dims: Sequence[int] = (0, 1),
+        obstacle_features: int = 16,
+    ):
+        super().__init__()
+        if cell not in _CELLS:
+            raise ConfigError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
+        self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
+        self.n_param, self.position_dims = n_param, tuple(position_dims)
+        self.obstacle_features = obstacle_features
+        self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
+        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
+        self.norm_x = Normalizer(n_x)
+        self.norm_p = Normalizer(n_param)
+        self.phi = mlp([n_param, 32, obstacle_features], activation=nn.Tanh)
+        self.cell = _CELLS[cell](n_x + obstacle_features, hidden)
+        self.out = nn.Linear(hidden, n_u)
+
+    def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
+        """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N, N_obs,
+        n_param) (the obstacles seen from the initial positions)."""
+        self.norm_x.fit(x0)
+        self.norm_p.fit(self._relative(x0, params))
+
+    def _relative(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        p = x[:, list(self.position_dims)]  # (B, 2)
+        centre = params[..., : len(self.position_dims)] - p[:, None, :]
+        return torch.cat([centre, params[..., len(self.position_dims) :]], -1)
+
+    def initial_state(self, batch: int, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Zero recurrent state for ``batch`` instances."""
+        h = torch.zeros(batch, self.hidden, dtype=like.dtype, device=like.device)
+        return (h, h.clone()) if self.cell_type == "lstm" else (h,)
+
+    def step(
+        self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """One control step: ``x`` (B, n_x), ``params`` (B, N_obs, n_param) -> ``u`` (B, n_u)."""
+        e = self.phi(self.norm_p(self._relative(x, canonical_order(params)))).sum(-2)
+        inp = torch.cat([self.norm_x(x), e], -1)
+        if self.cell_type == "lstm":
+            h, c = self.cell(inp, state)
+            new_state: tuple[torch.Tensor, ...] = (h, c)
+        else:
+            h = self.cell(inp, state[0])
+            new_state = (h,)
+        lo, hi = self.u_min.to(h), self.u_max.to(h)
+        u = (hi - lo) / 2 * torch.tanh(self.out(h)) + (hi + lo) / 2  # eq. (7)
+        # Rounding can put (hi - lo)/2 + (hi + lo)/2 an ulp past hi; the clamp makes the
+        # bounds exact without changing the value anywhere else.
+        return torch.maximum(torch.minimum(u, hi), lo), new_state
+
+    def forward(
+        self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Same as :meth:`step`."""
+        return self.step(x, params, state)
+
+    def architecture(self) -> dict:
+        """Constructor arguments, for saving and rebuilding."""
+        return {
+            "kind": "RNNController",
+            "n_x": self.n_x,
+            "n_u": self.n_u,
+            "u_min": self.u_min.tolist(),
+            "u_max": self.u_max.tolist(),
+            "hidden": self.hidden,
+            "cell": self.cell_type,
+            "n_param": self.n_param,
+            "position_dims": list(self.position_dims),
+            "obstacle_features": self.obstacle_features,
+        }

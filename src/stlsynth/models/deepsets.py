@@ -1,0 +1,124 @@
+"""The permutation-invariant classification network of the paper's Fig. 7 (DeepSets)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "mlp"]
+
+
+def mlp(
+    sizes: Sequence[int], activation: type[nn.Module] = nn.ReLU, last_activation: bool = False
+) -> nn.Sequential:
+    """Fully connected layers ``sizes[0] -> ... -> sizes[-1]`` with activations between."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+def canonical_order(params: torch.Tensor) -> torch.Tensor:
+    """Obstacle rows (..., N_obs, n_param) sorted lexicographically by their parameters.
+
+    A sum over obstacles is order-invariant only up to floating-point rounding when there
+    are more than two; summing in a canonical order makes the outputs exactly equal under
+    any permutation.
+    """
+    out = params
+    for j in reversed(range(params.shape[-1])):  # stable sorts, last key first
+        idx = torch.sort(out[..., j], dim=-1, stable=True).indices
+        out = torch.gather(out, -2, idx[..., None].expand_as(out))
+    return out
+
+
+class Normalizer(nn.Module):
+    """``(x - mean) / std`` with statistics fitted on training data and saved as buffers.
+
+    Parameters
+    ----------
+    dim
+        Size of the last axis.
+    """
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> Normalizer:
+        """Set the statistics from samples ``x`` (..., dim); constant features keep std 1."""
+        flat = x.reshape(-1, x.shape[-1]).to(self.mean)
+        self.mean.copy_(flat.mean(0))
+        std = flat.std(0) if len(flat) > 1 else torch.ones_like(self.mean)
+        self.std.copy_(torch.where(std > 1e-8, std, torch.ones_like(std)))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalise ``x`` (..., dim)."""
+        return (x - self.mean) / self.std
+
+
+class DeepSetsClassifier(nn.Module):
+    """``NN_B([x0, sum_j NN_A(xi_j)])``: logits of the cluster of an instance.
+
+    Invariant to the order of the obstacles by construction (a sum over them).
+
+    Parameters
+    ----------
+    n_x
+        State dimension.
+    n_classes
+        Number of clusters.
+    n_param
+        Parameters per obstacle (3: centre and radius).
+    hidden_a, hidden_b
+        Hidden layer sizes of NN_A (paper: 2 x 128) and NN_B (2 x 64).
+    """
+
+    def __init__(
+        self,
+        n_x: int,
+        n_classes: int,
+        n_param: int = 3,
+        hidden_a: Sequence[int] = (128, 128),
+        hidden_b: Sequence[int] = (64, 64),
+    ):
+        super().__init__()
+        self.n_x, self.n_classes, self.n_param = n_x, n_classes, n_param
+        self.hidden_a, self.hidden_b = tuple(hidden_a), tuple(hidden_b)
+        self.norm_x = Normalizer(n_x)
+        self.norm_p = Normalizer(n_param)
+        self.nn_a = mlp([n_param, *self.hidden_a], last_activation=True)
+        self.nn_b = mlp([n_x + self.hidden_a[-1], *self.hidden_b, n_classes])
+
+    def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
+        """Fit the input statistics: ``x0`` (N, n_x), ``params`` (N, N_obs, n_param)."""
+        self.norm_x.fit(x0)
+        self.norm_p.fit(params)
+
+    def forward(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """Logits (B, n_classes) for ``x0`` (B, n_x) and ``params`` (B, N_obs, n_param)."""
+        zeta = self.nn_a(self.norm_p(canonical_order(params))).sum(-2)
+        return self.nn_b(torch.cat([self.norm_x(x0), zeta], -1))
+
+    @torch.no_grad()
+    def predict(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """Most probable cluster (B,) (paper eq. (14))."""
+        return self.forward(x0, params).argmax(-1)
+
+    def architecture(self) -> dict:
+        """Constructor arguments, for saving and rebuilding."""
+        return {
+            "kind": "DeepSetsClassifier",
+            "n_x": self.n_x,
+            "n_classes": self.n_classes,
+            "n_param": self.n_param,
+            "hidden_a": list(self.hidden_a),
+            "hidden_b": list(self.hidden_b),
+        }

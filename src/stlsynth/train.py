@@ -1,0 +1,421 @@
+"""Training: the classifier (Algorithm 2), the per-cluster split (Algorithm 3) and the RNN
+controllers by backpropagation through time (Algorithm 4), with resumable checkpoints.
+
+Checkpoints are safetensors files whose JSON header holds the architecture, the epoch, the
+training log so far and a hash of the configuration; the optimiser's state is stored as
+tensors beside the weights, so a training killed midway resumes from its last finished
+epoch and ends with the same weights as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from stlsynth.data import instance_rng
+from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.models import DeepSetsClassifier, RNNController, SinglePolicy, SwitchingPolicy
+from stlsynth.models.policy import _rollout_controller
+from stlsynth.stl import Exact, Smooth, robustness
+
+__all__ = [
+    "ClassifierOptions",
+    "ControllerOptions",
+    "EpochLog",
+    "TrainLog",
+    "fit_classifier",
+    "fit_controller",
+    "load_module",
+    "load_policy",
+    "save_module",
+    "split_by_cluster",
+]
+
+
+@dataclass(frozen=True)
+class EpochLog:
+    """One epoch: mean loss, and for controllers the exact robustness and satisfaction on the
+    training instances (after the epoch), or for the classifier the accuracies."""
+
+    epoch: int
+    loss: float
+    robustness: float = float("nan")
+    satisfied: float = float("nan")
+    train_accuracy: float = float("nan")
+    val_accuracy: float = float("nan")
+    wall_time: float = 0.0
+
+
+@dataclass(frozen=True)
+class TrainLog:
+    """Every epoch's :class:`EpochLog`, and the total wall time in seconds."""
+
+    epochs: tuple[EpochLog, ...] = ()
+    wall_time: float = 0.0
+
+    def to_json_lines(self) -> str:
+        """One JSON object per epoch."""
+        return "".join(json.dumps(asdict(e)) + "\n" for e in self.epochs)
+
+
+@dataclass(frozen=True)
+class ClassifierOptions:
+    """Algorithm 2 (paper Table II): Adam, cross-entropy, a held-out split."""
+
+    lr: float = 1e-3
+    epochs: int = 500
+    batch_size: int = 32
+    val_fraction: float = 0.2
+    hidden_a: tuple[int, ...] = (128, 128)
+    hidden_b: tuple[int, ...] = (64, 64)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.lr > 0 and self.epochs >= 1 and self.batch_size >= 1):
+            raise ConfigError(f"classify: lr, epochs and batch_size must be positive: {self}")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError(f"classify.val_fraction must be in [0, 1), got {self.val_fraction}")
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Algorithm 4 (paper Table III: lr 1e-2, 30 epochs, batch 8, 1 layer of 32).
+
+    ``temperature_start`` -> ``temperature_end``: geometric schedule of the smooth
+    robustness over the epochs. ``grad_clip``: maximum gradient norm. ``control_eps``: the
+    epsilon under the control cost's square root.
+    """
+
+    lr: float = 1e-2
+    epochs: int = 30
+    batch_size: int = 8
+    hidden: int = 32
+    cell: str = "lstm"
+    grad_clip: float = 1.0
+    temperature_start: float = 5.0
+    temperature_end: float = 20.0
+    control_eps: float = 1e-4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.lr > 0 and self.epochs >= 1 and self.batch_size >= 1 and self.hidden >= 1):
+            raise ConfigError(f"train: lr, epochs, batch_size and hidden must be positive: {self}")
+        Smooth(self.temperature_start)
+        Smooth(self.temperature_end)
+
+
+def _state_tensors(module: torch.nn.Module, optimizer: torch.optim.Optimizer | None) -> dict:
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    if optimizer is not None:
+        state = optimizer.state_dict()
+        for pid, st in state["state"].items():
+            for key, value in st.items():
+                t = value if isinstance(value, torch.Tensor) else torch.tensor(value)
+                tensors[f"optim.{pid}.{key}"] = t.detach().cpu().contiguous()
+    return tensors
+
+
+def save_module(
+    path: str | Path,
+    module: torch.nn.Module,
+    meta: dict,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> None:
+    """Write weights (and optimiser state) as safetensors, ``meta`` as its JSON header."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"meta": json.dumps(meta), "architecture": json.dumps(module.architecture())}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(_state_tensors(module, optimizer), tmp, metadata=header)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def _read_header(path: Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        return f.metadata() or {}
+
+
+def load_module(path: str | Path) -> tuple[torch.nn.Module, dict, dict]:
+    """Rebuild a module saved by :func:`save_module` (no pickle anywhere).
+
+    Returns
+    -------
+    tuple
+        The module, its metadata, and the optimiser tensors (``{"pid.key": tensor}``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise StlsynthError(f"model file {str(path)!r} does not exist")
+    header = _read_header(path)
+    arch = json.loads(header["architecture"])
+    kind = arch.pop("kind")
+    cls = {"DeepSetsClassifier": DeepSetsClassifier, "RNNController": RNNController}[kind]
+    module = cls(**arch)
+    tensors = load_file(str(path))
+    module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    optim = {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}
+    return module, json.loads(header["meta"]), optim
+
+
+def _restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict) -> None:
+    state = optimizer.state_dict()
+    new_state: dict = {}
+    for name, value in tensors.items():
+        pid, key = name.split(".", 1)
+        new_state.setdefault(int(pid), {})[key] = value
+    state["state"] = new_state
+    optimizer.load_state_dict(state)
+
+
+def _resume(
+    path: Path | None, module: torch.nn.Module, optimizer: torch.optim.Optimizer, key: str
+) -> tuple[int, list[EpochLog]]:
+    """Load a matching checkpoint into ``module`` and ``optimizer``: (next epoch, log)."""
+    if path is None or not path.is_file():
+        return 0, []
+    saved, meta, optim = load_module(path)
+    if meta.get("config_hash") != key:
+        raise ConfigError(f"{path} was trained with another configuration; use --force")
+    module.load_state_dict(saved.state_dict())
+    _restore_optimizer(optimizer, optim)
+    return int(meta["epoch"]), [EpochLog(**e) for e in meta.get("log", [])]
+
+
+def fit_classifier(
+    x0: np.ndarray,
+    params: np.ndarray,
+    labels: np.ndarray,
+    options: ClassifierOptions = ClassifierOptions(),
+    *,
+    checkpoint: str | Path | None = None,
+    config_hash: str = "",
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> tuple[DeepSetsClassifier, TrainLog]:
+    """Algorithm 2: train the DeepSets classifier on ``(x0, params) -> label``.
+
+    Parameters
+    ----------
+    x0, params, labels
+        (N, n_x), (N, N_obs, 3), (N,) with labels in ``0..n_c-1``.
+    options
+        Hyperparameters; a random ``val_fraction`` of the instances is held out.
+    checkpoint
+        File to save after every epoch and to resume from.
+
+    Returns
+    -------
+    tuple
+        The classifier and its :class:`TrainLog` (held-out accuracy per epoch).
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    n = len(labels)
+    if n < 2 or labels.min() < 0:
+        raise StlsynthError(f"need at least 2 labelled instances with labels >= 0, got {n}")
+    n_classes = int(labels.max()) + 1
+    rng = np.random.default_rng(options.seed)
+    order = rng.permutation(n)
+    n_val = round(options.val_fraction * n)
+    val, tr = order[:n_val], order[n_val:]
+    X0 = torch.as_tensor(x0, dtype=torch.float32)
+    P = torch.as_tensor(params, dtype=torch.float32)
+    Y = torch.as_tensor(labels)
+    torch.manual_seed(options.seed)
+    model = DeepSetsClassifier(
+        X0.shape[1], n_classes, P.shape[2], options.hidden_a, options.hidden_b
+    )
+    model.fit_normalization(X0[tr], P[tr])
+    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+    path = Path(checkpoint) if checkpoint else None
+    start, log = _resume(path, model, opt, config_hash)
+    t0 = time.perf_counter()
+    for epoch in range(start, options.epochs):
+        te = time.perf_counter()
+        perm = instance_rng(options.seed, "classify-epoch", epoch).permutation(tr)
+        total = 0.0
+        for lo in range(0, len(perm), options.batch_size):
+            b = torch.as_tensor(perm[lo : lo + options.batch_size])
+            loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(b)
+        with torch.no_grad():
+            acc_tr = (model.predict(X0[tr], P[tr]) == Y[tr]).float().mean().item()
+            acc_val = (
+                (model.predict(X0[val], P[val]) == Y[val]).float().mean().item()
+                if n_val
+                else float("nan")
+            )
+        log.append(
+            EpochLog(
+                epoch + 1,
+                total / len(tr),
+                train_accuracy=acc_tr,
+                val_accuracy=acc_val,
+                wall_time=time.perf_counter() - te,
+            )
+        )
+        if path is not None:
+            save_module(
+                path,
+                model,
+                {"epoch": epoch + 1, "config_hash": config_hash, "log": [asdict(e) for e in log]},
+                opt,
+            )
+        if progress is not None:
+            progress(epoch + 1, options.epochs, {"val_acc": acc_val})
+    return model, TrainLog(tuple(log), time.perf_counter() - t0)
+
+
+def split_by_cluster(
+    classifier: DeepSetsClassifier, x0: np.ndarray, params: np.ndarray
+) -> list[np.ndarray]:
+    """Algorithm 3: the indices of the instances the classifier sends to each cluster."""
+    with torch.no_grad():
+        pred = classifier.predict(
+            torch.as_tensor(x0, dtype=torch.float32), torch.as_tensor(params, dtype=torch.float32)
+        ).numpy()
+    return [np.nonzero(pred == c)[0] for c in range(classifier.n_classes)]
+
+
+def fit_controller(
+    scenario: Any,
+    x0: np.ndarray,
+    params: np.ndarray,
+    options: ControllerOptions = ControllerOptions(),
+    *,
+    checkpoint: str | Path | None = None,
+    config_hash: str = "",
+    name: str = "controller",
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> tuple[RNNController, TrainLog]:
+    """Algorithm 4: train an RNN controller on instances by BPTT through the dynamics.
+
+    Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (paper eq.
+    (16)), the smooth temperature following the schedule; Adam with gradient clipping.
+
+    Parameters
+    ----------
+    scenario
+        Provides ``system``, ``horizon``, ``gamma``, ``spec(params)`` and ``control_cost``.
+    x0, params
+        Training instances (N, n_x), (N, N_obs, 3).
+    options
+        Hyperparameters.
+    checkpoint
+        File saved after every epoch and resumed from.
+    name
+        Seeds the epoch shuffles, so different controllers see different orders.
+
+    Returns
+    -------
+    tuple
+        The controller and its :class:`TrainLog` (exact robustness and fraction satisfied on
+        the training instances after every epoch).
+    """
+    n = len(x0)
+    if n < 1:
+        raise StlsynthError(f"{name}: no training instances")
+    system = scenario.system
+    X0 = torch.as_tensor(x0, dtype=torch.float32)
+    P = torch.as_tensor(params, dtype=torch.float32)
+    torch.manual_seed(options.seed)
+    model = RNNController(
+        system.n_x,
+        system.n_u,
+        system.u_min,
+        system.u_max,
+        options.hidden,
+        options.cell,
+        P.shape[2],
+        system.position_dims,
+    )
+    model.fit_normalization(X0, P)
+    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+    path = Path(checkpoint) if checkpoint else None
+    start, log = _resume(path, model, opt, config_hash)
+    ratio = options.temperature_end / options.temperature_start
+    t0 = time.perf_counter()
+    for epoch in range(start, options.epochs):
+        te = time.perf_counter()
+        frac = epoch / max(options.epochs - 1, 1)
+        sem = Smooth(options.temperature_start * ratio**frac)
+        perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
+        total = 0.0
+        for lo in range(0, n, options.batch_size):
+            b = torch.as_tensor(perm[lo : lo + options.batch_size])
+            X, U = _rollout_controller(model, system, X0[b], P[b], scenario.horizon)
+            rho = robustness(scenario.spec(P[b]), X, sem)
+            cost = scenario.control_cost(U, options.control_eps)
+            loss = -rho.mean() + scenario.gamma * cost.mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
+            opt.step()
+            total += loss.item() * len(b)
+        with torch.no_grad():
+            X, _ = _rollout_controller(model, system, X0, P, scenario.horizon)
+            exact = robustness(scenario.spec(P), X, Exact())
+        entry = EpochLog(
+            epoch + 1,
+            total / n,
+            robustness=exact.mean().item(),
+            satisfied=(exact > 0).float().mean().item(),
+            wall_time=time.perf_counter() - te,
+        )
+        log.append(entry)
+        if path is not None:
+            save_module(
+                path,
+                model,
+                {
+                    "epoch": epoch + 1,
+                    "config_hash": config_hash,
+                    "name": name,
+                    "log": [asdict(e) for e in log],
+                },
+                opt,
+            )
+        if progress is not None:
+            progress(epoch + 1, options.epochs, {"satisfied": entry.satisfied})
+    return model, TrainLog(tuple(log), time.perf_counter() - t0)
+
+
+def load_policy(
+    run_dir: str | Path, name: str, select: str = "classifier"
+) -> SinglePolicy | SwitchingPolicy:
+    """Rebuild a trained policy from a run folder, without pickle.
+
+    ``name="single"`` loads ``models/single.safetensors``; ``name="switching"`` loads
+    ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
+    cluster.
+    """
+    models = Path(run_dir) / "models"
+    if name == "single":
+        controller, _, _ = load_module(models / "single.safetensors")
+        return SinglePolicy(controller)
+    if name == "switching":
+        classifier, _, _ = load_module(models / "classifier.safetensors")
+        controllers = [
+            load_module(models / f"cluster-{c + 1}.safetensors")[0]
+            for c in range(classifier.n_classes)
+        ]
+        return SwitchingPolicy(classifier, controllers, select=select)
+    raise ConfigError(f"unknown policy {name!r} (known: single, switching)")

@@ -1,0 +1,116 @@
+"""Classifier, controller and policies: invariance, bounds, gradients, selection."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.errors import ConfigError
+from stlsynth.models import (
+    DeepSetsClassifier,
+    RNNController,
+    SinglePolicy,
+    SwitchingPolicy,
+    rollout,
+)
+from stlsynth.models.deepsets import canonical_order
+from stlsynth.scenarios import ReachViaTransit
+from stlsynth.stl import robustness
+from stlsynth.systems import Vehicle
+
+
+def _params(b=6, n_obs=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, n_obs, 3, generator=g) * 10
+
+
+def test_outputs_are_exactly_equal_under_any_obstacle_permutation():
+    torch.manual_seed(0)
+    clf = DeepSetsClassifier(5, 3)
+    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0))
+    x0, p = torch.randn(6, 5), _params()
+    logits = clf(x0, p)
+    state = ctl.initial_state(6, x0)
+    u, _ = ctl.step(x0, p, state)
+    for perm in itertools.permutations(range(4)):
+        q = p[:, list(perm)]
+        assert torch.equal(clf(x0, q), logits)
+        assert torch.equal(ctl.step(x0, q, state)[0], u)
+    assert torch.equal(canonical_order(p[:, [3, 1, 0, 2]]), canonical_order(p))
+
+
+def test_controls_stay_inside_the_bounds_for_any_input():
+    torch.manual_seed(1)
+    lo, hi = (-2.0, -10.0), (2.0, 10.0)
+    ctl = RNNController(5, 2, lo, hi, hidden=8)
+    with torch.no_grad():
+        for p in ctl.out.parameters():
+            p.mul_(1e3)  # saturate the output layer
+    for scale in (1.0, 1e3, 1e30):
+        x = torch.randn(64, 5) * scale
+        u, _ = ctl.step(x, _params(64, 2) * scale, ctl.initial_state(64, x))
+        assert torch.isfinite(u).all()
+        assert (u[:, 0] >= lo[0]).all() and (u[:, 0] <= hi[0]).all()
+        assert (u[:, 1] >= lo[1]).all() and (u[:, 1] <= hi[1]).all()
+    assert u.abs().amax(0).tolist() == [2.0, 10.0]
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru", "rnn"])
+def test_gradcheck_of_a_rollout_wrt_the_weights(cell):
+    torch.manual_seed(2)
+    veh = Vehicle()
+    ctl = RNNController(
+        5, 2, veh.u_min, veh.u_max, hidden=3, cell=cell, obstacle_features=2
+    ).double()
+    x0 = torch.randn(2, 5, dtype=torch.float64)
+    p = _params(2, 2).double()
+    names = [n for n, _ in ctl.named_parameters()]
+    weights = tuple(w.detach().requires_grad_(True) for w in ctl.parameters())
+    policy = SinglePolicy(ctl)
+    pnames = [f"controller.{n}" for n in names]
+
+    def run(*ws):
+        X, U = torch.func.functional_call(policy, dict(zip(pnames, ws)), (veh, x0, p, 4))
+        return X[:, 1:], U
+
+    assert torch.autograd.gradcheck(run, weights)
+
+
+def test_switching_policy_routes_each_instance_to_its_cluster():
+    torch.manual_seed(3)
+    veh = Vehicle()
+    clf = DeepSetsClassifier(5, 2)
+    c1 = RNNController(5, 2, veh.u_min, veh.u_max)
+    c2 = RNNController(5, 2, veh.u_min, veh.u_max)
+    x0, p = torch.randn(10, 5), _params(10, 2)
+    policy = SwitchingPolicy(clf, [c1, c2])
+    labels = policy.choose(x0, p)
+    X, U = rollout(veh, policy, x0, p, 6)
+    for c, ctl in enumerate([c1, c2]):
+        idx = labels == c
+        if idx.any():
+            Xc, Uc = rollout(veh, SinglePolicy(ctl), x0[idx], p[idx], 6)
+            torch.testing.assert_close(X[idx], Xc)
+            torch.testing.assert_close(U[idx], Uc)
+    # select="simulate" keeps, per instance, the controller with the higher robustness.
+    sc = ReachViaTransit()
+    spec = sc.spec(p)
+    sim = SwitchingPolicy(clf, [c1, c2], select="simulate")
+    Xs, _ = rollout(veh, sim, x0, p, 6, spec=spec)
+    r = torch.stack(
+        [robustness(spec, rollout(veh, SinglePolicy(c), x0, p, 6)[0]) for c in (c1, c2)]
+    )
+    torch.testing.assert_close(robustness(spec, Xs), r.max(0).values)
+    with pytest.raises(ConfigError, match="spec"):
+        rollout(veh, sim, x0, p, 6)
+    with pytest.raises(ConfigError, match="2 clusters"):
+        SwitchingPolicy(clf, [c1])
+
+
+def test_bad_cell_name():
+    with pytest.raises(ConfigError, match="cell"):
+        RNNController(5, 2, (-1, -1), (1, 1), cell="transformer")
+    assert np.isfinite(RNNController(5, 2, (-1, -1), (1, 1)).u_max.numpy()).all()
