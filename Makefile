@@ -25,6 +25,8 @@ test-slow: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_robustness.py
+	$(PY) benchmarks/bench_trajopt.py
+	$(PY) benchmarks/bench_cluster.py
 
 demo: $(VENV)/.installed
 	$(PY) examples/stl_basics.py
