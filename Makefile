@@ -27,6 +27,7 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_robustness.py
 	$(PY) benchmarks/bench_trajopt.py
 	$(PY) benchmarks/bench_cluster.py
+	$(PY) benchmarks/bench_train.py
 
 demo: $(VENV)/.installed
 	$(PY) examples/stl_basics.py

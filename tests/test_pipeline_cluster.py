@@ -1,4 +1,4 @@
-"""The cluster stage: artifacts, skipping when up to date, the CLI."""
+"""The cluster, classify and train stages: artifacts, skipping when up to date, the CLI."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from stlsynth.pipeline import cluster_stage, solve_stage
 TINY = {
     "solve": {"n": 12, "solver": "batched", "workers": 1, "batched": {"iterations": 30}},
     "cluster": {"n_landmarks": 8, "mds_dims": 4},
+    "classify": {"epochs": 5},
+    "train": {"n_train": 24, "epochs": 2, "batch_size": 8, "hidden": 8},
 }
 
 
@@ -57,3 +59,36 @@ def test_cli_cluster(run, tmp_path):
     assert "clusters of 12 optimal trajectories" in proc.stdout
     missing = subprocess.run([*cmd, str(tmp_path / "none")], capture_output=True, text=True)
     assert missing.returncode == 2 and "config.toml does not exist" in missing.stderr
+
+
+def test_classify_and_train_stages(run):
+    from stlsynth.pipeline import classify_stage, train_stage
+    from stlsynth.train import load_policy
+
+    cfg = config_from_dict(TINY)
+    clusters = cluster_stage(cfg, run)
+    summary = classify_stage(cfg, run)
+    assert summary["n_classes"] == clusters["n_clusters"] and summary["epochs"] == 5
+    assert len((run / "logs" / "classifier.jsonl").read_text().splitlines()) == 5
+    trained = train_stage(cfg, run)
+    assert sum(trained["cluster_sizes"]) == 24
+    names = {f"cluster-{c + 1}" for c in range(clusters["n_clusters"])} | {"single"}
+    assert set(trained["controllers"]) == names
+    for name in names:
+        assert (run / "models" / f"{name}.safetensors").is_file()
+        assert len((run / "logs" / f"{name}.jsonl").read_text().splitlines()) == 2
+    assert trained["controllers"]["single"]["n_instances"] == 24
+    # Done stages are skipped; policies rebuild from the run folder.
+    stamp = (run / "models" / "single.safetensors").stat().st_mtime_ns
+    assert train_stage(cfg, run)["controllers"] == trained["controllers"]
+    assert (run / "models" / "single.safetensors").stat().st_mtime_ns == stamp
+    policy = load_policy(run, "switching")
+    assert len(policy.controllers) == clusters["n_clusters"]
+
+
+def test_cli_classify_and_train(run):
+    base = [sys.executable, "-m", "stlsynth"]
+    for cmd in (["cluster"], ["classify"], ["train", "--controllers", "single"]):
+        proc = subprocess.run([*base, *cmd, "--run", str(run)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+    assert "single: 24 instances, 2 epochs" in proc.stdout

@@ -155,6 +155,79 @@ def _cluster(args: argparse.Namespace) -> int:
     return 0
 
 
+def _classify(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import classify_stage
+    from stlsynth.progress import TqdmProgress
+
+    bar = TqdmProgress("classifier", unit="epoch")
+    try:
+        summary = classify_stage(_run_config(args), args.run, force=args.force, progress=bar)
+    finally:
+        bar.close()
+    print(
+        f"classifier: {summary['n_classes']} clusters, held-out accuracy "
+        f"{summary['val_accuracy']:.3f} after {summary['epochs']} epochs"
+    )
+    print(f"wrote {Path(args.run) / 'models' / 'classifier.safetensors'}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import train_stage
+    from stlsynth.progress import TqdmProgress
+
+    summary = train_stage(
+        _run_config(args),
+        args.run,
+        controllers=args.controllers,
+        force=args.force,
+        progress_factory=lambda name: TqdmProgress(name, unit="epoch"),
+    )
+    print(f"instances per cluster (Algorithm 3): {summary['cluster_sizes']}")
+    for name, row in summary["controllers"].items():
+        print(
+            f"{name}: {row['n_instances']} instances, {row['epochs']} epochs, "
+            f"{row['train_time_s']:.1f} s, satisfied {row['final_satisfied']:.3f} (training set)"
+        )
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import evaluate_stage
+    from stlsynth.report import table_metrics
+
+    summary = evaluate_stage(_run_config(args), args.run, force=args.force)
+    print(f"{summary['n_test']} test instances, gamma = {summary['gamma']}")
+    print(table_metrics(summary["metrics"]), end="")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import report_stage
+
+    print(f"wrote {report_stage(_run_config(args), args.run)}")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    import json
+
+    from stlsynth.config import ExperimentConfig, load_config
+    from stlsynth.pipeline import run
+    from stlsynth.progress import TqdmProgress
+    from stlsynth.report import table_metrics
+
+    config = load_config(args.config) if args.config else ExperimentConfig()
+    out = Path(args.out)
+    report = run(
+        config, out, force=args.force, progress_factory=lambda n: TqdmProgress(n, unit="it")
+    )
+    summary = json.loads((out / "evaluate.json").read_text())
+    print(table_metrics(summary["metrics"]), end="")
+    print(f"report: {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stlsynth`` command."""
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
@@ -205,6 +278,59 @@ def build_parser() -> argparse.ArgumentParser:
     cluster.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
     cluster.add_argument("--force", action="store_true", help="recompute even if up to date")
     cluster.set_defaults(handler=_cluster)
+
+    classify = sub.add_parser(
+        "classify",
+        help="train the classification network (Algorithm 2)",
+        description="Train the DeepSets classifier from (x0, obstacles) to the run's clusters.",
+    )
+    classify.add_argument("--run", required=True, help="run folder with clusters.npz")
+    classify.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+    classify.add_argument("--force", action="store_true", help="retrain from scratch")
+    classify.set_defaults(handler=_classify)
+
+    train = sub.add_parser(
+        "train",
+        help="train the RNN controllers (Algorithms 3 and 4) and the single baseline",
+        description="Split new instances by the classifier and train one RNN controller per "
+        "cluster by backpropagation through time, and the single-RNN baseline on all.",
+    )
+    train.add_argument("--run", required=True, help="run folder with a trained classifier")
+    train.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+    train.add_argument(
+        "--controllers",
+        default="all",
+        choices=("clustered", "single", "all"),
+        help="which controllers to train (default: all)",
+    )
+    train.add_argument("--force", action="store_true", help="retrain from scratch")
+    train.set_defaults(handler=_train)
+
+    for name, handler, text in (
+        (
+            "evaluate",
+            _evaluate,
+            "evaluate single vs clustering-based controllers on test instances",
+        ),
+        ("report", _report, "write report.md with the tables and figures of a run"),
+    ):
+        p = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
+        p.add_argument("--run", required=True, help="run folder")
+        p.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+        if name == "evaluate":
+            p.add_argument("--force", action="store_true", help="recompute")
+        p.set_defaults(handler=handler)
+
+    runp = sub.add_parser(
+        "run",
+        help="run every stage: solve, cluster, classify, train, evaluate, report",
+        description="Run the whole experiment; stages already done for the same configuration "
+        "are skipped, so an interrupted run continues where it stopped.",
+    )
+    runp.add_argument("--config", help="TOML configuration (default: the built-in quick one)")
+    runp.add_argument("--out", default="runs/quick", help="run folder (default: runs/quick)")
+    runp.add_argument("--force", action="store_true", help="recompute every stage")
+    runp.set_defaults(handler=_run)
     return parser
 
 

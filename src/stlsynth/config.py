@@ -22,14 +22,17 @@ import tomli_w
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario, make_scenario
+from stlsynth.train import ClassifierOptions, ControllerOptions
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
 
 __all__ = [
     "ClusterConfig",
+    "EvaluateConfig",
     "ExperimentConfig",
     "ScenarioConfig",
     "SolveConfig",
+    "TrainConfig",
     "config_from_dict",
     "config_to_dict",
     "dump_config",
@@ -201,12 +204,74 @@ class ClusterConfig:
 
 
 @dataclass(frozen=True)
+class TrainConfig:
+    """The controller-training stage (Algorithms 3 and 4), and the single-RNN baseline.
+
+    ``n_train`` new instances (seeded apart from the solve stage's) are split by the
+    classifier's prediction; every other key is a :class:`~stlsynth.train.ControllerOptions`
+    field (paper Table III: lr 0.01, 30 epochs, batch 8, one layer of 32).
+    """
+
+    n_train: int = 2000
+    seed: int = 0
+    lr: float = 1e-2
+    epochs: int = 30
+    batch_size: int = 8
+    hidden: int = 32
+    cell: Literal["lstm", "gru", "rnn"] = "lstm"
+    grad_clip: float = 1.0
+    temperature_start: float = 5.0
+    temperature_end: float = 20.0
+    control_eps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.n_train < 1:
+            raise ConfigError(f"train.n_train must be >= 1, got {self.n_train!r}")
+        self.controller_options()  # validates the rest
+
+    def controller_options(self) -> ControllerOptions:
+        """The options of :func:`~stlsynth.train.fit_controller`."""
+        d = dataclasses.asdict(self)
+        d.pop("n_train")
+        return ControllerOptions(**d)
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """The evaluation stage (paper section V.C).
+
+    Parameters
+    ----------
+    n_test
+        Test instances (the paper: 200), drawn from seeds of their own stage.
+    seed
+        Seed of the test instances.
+    cases
+        How many test instances get a per-case row (Table VI) and a panel in the figure.
+    simulate
+        Also evaluate the switching policy with ``select="simulate"`` (beyond the paper).
+    """
+
+    n_test: int = 200
+    seed: int = 0
+    cases: int = 8
+    simulate: bool = True
+
+    def __post_init__(self) -> None:
+        if self.n_test < 1 or self.cases < 0:
+            raise ConfigError(f"evaluate: need n_test >= 1 and cases >= 0, got {self}")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment: one section per stage."""
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     solve: SolveConfig = field(default_factory=SolveConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    classify: ClassifierOptions = field(default_factory=ClassifierOptions)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
 
 # ------------------------------------------------------------------------------ parsing
@@ -295,21 +360,35 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     scenario.build()  # validate now, naming the key
     solve = _build(SolveConfig, dict(data.get("solve", {})), "solve")
     cluster = _build(ClusterConfig, dict(data.get("cluster", {})), "cluster")
-    return ExperimentConfig(scenario=scenario, solve=solve, cluster=cluster)
+    classify = _build(ClassifierOptions, dict(data.get("classify", {})), "classify")
+    train = _build(TrainConfig, dict(data.get("train", {})), "train")
+    evaluate = _build(EvaluateConfig, dict(data.get("evaluate", {})), "evaluate")
+    return ExperimentConfig(
+        scenario=scenario,
+        solve=solve,
+        cluster=cluster,
+        classify=classify,
+        train=train,
+        evaluate=evaluate,
+    )
 
 
 def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The configuration as nested dicts (the inverse of :func:`config_from_dict`)."""
     scenario = {"name": config.scenario.name}
     scenario.update({k: _thaw(v) for k, v in config.scenario.options})
-    cluster = dataclasses.asdict(config.cluster)
-    cluster["weights"] = list(cluster["weights"])
-    return {"scenario": scenario, "solve": dataclasses.asdict(config.solve), "cluster": cluster}
+    out = {"scenario": scenario}
+    for f in dataclasses.fields(config):
+        if f.name != "scenario":
+            out[f.name] = _thaw(dataclasses.asdict(getattr(config, f.name)))
+    return out
 
 
 def _thaw(value: Any) -> Any:
-    if isinstance(value, tuple):
+    if isinstance(value, tuple | list):
         return [_thaw(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _thaw(v) for k, v in value.items()}
     return value
 
 

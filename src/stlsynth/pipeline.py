@@ -8,6 +8,13 @@ So far: the solve stage (Algorithm 1, lines 1-4). Layout of a run folder::
     runs/NAME/clusters.npz        labels, features and the clustering summary
     runs/NAME/clusters.json       the same summary, readable
     runs/NAME/fig_clusters.png    optimal trajectories by cluster (the paper's Fig. 5)
+    runs/NAME/models/             classifier.safetensors, cluster-<c>.safetensors, single...
+    runs/NAME/logs/               one JSON line per epoch of every network
+    runs/NAME/classify.json       held-out accuracy of the classifier
+    runs/NAME/train.json          cluster sizes (Algorithm 3) and training times (Table IV)
+    runs/NAME/evaluate.json       Table V, Table VI and per-cluster metrics on test instances
+    runs/NAME/evaluate.npz        the test rollouts of every policy
+    runs/NAME/report.md           tables and figures, every number from the files above
 """
 
 from __future__ import annotations
@@ -25,7 +32,15 @@ from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.trajopt.run import solve_shard
 
-__all__ = ["cluster_stage", "solve_stage"]
+__all__ = [
+    "classify_stage",
+    "cluster_stage",
+    "evaluate_stage",
+    "report_stage",
+    "run",
+    "solve_stage",
+    "train_stage",
+]
 
 log = logging.getLogger(__name__)
 
@@ -197,3 +212,300 @@ def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool 
     plot_clusters(scenario, optimal, labels, run_dir / "fig_clusters.png")
     atomic_write_text(summary_path, json.dumps(summary, indent=1))
     return summary
+
+
+def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
+    from stlsynth.data import stable_hash
+
+    parts = {"solve": config.solve.results_hash(config.scenario), "n": config.solve.n}
+    for name in sections:
+        parts[name] = dataclasses.asdict(getattr(config, name))
+    return stable_hash(parts)
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    import json
+
+    atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+def classify_stage(
+    config: ExperimentConfig,
+    run_dir: str | Path,
+    *,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> dict:
+    """Algorithm 2: train the classifier from ``(x0, obstacles)`` to the cluster labels.
+
+    Reads ``optimal.npz`` and ``clusters.npz``; writes ``models/classifier.safetensors``,
+    ``logs/classifier.jsonl`` and ``classify.json``. Resumes from the last finished epoch.
+    """
+    import json
+
+    from stlsynth.errors import StlsynthError
+    from stlsynth.train import fit_classifier
+
+    run_dir = Path(run_dir)
+    progress = progress or NullProgress()
+    key = _stage_hash(config, "cluster", "classify")
+    summary_path = run_dir / "classify.json"
+    model_path = run_dir / "models" / "classifier.safetensors"
+    if force:
+        model_path.unlink(missing_ok=True)
+    elif summary_path.is_file() and model_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if summary.get("config_hash") == key:
+            return summary
+    clusters = run_dir / "clusters.npz"
+    if not clusters.is_file():
+        raise StlsynthError(f"{clusters} does not exist: run the cluster stage first")
+    optimal = OptimalSet.load(run_dir / "optimal.npz")
+    with np.load(clusters) as data:
+        labels, index = data["labels"], data["index"]
+    if not np.array_equal(index, optimal.index):
+        raise StlsynthError(f"{clusters} does not match optimal.npz: rerun the cluster stage")
+    keep = labels >= 0
+    model, log = fit_classifier(
+        optimal.x0[keep],
+        optimal.params[keep],
+        labels[keep],
+        config.classify,
+        checkpoint=model_path,
+        config_hash=key,
+        progress=lambda e, n, info: progress.update(e, n, **info),
+    )
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "logs" / "classifier.jsonl", log.to_json_lines())
+    last = log.epochs[-1]
+    summary = {
+        "config_hash": key,
+        "n_classes": model.n_classes,
+        "n_labelled": int(keep.sum()),
+        "val_fraction": config.classify.val_fraction,
+        "val_accuracy": last.val_accuracy,
+        "train_accuracy": last.train_accuracy,
+        "epochs": len(log.epochs),
+        "wall_time_s": sum(e.wall_time for e in log.epochs),
+    }
+    _write_json(summary_path, summary)
+    return summary
+
+
+def train_stage(
+    config: ExperimentConfig,
+    run_dir: str | Path,
+    *,
+    controllers: str = "all",
+    force: bool = False,
+    progress_factory: object = None,
+) -> dict:
+    """Algorithms 3 and 4: the per-cluster controllers and the single-RNN baseline.
+
+    Draws ``train.n_train`` new instances (stage ``"train"`` seeds, never those of the
+    solve or test stages), splits them by the classifier's prediction, and trains one
+    controller per cluster on its share and the single baseline on all of them, each with
+    the same epochs. Every controller resumes from its last finished epoch.
+
+    Parameters
+    ----------
+    controllers
+        ``"clustered"``, ``"single"`` or ``"all"``.
+    progress_factory
+        ``name -> Progress`` (a bar per controller); none by default.
+
+    Returns
+    -------
+    dict
+        Cluster sizes and each controller's training time and final fraction satisfied.
+    """
+    import json
+
+    from stlsynth.errors import ConfigError, StlsynthError
+    from stlsynth.train import fit_controller, load_module, split_by_cluster
+
+    if controllers not in ("clustered", "single", "all"):
+        raise ConfigError(f"controllers must be clustered, single or all, got {controllers!r}")
+    run_dir = Path(run_dir)
+    models = run_dir / "models"
+    clf_path = models / "classifier.safetensors"
+    if not clf_path.is_file():
+        raise StlsynthError(f"{clf_path} does not exist: run the classify stage first")
+    classifier, _, _ = load_module(clf_path)
+    scenario = config.scenario.build()
+    cfg = config.train
+    inst = scenario.instances(cfg.seed, "train", range(cfg.n_train))
+    parts = split_by_cluster(classifier, inst.x0, inst.params)
+    key = _stage_hash(config, "cluster", "classify", "train")
+    summary_path = run_dir / "train.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    if summary.get("config_hash") != key:
+        summary = {"config_hash": key, "controllers": {}}
+    summary["cluster_sizes"] = [len(p) for p in parts]
+    jobs: list[tuple[str, np.ndarray]] = []
+    if controllers in ("clustered", "all"):
+        jobs += [(f"cluster-{c + 1}", p) for c, p in enumerate(parts)]
+    if controllers in ("single", "all"):
+        jobs.append(("single", np.arange(cfg.n_train)))
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    for name, idx in jobs:
+        path = models / f"{name}.safetensors"
+        if force:
+            path.unlink(missing_ok=True)
+        done = summary["controllers"].get(name)
+        if done and done.get("epochs") == cfg.epochs and path.is_file() and not force:
+            continue
+        if len(idx) == 0:
+            # A cluster the classifier never predicts: train on everything so the switching
+            # policy stays defined (it will never route an instance here).
+            log.warning("train: cluster %s receives no instances; using all of them", name)
+            idx = np.arange(cfg.n_train)
+        bar = progress_factory(name) if callable(progress_factory) else None
+        try:
+            _, tlog = fit_controller(
+                scenario,
+                inst.x0[idx],
+                inst.params[idx],
+                cfg.controller_options(),
+                checkpoint=path,
+                config_hash=key,
+                name=name,
+                progress=(lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None,
+            )
+        finally:
+            if bar is not None and hasattr(bar, "close"):
+                bar.close()
+        atomic_write_text(run_dir / "logs" / f"{name}.jsonl", tlog.to_json_lines())
+        summary["controllers"][name] = {
+            "n_instances": len(idx),
+            "epochs": len(tlog.epochs),
+            "train_time_s": sum(e.wall_time for e in tlog.epochs),
+            "final_satisfied": tlog.epochs[-1].satisfied,
+            "final_robustness": tlog.epochs[-1].robustness,
+        }
+        _write_json(summary_path, summary)
+    _write_json(summary_path, summary)
+    return summary
+
+
+def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool = False) -> dict:
+    """The paper's evaluation on ``evaluate.n_test`` fresh test instances.
+
+    Compares the single RNN, the clustering-based switching policy (eq. (18)) and, with
+    ``evaluate.simulate``, the switching policy that picks its controller by simulation.
+    Writes ``evaluate.json`` (metrics per policy, per case and per cluster) and
+    ``evaluate.npz`` (every test rollout).
+    """
+    import io
+    import json
+
+    from stlsynth.data import atomic_write_bytes
+    from stlsynth.evaluate import compare, roll_out
+    from stlsynth.train import load_policy
+
+    run_dir = Path(run_dir)
+    key = _stage_hash(config, "cluster", "classify", "train", "evaluate")
+    out_path = run_dir / "evaluate.json"
+    if not force and out_path.is_file():
+        summary = json.loads(out_path.read_text())
+        if summary.get("config_hash") == key and (run_dir / "evaluate.npz").is_file():
+            return summary
+    scenario = config.scenario.build()
+    cfg = config.evaluate
+    test = scenario.instances(cfg.seed, "test", range(cfg.n_test))
+    policies = {
+        "single": load_policy(run_dir, "single"),
+        "clustered": load_policy(run_dir, "switching"),
+    }
+    if cfg.simulate:
+        policies["clustered_simulate"] = load_policy(run_dir, "switching", select="simulate")
+    runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
+    metrics = compare(runs, scenario.gamma)
+    pair = compare({k: runs[k] for k in ("single", "clustered")}, scenario.gamma)
+    cases = []
+    for i in range(min(cfg.cases, cfg.n_test)):
+        row = {"case": i + 1, "cluster": int(runs["clustered"].cluster[i]) + 1}
+        for name, r in runs.items():
+            row[name] = {
+                "robustness": float(r.robustness[i]),
+                "control_cost": float(r.control_cost[i]),
+                "total": float(-r.robustness[i] + scenario.gamma * r.control_cost[i]),
+                "distance_cost": float(r.distance_cost[i]),
+            }
+        cases.append(row)
+    per_cluster = {}
+    chosen = runs["clustered"].cluster
+    for c in np.unique(chosen):
+        idx = chosen == c
+        per_cluster[str(int(c) + 1)] = {
+            name: {
+                "n": int(idx.sum()),
+                "accuracy": float(r.satisfied[idx].mean()),
+                "mean_robustness": float(r.robustness[idx].mean()),
+            }
+            for name, r in runs.items()
+        }
+    summary = {
+        "config_hash": key,
+        "n_test": cfg.n_test,
+        "gamma": scenario.gamma,
+        "metrics": {k: dataclasses.asdict(v) for k, v in metrics.items()},
+        "metrics_single_vs_clustered": {k: dataclasses.asdict(v) for k, v in pair.items()},
+        "cases": cases,
+        "per_cluster": per_cluster,
+    }
+    buf = io.BytesIO()
+    arrays = {"index": test.index, "x0": test.x0, "params": test.params}
+    for name, r in runs.items():
+        arrays.update(
+            {
+                f"{name}.X": r.X,
+                f"{name}.robustness": r.robustness,
+                f"{name}.control_cost": r.control_cost,
+                f"{name}.cluster": r.cluster,
+            }
+        )
+    np.savez(buf, **arrays)
+    atomic_write_bytes(run_dir / "evaluate.npz", buf.getvalue())
+    _write_json(out_path, summary)
+    return summary
+
+
+def report_stage(config: ExperimentConfig, run_dir: str | Path) -> Path:
+    """Write ``report.md`` and its figures from the run's artifacts (nothing typed by hand)."""
+    from stlsynth.report import write_report
+
+    return write_report(config, Path(run_dir))
+
+
+def run(
+    config: ExperimentConfig,
+    run_dir: str | Path,
+    *,
+    force: bool = False,
+    progress_factory: object = None,
+) -> Path:
+    """Every stage in order, each skipped when its artifacts match the configuration.
+
+    Interrupted at any point, running it again continues where it stopped.
+
+    Returns
+    -------
+    Path
+        The report.
+    """
+
+    def with_bar(name: str, stage, **kwargs) -> object:
+        bar = progress_factory(name) if callable(progress_factory) else None
+        try:
+            return stage(config, run_dir, force=force, progress=bar, **kwargs)
+        finally:
+            if bar is not None and hasattr(bar, "close"):
+                bar.close()
+
+    with_bar("solve", solve_stage)
+    cluster_stage(config, run_dir, force=force)
+    with_bar("classifier", classify_stage)
+    train_stage(config, run_dir, force=force, progress_factory=progress_factory)
+    evaluate_stage(config, run_dir, force=force)
+    return report_stage(config, run_dir)

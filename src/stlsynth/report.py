@@ -12,7 +12,15 @@ import numpy as np
 
 from stlsynth.data import OptimalSet, atomic_write_bytes
 
-__all__ = ["plot_clusters", "save_figure"]
+__all__ = [
+    "plot_clusters",
+    "plot_training",
+    "plot_trajectories",
+    "save_figure",
+    "table_cases",
+    "table_metrics",
+    "write_report",
+]
 
 
 def _pyplot() -> Any:
@@ -92,3 +100,212 @@ def plot_clusters(
         axes[j // cols, j % cols].axis("off")
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_trajectories(scenario: Any, evaluation: Any, path: str | Path, cases: int = 8) -> Path:
+    """The paper's Fig. 8: switched (red) against single (black) trajectories on test cases.
+
+    ``evaluation`` is the loaded ``evaluate.npz`` (keys ``params``, ``single.X``,
+    ``clustered.X``, ``clustered.cluster``).
+    """
+    plt = _pyplot()
+    n = min(cases, len(evaluation["params"]))
+    cols = min(n, 4)
+    rows = max(1, -(-n // cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.4 * rows), squeeze=False)
+    i0, i1 = scenario.system.position_dims
+    for i in range(n):
+        ax = axes[i // cols, i % cols]
+        scenario.plot(ax, evaluation["params"][i])
+        for key, color, label in (("single.X", "k", "single"), ("clustered.X", "r", "clustered")):
+            x = evaluation[key][i]
+            ax.plot(x[:, i0], x[:, i1], color=color, lw=1.8, marker=".", ms=3, label=label)
+        ax.set_title(f"case {i + 1} (cluster {int(evaluation['clustered.cluster'][i]) + 1})")
+    for j in range(n, rows * cols):
+        axes[j // cols, j % cols].axis("off")
+    axes[0, 0].legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_training(logs: dict[str, list[dict]], path: str | Path) -> Path:
+    """Training curves: fraction satisfied of every controller, the classifier's accuracy."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for name, rows in logs.items():
+        epochs = [r["epoch"] for r in rows]
+        if name == "classifier":
+            b.plot(epochs, [r["val_accuracy"] for r in rows], label="held out")
+            b.plot(epochs, [r["train_accuracy"] for r in rows], label="training")
+        else:
+            a.plot(
+                epochs,
+                [r["satisfied"] for r in rows],
+                label=name,
+                color="k" if name == "single" else None,
+            )
+    a.set_xlabel("epoch")
+    a.set_ylabel("fraction satisfied (training set, exact)")
+    a.legend(fontsize=7)
+    b.set_xlabel("epoch")
+    b.set_ylabel("classifier accuracy")
+    b.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+_LABELS = {
+    "single": "single RNN",
+    "clustered": "clustering-based RNN",
+    "clustered_simulate": "clustering-based, simulate-select",
+}
+
+
+def table_metrics(metrics: dict[str, dict]) -> str:
+    """Table V layout: one row per metric, one column per policy (markdown)."""
+    names = list(metrics)
+    head = "| metric | " + " | ".join(_LABELS.get(n, n) for n in names) + " |\n"
+    head += "|---" * (len(names) + 1) + "|\n"
+    rows = [
+        (
+            "accuracy (95% CI)",
+            lambda m: (
+                f"{m['accuracy']:.3f} [{m['accuracy_ci_low']:.3f}, {m['accuracy_ci_high']:.3f}]"
+            ),
+        ),
+        ("mean robustness", lambda m: f"{m['mean_robustness']:.3f}"),
+        ("mean control loss", lambda m: f"{m['mean_control_cost']:.2f}"),
+        ("mean total loss", lambda m: f"{m['mean_total']:.3f}"),
+        ("mean distance cost", lambda m: f"{m['mean_distance_cost']:.1f}"),
+    ]
+    body = "".join(
+        f"| {label} | " + " | ".join(fmt(metrics[n]) for n in names) + " |\n" for label, fmt in rows
+    )
+    return head + body
+
+
+def table_cases(cases: list[dict]) -> str:
+    """Table VI: per-case robustness, control, total and distance cost (markdown)."""
+    if not cases:
+        return "(no cases)\n"
+    names = [k for k in cases[0] if k not in ("case", "cluster")]
+    head = (
+        "| case | cluster | "
+        + " | ".join(f"{_LABELS.get(n, n)}: rho / control / total / distance" for n in names)
+        + " |\n"
+        + "|---" * (len(names) + 2)
+        + "|\n"
+    )
+    body = ""
+    for c in cases:
+        cells = [
+            f"{c[n]['robustness']:.3f} / {c[n]['control_cost']:.1f} / {c[n]['total']:.3f} / "
+            f"{c[n]['distance_cost']:.1f}"
+            for n in names
+        ]
+        body += f"| {c['case']} | {c['cluster']} | " + " | ".join(cells) + " |\n"
+    return head + body
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    import json
+
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def write_report(config: Any, run_dir: Path) -> Path:
+    """``report.md`` and its figures, from the artifacts of every stage of ``run_dir``."""
+    import json
+
+    from stlsynth.errors import StlsynthError
+
+    needed = ["clusters.json", "classify.json", "train.json", "evaluate.json", "evaluate.npz"]
+    missing = [n for n in needed if not (run_dir / n).is_file()]
+    if missing:
+        raise StlsynthError(f"{run_dir} lacks {', '.join(missing)}: run the earlier stages first")
+    scenario = config.scenario.build()
+    clusters = json.loads((run_dir / "clusters.json").read_text())
+    classify = json.loads((run_dir / "classify.json").read_text())
+    train = json.loads((run_dir / "train.json").read_text())
+    evaluation = json.loads((run_dir / "evaluate.json").read_text())
+    optimal = OptimalSet.load(run_dir / "optimal.npz")
+    with np.load(run_dir / "evaluate.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4, 4))
+    scenario.plot(ax, optimal.params[0])
+    ax.legend(loc="upper right", fontsize=6)
+    save_figure(fig, run_dir / "fig_environment.png")
+    plot_trajectories(scenario, arrays, run_dir / "fig_trajectories.png", config.evaluate.cases)
+    logs = {p.stem: _read_jsonl(p) for p in sorted((run_dir / "logs").glob("*.jsonl"))}
+    plot_training(logs, run_dir / "fig_training.png")
+    figures = [
+        "fig_environment.png",
+        "fig_clusters.png",
+        "fig_trajectories.png",
+        "fig_training.png",
+    ]
+    solve, tr = config.solve, config.train
+    times = "| network | instances | epochs | training time (s) |\n|---|---|---|---|\n"
+    times += (
+        f"| classifier | {classify['n_labelled']} | {classify['epochs']} "
+        f"| {classify['wall_time_s']:.1f} |\n"
+    )
+    clustered_total = 0.0
+    for name, row in train["controllers"].items():
+        times += (
+            f"| {name} | {row['n_instances']} | {row['epochs']} | {row['train_time_s']:.1f} |\n"
+        )
+        if name != "single":
+            clustered_total += row["train_time_s"]
+    times += f"| all clustered controllers | {tr.n_train} | | {clustered_total:.1f} |\n"
+    sat = float(optimal.satisfied.mean())
+    text = f"""# stlsynth report: {run_dir.name}
+
+Generated by `stlsynth report` from the artifacts of this run folder; every number below is
+read from them.
+
+## Scenario and configuration
+
+- scenario `{config.scenario.name}`, horizon T = {scenario.horizon}, gamma = {scenario.gamma}
+- specification: `{scenario.spec_text()}`
+- optimal trajectories: {len(optimal)} instances solved with `{solve.solver}`,
+  {sat:.1%} satisfied (exact robustness > 0)
+- clustering: `{clusters["criterion"]}` on `{clusters["features"]}` features
+- training: N_train = {tr.n_train}, {tr.epochs} epochs, batch {tr.batch_size}, lr {tr.lr},
+  {tr.cell.upper()} of {tr.hidden}
+- evaluation: N_test = {evaluation["n_test"]} instances from seeds never used in training
+
+## Clusters
+
+{clusters["n_clusters"]} clusters, sizes {", ".join(map(str, clusters["sizes"]))}.
+Classifier accuracy: held out {classify["val_accuracy"]:.3f}, training
+{classify["train_accuracy"]:.3f}.
+Training instances per cluster (Algorithm 3): {", ".join(map(str, train["cluster_sizes"]))}.
+
+![optimal trajectories by cluster](fig_clusters.png)
+
+## Single vs clustering-based controllers (the paper's Table V)
+
+The control loss is averaged over the {evaluation["metrics"]["single"]["n_jointly_satisfied"]} test
+instances that every policy satisfies; total = -robustness + gamma x control.
+
+{table_metrics(evaluation["metrics"])}
+![switched (red) and single (black) trajectories](fig_trajectories.png)
+
+## Per case (the paper's Table VI)
+
+{table_cases(evaluation["cases"])}
+## Training time (the paper's Table IV)
+
+{times}
+![training curves](fig_training.png)
+
+## Figures
+
+""" + "".join(f"- [{f}]({f})\n" for f in figures)
+    out = run_dir / "report.md"
+    from stlsynth.data import atomic_write_text
+
+    atomic_write_text(out, text)
+    return out

@@ -79,8 +79,9 @@ class ClassifierOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not (self.lr > 0 and self.epochs >= 1 and self.batch_size >= 1):
-            raise ConfigError(f"classify: lr, epochs and batch_size must be positive: {self}")
+        for name in ("lr", "epochs", "batch_size"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"classify.{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"classify.val_fraction must be in [0, 1), got {self.val_fraction}")
 
@@ -106,8 +107,11 @@ class ControllerOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not (self.lr > 0 and self.epochs >= 1 and self.batch_size >= 1 and self.hidden >= 1):
-            raise ConfigError(f"train: lr, epochs, batch_size and hidden must be positive: {self}")
+        for name in ("lr", "epochs", "batch_size", "hidden", "grad_clip"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"train.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.cell not in ("lstm", "gru", "rnn"):
+            raise ConfigError(f"train.cell must be lstm, gru or rnn, got {self.cell!r}")
         Smooth(self.temperature_start)
         Smooth(self.temperature_end)
 

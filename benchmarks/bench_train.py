@@ -1,0 +1,128 @@
+"""Controller training speed and the effect of the batch size, on reach_via_transit.
+
+1. Throughput of training steps (rollout of T = 25 steps through the vehicle, smooth
+   robustness, control cost, backward, Adam) in instance rollouts per second at batch 8, 64
+   and 256, for an LSTM controller of 32 units (paper Table III).
+2. The time of one epoch at N_train = 48 000: measured at batch 256, and at batch 8 from the
+   measured throughput (labelled as such), and the paper-scale training time this implies
+   (the clustered controllers share the 48 000 instances, plus the single one: 2 x 30 epochs).
+3. The exact fraction satisfied on held-out instances after the same epochs at batch 8, 64
+   and 256, at the paper's learning rate (0.01) and at 0.003 (same seed).
+
+Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from stlsynth.models import RNNController, SinglePolicy, rollout
+from stlsynth.models.policy import _rollout_controller
+from stlsynth.scenarios import ReachViaTransit
+from stlsynth.stl import Smooth, robustness
+from stlsynth.train import ControllerOptions, fit_controller
+
+
+def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
+    """Instance rollouts per second of full training steps at ``batch``."""
+    inst = sc.instances(0, "bench", range(batch))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
+    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    torch.manual_seed(0)
+    ctl = RNNController(5, 2, sc.system.u_min, sc.system.u_max)
+    ctl.fit_normalization(x0, p)
+    opt = torch.optim.Adam(ctl.parameters(), lr=1e-2)
+    spec = sc.spec(p)
+
+    def step() -> None:
+        X, U = _rollout_controller(ctl, sc.system, x0, p, sc.horizon)
+        loss = (
+            -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
+        )
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(ctl.parameters(), 1.0)
+        opt.step()
+
+    for _ in range(3):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return batch * steps / (time.perf_counter() - t0)
+
+
+def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float:
+    inst = sc.instances(0, "bench-test", range(n))
+    with torch.no_grad():
+        X, _ = rollout(sc.system, SinglePolicy(ctl), inst.x0, inst.params, sc.horizon)
+        p = torch.as_tensor(inst.params, dtype=torch.float32)
+        return (robustness(sc.spec(p), X) > 0).float().mean().item()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-compare", type=int, default=4000)
+    parser.add_argument("--epochs-compare", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    sc = ReachViaTransit()
+    rates = {}
+    for batch, steps in ((8, 300), (64, 100), (256, 40)):
+        rates[batch] = throughput(sc, batch, steps)
+        print(
+            json.dumps(
+                {
+                    "bench": "train_throughput",
+                    "batch": batch,
+                    "threads": args.threads,
+                    "rollouts_per_s": round(rates[batch], 1),
+                }
+            ),
+            flush=True,
+        )
+    n_train, epochs = 48_000, 30
+    for batch in (8, 256):
+        epoch_s = n_train / rates[batch]
+        print(
+            json.dumps(
+                {
+                    "bench": "train_epoch",
+                    "n_train": n_train,
+                    "batch": batch,
+                    "epoch_s": round(epoch_s, 1),
+                    "from": "measured throughput",
+                    "paper_scale_hours": round(2 * epochs * epoch_s / 3600, 2),
+                }
+            ),
+            flush=True,
+        )
+    inst = sc.instances(0, "bench-train", range(args.n_compare))
+    for lr, batch in ((0.01, 8), (0.01, 256), (0.003, 8), (0.003, 64), (0.003, 256)):
+        opts = ControllerOptions(epochs=args.epochs_compare, batch_size=batch, lr=lr, seed=0)
+        t0 = time.perf_counter()
+        ctl, log = fit_controller(sc, inst.x0, inst.params, opts, name="bench")
+        print(
+            json.dumps(
+                {
+                    "bench": "train_batch_effect",
+                    "batch": batch,
+                    "n_train": args.n_compare,
+                    "epochs": args.epochs_compare,
+                    "lr": opts.lr,
+                    "train_s": round(time.perf_counter() - t0, 1),
+                    "train_satisfied": round(log.epochs[-1].satisfied, 4),
+                    "held_out_satisfied": round(held_out_satisfied(sc, ctl, 1000), 4),
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""The paper's evaluation (eqs. (19)-(24)): accuracy, mean robustness, control, total and
+distance costs of policies on test instances, per case and per cluster.
+
+Conventions (SCENARIO.md): accuracy is the fraction of test instances with exact robustness
+``> 0`` (eq. (19)); the mean control cost is taken over the instances that *every* compared
+policy satisfies (eq. (22)); total = ``-mean robustness + gamma * mean control cost``;
+``C_dist = sum_{k=0}^{T-1} ||p_{k+1} - p_goal||`` with ``p_goal`` the goal's centre (eq. (24)).
+Beyond the paper: a 95% Wilson confidence interval for the accuracy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from stlsynth.data import Instances
+from stlsynth.models import Policy, SwitchingPolicy, rollout
+from stlsynth.stl import robustness
+
+__all__ = ["Metrics", "PolicyRollouts", "compare", "roll_out", "wilson_interval"]
+
+
+@dataclass(frozen=True)
+class PolicyRollouts:
+    """One policy on the test instances.
+
+    Attributes
+    ----------
+    X, U
+        States (N, T+1, n_x) and controls (N, T, n_u).
+    robustness
+        Exact robustness (N,).
+    control_cost
+        ``sum_k ||u_k||_R`` (N,), no smoothing.
+    distance_cost
+        ``C_dist`` (N,).
+    cluster
+        The cluster the switching policy chose (N,), -1 for other policies.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    robustness: np.ndarray
+    control_cost: np.ndarray
+    distance_cost: np.ndarray
+    cluster: np.ndarray
+
+    @property
+    def satisfied(self) -> np.ndarray:
+        """Exact robustness > 0, (N,)."""
+        return self.robustness > 0
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """The paper's Table V figures for one policy."""
+
+    n: int
+    accuracy: float
+    accuracy_ci_low: float
+    accuracy_ci_high: float
+    mean_robustness: float
+    mean_control_cost: float
+    mean_total: float
+    mean_distance_cost: float
+    n_jointly_satisfied: int
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95% by default)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def roll_out(scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
+    """Run ``policy`` on ``instances`` and score each rollout exactly."""
+    x0 = torch.as_tensor(instances.x0, dtype=torch.float32)
+    params = torch.as_tensor(instances.params, dtype=torch.float32)
+    spec32 = scenario.spec(params)
+    with torch.no_grad():
+        X, U = rollout(scenario.system, policy, x0, params, scenario.horizon, spec=spec32)
+        X64, U64 = X.double(), U.double()
+        rho = robustness(scenario.spec(torch.as_tensor(instances.params)), X64)
+        cost = scenario.control_cost(U64)
+        goal = torch.as_tensor(scenario.goal_center, dtype=torch.float64)
+        i0, i1 = scenario.system.position_dims
+        dist = (X64[:, 1:, [i0, i1]] - goal).norm(dim=-1).sum(-1)
+        cluster = (
+            policy.choose(x0, params).numpy()
+            if isinstance(policy, SwitchingPolicy) and policy.select == "classifier"
+            else np.full(len(x0), -1)
+        )
+    return PolicyRollouts(
+        X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), np.asarray(cluster)
+    )
+
+
+def compare(runs: Mapping[str, PolicyRollouts], gamma: float) -> dict[str, Metrics]:
+    """Table V: the metrics of every policy, the control cost over the instances that all
+    of them satisfy."""
+    names = list(runs)
+    both = np.logical_and.reduce([runs[k].satisfied for k in names])
+    out: dict[str, Metrics] = {}
+    for k in names:
+        r = runs[k]
+        n = len(r.robustness)
+        sat = int(r.satisfied.sum())
+        lo, hi = wilson_interval(sat, n)
+        rob = float(r.robustness.mean())
+        ctrl = float(r.control_cost[both].mean()) if both.any() else float("nan")
+        out[k] = Metrics(
+            n=n,
+            accuracy=sat / n,
+            accuracy_ci_low=lo,
+            accuracy_ci_high=hi,
+            mean_robustness=rob,
+            mean_control_cost=ctrl,
+            mean_total=-rob + gamma * ctrl,
+            mean_distance_cost=float(r.distance_cost.mean()),
+            n_jointly_satisfied=int(both.sum()),
+        )
+    return out
