@@ -30,7 +30,7 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_train.py
 
 demo: $(VENV)/.installed
-	$(PY) examples/stl_basics.py
+	$(VENV)/bin/stlsynth run --config configs/quick.toml --out runs/quick
 
 lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check src tests benchmarks examples
