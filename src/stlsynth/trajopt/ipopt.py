@@ -26,7 +26,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.systems import rollout
-from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls
+from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
 
 __all__ = ["IpoptOptions", "IpoptSolver"]
 
@@ -250,22 +250,8 @@ def _best(
         for name, status, iters, t in records
     )
     if not candidates:
-        T, nx, nu = sc.horizon, sc.system.n_x, sc.system.n_u
         status = records[0][1] if records else "error: no starts"
-        return SolveResult(
-            X=np.zeros((T + 1, nx)),
-            U=np.zeros((T, nu)),
-            robustness=float("-inf"),
-            control_cost=float("inf"),
-            objective=float("inf"),
-            status=status,
-            failed=True,
-            iterations=0,
-            solve_time=elapsed,
-            method=method,
-            start="",
-            starts=starts,
-        )
+        return failed_result(sc, method, status, elapsed, starts)
     i = int(np.argmin(obj))
     name, _, status, iters = candidates[i]
     return SolveResult(

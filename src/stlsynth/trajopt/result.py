@@ -13,7 +13,7 @@ from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
 from stlsynth.systems import rollout
 
-__all__ = ["SolveResult", "StartResult", "evaluate_controls", "to_optimal_set"]
+__all__ = ["SolveResult", "StartResult", "evaluate_controls", "failed_result", "to_optimal_set"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,31 @@ class SolveResult:
     method: str
     start: str
     starts: tuple[StartResult, ...]
+
+
+def failed_result(
+    scenario: Scenario,
+    method: str,
+    status: str,
+    elapsed: float,
+    starts: tuple[StartResult, ...] = (),
+) -> SolveResult:
+    """The record of an instance no start solved: zero placeholders, ``failed=True``."""
+    T, nx, nu = scenario.horizon, scenario.system.n_x, scenario.system.n_u
+    return SolveResult(
+        X=np.zeros((T + 1, nx)),
+        U=np.zeros((T, nu)),
+        robustness=float("-inf"),
+        control_cost=float("inf"),
+        objective=float("inf"),
+        status=status,
+        failed=True,
+        iterations=0,
+        solve_time=elapsed,
+        method=method,
+        start="",
+        starts=starts,
+    )
 
 
 def evaluate_controls(

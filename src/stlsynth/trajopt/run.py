@@ -13,7 +13,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.trajopt.gradient import BatchedSolver, HybridOptions, HybridSolver
 from stlsynth.trajopt.ipopt import IpoptSolver
-from stlsynth.trajopt.result import SolveResult, to_optimal_set
+from stlsynth.trajopt.result import failed_result, to_optimal_set
 
 __all__ = ["make_solver", "solve_instances", "solve_shard"]
 
@@ -33,22 +33,8 @@ def make_solver(
     raise ConfigError(f"solve.solver: unknown solver {name!r} (known: ipopt, batched, hybrid)")
 
 
-def _failed(scenario: Scenario, method: str, exc: BaseException, elapsed: float) -> SolveResult:
-    T, nx, nu = scenario.horizon, scenario.system.n_x, scenario.system.n_u
-    return SolveResult(
-        X=np.zeros((T + 1, nx)),
-        U=np.zeros((T, nu)),
-        robustness=float("-inf"),
-        control_cost=float("inf"),
-        objective=float("inf"),
-        status=f"error: {type(exc).__name__}: {exc}",
-        failed=True,
-        iterations=0,
-        solve_time=elapsed,
-        method=method,
-        start="",
-        starts=(),
-    )
+def _message(exc: BaseException) -> str:
+    return f"error: {type(exc).__name__}: {exc}"
 
 
 def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed: int) -> OptimalSet:
@@ -65,14 +51,19 @@ def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed:
             try:
                 results.append(solver.solve(x0, p, rng))
             except Exception as exc:  # recorded on the instance; the run goes on
-                results.append(_failed(scenario, solver.method, exc, time.perf_counter() - t0))
+                results.append(
+                    failed_result(scenario, solver.method, _message(exc), time.perf_counter() - t0)
+                )
     else:
         t0 = time.perf_counter()
         try:
             results = solver.solve_batch(instances.x0, instances.params, rngs)
         except Exception as exc:  # the batch failed as a whole: record it on each instance
             per = (time.perf_counter() - t0) / len(instances)
-            results = [_failed(scenario, solver.method, exc, per) for _ in range(len(instances))]
+            results = [
+                failed_result(scenario, solver.method, _message(exc), per)
+                for _ in range(len(instances))
+            ]
     return to_optimal_set(results, instances.x0, instances.params, instances.index)
 
 
