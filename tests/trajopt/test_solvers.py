@@ -46,10 +46,13 @@ def _check_invariants(scenario, instances, result):
     "make",
     [
         lambda sc: IpoptSolver(sc, FAST_IPOPT),
+        lambda sc: IpoptSolver(
+            sc, IpoptOptions(formulation="epigraph", max_iter=150, max_starts=3)
+        ),
         lambda sc: BatchedSolver(sc, FAST_BATCHED),
         lambda sc: HybridSolver(sc, HybridOptions(FAST_BATCHED, FAST_IPOPT, polish=1)),
     ],
-    ids=["ipopt", "batched", "hybrid"],
+    ids=["ipopt", "ipopt-epigraph", "batched", "hybrid"],
 )
 def test_stored_solutions_satisfy_dynamics_bounds_and_robustness(scenario, instances, make):
     solver = make(scenario)

@@ -9,6 +9,7 @@ the torch ones (to rounding; the torch log-sum-exp drops terms below ``exp(-60)`
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import reduce
 from typing import Any
 
@@ -29,10 +30,29 @@ from stlsynth.stl.formula import (
 )
 from stlsynth.stl.semantics import Exact, Semantics, Smooth
 
-__all__ = ["to_casadi", "to_casadi_trace"]
+__all__ = ["MinMaxNode", "robustness_tree", "to_casadi", "to_casadi_trace"]
 
 # An entry of a robustness trace: a CasADi scalar, or a float +-inf where a window is empty.
 _Entry = Any
+
+
+@dataclass(frozen=True, eq=False)
+class MinMaxNode:
+    """A node of the exact robustness as a tree: ``op`` (``"min"`` or ``"max"``) over
+    ``children`` (nodes, CasADi scalars, or +-inf floats). Built by :func:`robustness_tree`,
+    with negations pushed down to the predicates and nested min/max of the same kind merged."""
+
+    op: str
+    children: tuple
+
+
+class _Tree:
+    """Internal semantics: build :class:`MinMaxNode` trees instead of reducing."""
+
+
+@dataclass(frozen=True)
+class _Columns:
+    cols: tuple
 
 
 def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
@@ -101,6 +121,21 @@ def to_casadi_trace(formula: Formula, trajectory: Any, semantics: Semantics = Ex
     return casadi.vertcat(*[_to_expr(e, traj) for e in entries])
 
 
+def robustness_tree(formula: Formula, trajectory: Any) -> Any:
+    """The exact robustness at step 0 as a min/max tree over predicate values.
+
+    Used to build exact (epigraph) formulations of the robustness for an NLP.
+
+    Returns
+    -------
+    MinMaxNode or casadi.SX or float
+        The root: a node, a single predicate value, or +-inf.
+    """
+    _check(formula, Exact())
+    traj = _as_casadi_matrix(trajectory, formula)
+    return _evaluate(formula, traj, 0, 0, _Tree())[0]
+
+
 def _to_expr(entry: _Entry, traj: Any) -> Any:
     if isinstance(entry, float):
         kind = type(traj) if not isinstance(traj, casadi.DM) else casadi.DM
@@ -120,6 +155,11 @@ def _reduce_max(items: list[_Entry], sem: Semantics) -> _Entry:
         return -math.inf
     if len(items) == 1:
         return items[0]
+    if isinstance(sem, _Tree):
+        flat: list = []
+        for x in items:
+            flat.extend(x.children if isinstance(x, MinMaxNode) and x.op == "max" else [x])
+        return MinMaxNode("max", tuple(flat))
     v = casadi.vertcat(*items)
     m = casadi.mmax(v)
     if isinstance(sem, Smooth):
@@ -129,6 +169,9 @@ def _reduce_max(items: list[_Entry], sem: Semantics) -> _Entry:
 
 
 def _neg(entry: _Entry) -> _Entry:
+    if isinstance(entry, MinMaxNode):
+        op = "min" if entry.op == "max" else "max"
+        return MinMaxNode(op, tuple(_neg(c) for c in entry.children))
     return -entry
 
 
@@ -140,6 +183,8 @@ def _columns_min(cols: list[Any], sem: Semantics) -> Any:
     """Elementwise min of CasADi columns (used inside predicates such as Box)."""
     if len(cols) == 1:
         return cols[0]
+    if isinstance(sem, _Tree):
+        return _Columns(tuple(cols))
     if isinstance(sem, Smooth):
         k = sem.temperature
         neg = [-c for c in cols]
@@ -154,6 +199,8 @@ def _evaluate(phi: Formula, traj: Any, lo: int, hi: int, sem: Semantics) -> list
     last = traj.shape[0] - 1
     if isinstance(phi, Predicate):
         col = phi.evaluate_casadi(traj[lo : hi + 1, :], lambda cols: _columns_min(cols, sem))
+        if isinstance(col, _Columns):
+            return [_reduce_min([c[i] for c in col.cols], sem) for i in range(hi - lo + 1)]
         return [col[i] for i in range(hi - lo + 1)]
     if isinstance(phi, Not):
         return [_neg(e) for e in _evaluate(phi.arg, traj, lo, hi, sem)]

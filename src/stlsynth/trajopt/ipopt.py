@@ -25,7 +25,9 @@ import torch
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
+from stlsynth.stl.casadi import robustness_tree
 from stlsynth.systems import rollout
+from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
 
 __all__ = ["IpoptOptions", "IpoptSolver"]
@@ -39,6 +41,10 @@ class IpoptOptions:
 
     Parameters
     ----------
+    formulation
+        ``"smooth"`` (log-sum-exp robustness in the objective) or ``"epigraph"`` (maximise a
+        variable ``r`` under an exact, smooth encoding of ``r <= rho``; see
+        :mod:`stlsynth.trajopt.epigraph`).
     temperature
         Log-sum-exp temperature of the smooth robustness in the objective.
     control_eps
@@ -54,6 +60,7 @@ class IpoptOptions:
         At most this many starts per instance (heuristic ones first, then zero, then random).
     """
 
+    formulation: str = "smooth"
     temperature: float = 10.0
     control_eps: float = 1e-4
     max_iter: int = 500
@@ -67,6 +74,10 @@ class IpoptOptions:
 
     def __post_init__(self) -> None:
         Smooth(self.temperature)  # validates the temperature
+        if self.formulation not in ("smooth", "epigraph"):
+            raise ConfigError(
+                f"ipopt.formulation must be 'smooth' or 'epigraph', got {self.formulation!r}"
+            )
         checks = {
             "control_eps": self.control_eps > 0,
             "max_iter": isinstance(self.max_iter, int) and self.max_iter >= 1,
@@ -109,15 +120,34 @@ class IpoptSolver:
         U = casadi.SX.sym("U", T, nu)
         x0 = casadi.SX.sym("x0", nx)
         P = casadi.SX.sym("P", max(n_obs, 1), 3)
-        rho = to_casadi(sc.spec(P[:n_obs, :]), X, Smooth(opt.temperature))
+        spec = sc.spec(P[:n_obs, :])
         cost = sc.control_cost_casadi(U, opt.control_eps)
         g = [X[0, :].T - x0]
         for k in range(T):
             g.append(X[k + 1, :].T - sc.system.step_casadi(X[k, :].T, U[k, :].T))
+        n_dyn = (T + 1) * nx
+        lbg, ubg = [0.0] * n_dyn, [0.0] * n_dyn
+        lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
+        lbx = [np.full((T + 1) * nx, -np.inf), np.repeat(lo, T)]
+        ubx = [np.full((T + 1) * nx, np.inf), np.repeat(hi, T)]
+        w = [casadi.vec(X), casadi.vec(U)]
+        guess = None
+        if opt.formulation == "epigraph":
+            epi = build_epigraph(robustness_tree(spec, X))
+            w.append(casadi.vertcat(*epi.variables))
+            g.extend(epi.g)
+            lbg += epi.g_lower
+            ubg += epi.g_upper
+            lbx.append(np.asarray(epi.lower))
+            ubx.append(np.asarray(epi.upper))
+            f = -epi.r + sc.gamma * cost
+            guess = casadi.Function("epigraph_guess", [X, P], [casadi.vertcat(*epi.guesses)])
+        else:
+            f = -to_casadi(spec, X, Smooth(opt.temperature)) + sc.gamma * cost
         nlp = {
-            "x": casadi.vertcat(casadi.vec(X), casadi.vec(U)),
+            "x": casadi.vertcat(*w),
             "p": casadi.vertcat(x0, casadi.vec(P)),
-            "f": -rho + sc.gamma * cost,
+            "f": f,
             "g": casadi.vertcat(*g),
         }
         ipopt = {
@@ -130,11 +160,8 @@ class IpoptSolver:
         solver = casadi.nlpsol(
             "stl_ocp", "ipopt", nlp, {"expand": True, "print_time": False, "ipopt": ipopt}
         )
-        lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
-        lbx = np.concatenate([np.full((T + 1) * nx, -np.inf), np.repeat(lo, T)])
-        ubx = np.concatenate([np.full((T + 1) * nx, np.inf), np.repeat(hi, T)])
-        n_g = (T + 1) * nx
-        return solver, lbx, ubx, np.zeros(n_g)
+        bounds = (np.concatenate(lbx), np.concatenate(ubx), np.asarray(lbg), np.asarray(ubg))
+        return solver, bounds, guess
 
     @property
     def solver(self) -> Any:
@@ -189,7 +216,7 @@ class IpoptSolver:
         params = np.asarray(params, dtype=np.float64)
         guesses = guesses if guesses is not None else self.starts(x0, params, rng)
         t_start = time.perf_counter()
-        solver, lbx, ubx, g0 = self.solver
+        solver, (lbx, ubx, lbg, ubg), guess = self.solver
         sc = self.scenario
         T, nx = sc.horizon, sc.system.n_x
         # vec(P) of the NLP is column-major, i.e. params transposed and flattened.
@@ -203,13 +230,16 @@ class IpoptSolver:
                     xg = rollout(
                         sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None])
                     )
-                w0 = np.concatenate(
-                    [xg[0].numpy().reshape(-1, order="F"), u_guess.reshape(-1, order="F")]
-                )
-                sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=g0, ubg=g0)
+                parts = [xg[0].numpy().reshape(-1, order="F"), u_guess.reshape(-1, order="F")]
+                if guess is not None:
+                    pmat = pvec.reshape(3, -1).T if params.size else np.zeros((1, 3))
+                    parts.append(np.asarray(guess(xg[0].numpy(), pmat)).ravel())
+                w0 = np.concatenate(parts)
+                sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
                 stats = solver.stats()
                 w = np.asarray(sol["x"]).ravel()
-                u = w[(T + 1) * nx :].reshape(T, -1, order="F")
+                nu = sc.system.n_u
+                u = w[(T + 1) * nx : (T + 1) * nx + T * nu].reshape(T, nu, order="F")
                 status = str(stats.get("return_status", "unknown"))
                 iters = int(stats.get("iter_count", -1))
                 if np.all(np.isfinite(u)):
