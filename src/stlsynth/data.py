@@ -30,6 +30,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "instance_rng",
+    "save_npz",
     "stable_hash",
 ]
 
@@ -70,12 +71,13 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write arrays to an ``.npz`` file atomically (readable without pickle)."""
     import io
 
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -222,7 +224,7 @@ class OptimalSet:
 
     def save(self, path: str | Path) -> None:
         """Write to an ``.npz`` file atomically."""
-        _save_npz(Path(path), self.to_arrays())
+        save_npz(Path(path), self.to_arrays())
 
     @classmethod
     def load(cls, path: str | Path) -> OptimalSet:
@@ -299,7 +301,7 @@ class ShardStore:
     def write(self, shard: int, arrays: dict[str, np.ndarray]) -> None:
         """Store one shard atomically, then record it in the manifest."""
         name = f"shard-{shard:05d}.npz"
-        _save_npz(self.folder / name, arrays)
+        save_npz(self.folder / name, arrays)
         self._done[shard] = name
         self._write_manifest()
 

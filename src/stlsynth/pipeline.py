@@ -1,6 +1,8 @@
 """The experiment's stages, each reading the artifacts of the one before from a run folder.
 
-So far: the solve stage (Algorithm 1, lines 1-4). Layout of a run folder::
+Stages: solve (Algorithm 1, lines 1-4), cluster (Algorithm 1, X-means), classify
+(Algorithm 2), train (Algorithms 3 and 4), evaluate (section V), report. Layout of a run
+folder::
 
     runs/NAME/config.toml         the resolved configuration
     runs/NAME/solve/              shards and manifest.json of the solve stage
@@ -20,16 +22,35 @@ So far: the solve stage (Algorithm 1, lines 1-4). Layout of a run folder::
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import shutil
 from pathlib import Path
 
 import numpy as np
 
+from stlsynth.cluster import XMeans, criterion_from_name, distance_features, landmark_mds
 from stlsynth.config import ExperimentConfig, dump_config
-from stlsynth.data import OptimalSet, ShardStore, atomic_write_text
+from stlsynth.data import (
+    OptimalSet,
+    ShardStore,
+    atomic_write_text,
+    instance_rng,
+    save_npz,
+    stable_hash,
+)
+from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.evaluate import compare, roll_out
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
+from stlsynth.report import plot_clusters, write_report
+from stlsynth.train import (
+    fit_classifier,
+    fit_controller,
+    load_module,
+    load_policy,
+    split_by_cluster,
+)
 from stlsynth.trajopt.run import solve_shard
 
 __all__ = [
@@ -132,25 +153,12 @@ def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool 
     dict
         The summary: number of clusters, sizes, criterion, features, configuration hash.
     """
-    import json
-
-    from stlsynth.cluster import XMeans, criterion_from_name, distance_features, landmark_mds
-    from stlsynth.data import instance_rng, stable_hash
-    from stlsynth.errors import StlsynthError
-    from stlsynth.report import plot_clusters
-
     run_dir = Path(run_dir)
     optimal_path = run_dir / "optimal.npz"
     if not optimal_path.is_file():
         raise StlsynthError(f"{optimal_path} does not exist: run the solve stage first")
     cfg = config.cluster
-    key = stable_hash(
-        {
-            "cluster": dataclasses.asdict(cfg),
-            "solve": config.solve.results_hash(config.scenario),
-            "n": config.solve.n,
-        }
-    )
+    key = _stage_hash(config, "cluster")
     summary_path = run_dir / "clusters.json"
     if not force and summary_path.is_file():
         summary = json.loads(summary_path.read_text())
@@ -202,21 +210,15 @@ def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool 
         "n_failed_left_out": int((~usable).sum()),
         "history": xm.history_,
     }
-    import io
-
-    from stlsynth.data import atomic_write_bytes
-
-    buf = io.BytesIO()
-    np.savez(buf, labels=labels, index=optimal.index, features=features)
-    atomic_write_bytes(run_dir / "clusters.npz", buf.getvalue())
+    save_npz(
+        run_dir / "clusters.npz", {"labels": labels, "index": optimal.index, "features": features}
+    )
     plot_clusters(scenario, optimal, labels, run_dir / "fig_clusters.png")
     atomic_write_text(summary_path, json.dumps(summary, indent=1))
     return summary
 
 
 def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
-    from stlsynth.data import stable_hash
-
     parts = {"solve": config.solve.results_hash(config.scenario), "n": config.solve.n}
     for name in sections:
         parts[name] = dataclasses.asdict(getattr(config, name))
@@ -224,8 +226,6 @@ def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
 
 
 def _write_json(path: Path, obj: dict) -> None:
-    import json
-
     atomic_write_text(path, json.dumps(obj, indent=1))
 
 
@@ -241,11 +241,6 @@ def classify_stage(
     Reads ``optimal.npz`` and ``clusters.npz``; writes ``models/classifier.safetensors``,
     ``logs/classifier.jsonl`` and ``classify.json``. Resumes from the last finished epoch.
     """
-    import json
-
-    from stlsynth.errors import StlsynthError
-    from stlsynth.train import fit_classifier
-
     run_dir = Path(run_dir)
     progress = progress or NullProgress()
     key = _stage_hash(config, "cluster", "classify")
@@ -319,11 +314,6 @@ def train_stage(
     dict
         Cluster sizes and each controller's training time and final fraction satisfied.
     """
-    import json
-
-    from stlsynth.errors import ConfigError, StlsynthError
-    from stlsynth.train import fit_controller, load_module, split_by_cluster
-
     if controllers not in ("clustered", "single", "all"):
         raise ConfigError(f"controllers must be clustered, single or all, got {controllers!r}")
     run_dir = Path(run_dir)
@@ -396,13 +386,6 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     Writes ``evaluate.json`` (metrics per policy, per case and per cluster) and
     ``evaluate.npz`` (every test rollout).
     """
-    import io
-    import json
-
-    from stlsynth.data import atomic_write_bytes
-    from stlsynth.evaluate import compare, roll_out
-    from stlsynth.train import load_policy
-
     run_dir = Path(run_dir)
     key = _stage_hash(config, "cluster", "classify", "train", "evaluate")
     out_path = run_dir / "evaluate.json"
@@ -454,7 +437,6 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "cases": cases,
         "per_cluster": per_cluster,
     }
-    buf = io.BytesIO()
     arrays = {"index": test.index, "x0": test.x0, "params": test.params}
     for name, r in runs.items():
         arrays.update(
@@ -465,16 +447,13 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
                 f"{name}.cluster": r.cluster,
             }
         )
-    np.savez(buf, **arrays)
-    atomic_write_bytes(run_dir / "evaluate.npz", buf.getvalue())
+    save_npz(run_dir / "evaluate.npz", arrays)
     _write_json(out_path, summary)
     return summary
 
 
 def report_stage(config: ExperimentConfig, run_dir: str | Path) -> Path:
     """Write ``report.md`` and its figures from the run's artifacts (nothing typed by hand)."""
-    from stlsynth.report import write_report
-
     return write_report(config, Path(run_dir))
 
 

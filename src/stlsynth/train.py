@@ -350,6 +350,7 @@ def fit_controller(
         options.cell,
         P.shape[2],
         system.position_dims,
+        angle_dims=getattr(system, "angle_dims", ()),
     )
     model.fit_normalization(X0, P)
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)

@@ -114,3 +114,15 @@ def test_bad_cell_name():
     with pytest.raises(ConfigError, match="cell"):
         RNNController(5, 2, (-1, -1), (1, 1), cell="transformer")
     assert np.isfinite(RNNController(5, 2, (-1, -1), (1, 1)).u_max.numpy()).all()
+
+
+def test_angle_features_make_the_controller_periodic_in_the_heading():
+    torch.manual_seed(4)
+    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), angle_dims=(2,))
+    x, p = torch.randn(8, 5, dtype=torch.float64), _params(8, 2).double()
+    ctl = ctl.double()
+    shifted = x.clone()
+    shifted[:, 2] += 2 * torch.pi
+    state = ctl.initial_state(8, x)
+    torch.testing.assert_close(ctl.step(shifted, p, state)[0], ctl.step(x, p, state)[0])
+    assert ctl.architecture()["angle_dims"] == [2]

@@ -39,6 +39,9 @@ class RNNController(nn.Module):
         The position components of the state (relative obstacle encoding).
     obstacle_features
         Size of ``e_k``.
+    angle_dims
+        State components that are angles: the network sees their sine and cosine instead
+        of the raw value (which jumps by 2 pi for the same heading).
     """
 
     def __init__(
@@ -52,6 +55,7 @@ class RNNController(nn.Module):
         n_param: int = 3,
         position_dims: Sequence[int] = (0, 1),
         obstacle_features: int = 16,
+        angle_dims: Sequence[int] = (),
     ):
         super().__init__()
         if cell not in _CELLS:
@@ -59,19 +63,28 @@ class RNNController(nn.Module):
         self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
         self.n_param, self.position_dims = n_param, tuple(position_dims)
         self.obstacle_features = obstacle_features
+        self.angle_dims = tuple(angle_dims)
+        n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
         self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
-        self.norm_x = Normalizer(n_x)
+        self.norm_x = Normalizer(n_in)
         self.norm_p = Normalizer(n_param)
         self.phi = mlp([n_param, 32, obstacle_features], activation=nn.Tanh)
-        self.cell = _CELLS[cell](n_x + obstacle_features, hidden)
+        self.cell = _CELLS[cell](n_in + obstacle_features, hidden)
         self.out = nn.Linear(hidden, n_u)
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
         """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N, N_obs,
         n_param) (the obstacles seen from the initial positions)."""
-        self.norm_x.fit(x0)
+        self.norm_x.fit(self._state_features(x0))
         self.norm_p.fit(self._relative(x0, params))
+
+    def _state_features(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.angle_dims:
+            return x
+        keep = [i for i in range(self.n_x) if i not in self.angle_dims]
+        ang = x[..., list(self.angle_dims)]
+        return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
 
     def _relative(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         p = x[:, list(self.position_dims)]  # (B, 2)
@@ -88,7 +101,7 @@ class RNNController(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One control step: ``x`` (B, n_x), ``params`` (B, N_obs, n_param) -> ``u`` (B, n_u)."""
         e = self.phi(self.norm_p(self._relative(x, canonical_order(params)))).sum(-2)
-        inp = torch.cat([self.norm_x(x), e], -1)
+        inp = torch.cat([self.norm_x(self._state_features(x)), e], -1)
         if self.cell_type == "lstm":
             h, c = self.cell(inp, state)
             new_state: tuple[torch.Tensor, ...] = (h, c)
@@ -120,4 +133,5 @@ class RNNController(nn.Module):
             "n_param": self.n_param,
             "position_dims": list(self.position_dims),
             "obstacle_features": self.obstacle_features,
+            "angle_dims": list(self.angle_dims),
         }

@@ -29,6 +29,8 @@ class System(ABC):
     state_names: tuple[str, ...] = ()
     #: Indices of the planar position in the state (used by plots and distance costs).
     position_dims: tuple[int, int] = (0, 1)
+    #: Indices of angles in the state (controllers see their sine and cosine).
+    angle_dims: tuple[int, ...] = ()
 
     @abstractmethod
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
