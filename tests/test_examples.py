@@ -22,3 +22,10 @@ def test_stl_basics():
     assert out["exact"] == pytest.approx(out["casadi_exact"], abs=1e-5)
     assert all((e > 0) == s for e, s in zip(out["exact"], out["satisfied"]))
     assert all(g > 0 for g in out["grad_norm"])
+
+
+def test_solve_and_cluster(tmp_path):
+    out = _load("solve_and_cluster").main(n=12, iterations=30, out=str(tmp_path))
+    assert 0.0 <= out["satisfied"] <= 1.0
+    assert sum(out["sizes"]) == 12 and len(out["sizes"]) == out["n_clusters"]
+    assert (tmp_path / "fig_clusters.png").stat().st_size > 10_000
