@@ -223,6 +223,8 @@ class TrainConfig:
     temperature_start: float = 5.0
     temperature_end: float = 20.0
     control_eps: float = 1e-4
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if self.n_train < 1:

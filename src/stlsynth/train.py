@@ -9,9 +9,11 @@ epoch and ends with the same weights as an uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,24 @@ __all__ = [
     "save_module",
     "split_by_cluster",
 ]
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch threads (``None``: unchanged), then restore them.
+
+    The per-step tensors of controller training are too small for several threads: on two
+    cores, two threads were about 2.3x slower than one.
+    """
+    if n is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 @dataclass(frozen=True)
@@ -77,6 +97,7 @@ class ClassifierOptions:
     hidden_a: tuple[int, ...] = (128, 128)
     hidden_b: tuple[int, ...] = (64, 64)
     seed: int = 0
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
         for name in ("lr", "epochs", "batch_size"):
@@ -92,7 +113,9 @@ class ControllerOptions:
 
     ``temperature_start`` -> ``temperature_end``: geometric schedule of the smooth
     robustness over the epochs. ``grad_clip``: maximum gradient norm. ``control_eps``: the
-    epsilon under the control cost's square root.
+    epsilon under the control cost's square root. ``lr_schedule``: ``"constant"`` (the
+    paper) or ``"cosine"`` (decayed per batch to 5% of ``lr`` at the last epoch).
+    ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
     """
 
     lr: float = 1e-2
@@ -105,8 +128,14 @@ class ControllerOptions:
     temperature_end: float = 20.0
     control_eps: float = 1e-4
     seed: int = 0
+    lr_schedule: str = "constant"
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(
+                f"train.lr_schedule must be constant or cosine, got {self.lr_schedule!r}"
+            )
         for name in ("lr", "epochs", "batch_size", "hidden", "grad_clip"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"train.{name} must be > 0, got {getattr(self, name)!r}")
@@ -207,10 +236,7 @@ def fit_classifier(
     params: np.ndarray,
     labels: np.ndarray,
     options: ClassifierOptions = ClassifierOptions(),
-    *,
-    checkpoint: str | Path | None = None,
-    config_hash: str = "",
-    progress: Callable[[int, int, dict], None] | None = None,
+    **kwargs: Any,
 ) -> tuple[DeepSetsClassifier, TrainLog]:
     """Algorithm 2: train the DeepSets classifier on ``(x0, params) -> label``.
 
@@ -222,12 +248,31 @@ def fit_classifier(
         Hyperparameters; a random ``val_fraction`` of the instances is held out.
     checkpoint
         File to save after every epoch and to resume from.
+    config_hash
+        Stored in the checkpoint; a checkpoint of another configuration is refused.
+    progress
+        Called as ``progress(epoch, epochs, info)`` after every epoch.
 
     Returns
     -------
     tuple
         The classifier and its :class:`TrainLog` (held-out accuracy per epoch).
     """
+    with torch_threads(options.threads):
+        return _fit_classifier(x0, params, labels, options, **kwargs)
+
+
+def _fit_classifier(
+    x0: np.ndarray,
+    params: np.ndarray,
+    labels: np.ndarray,
+    options: ClassifierOptions,
+    *,
+    checkpoint: str | Path | None = None,
+    config_hash: str = "",
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> tuple[DeepSetsClassifier, TrainLog]:
+    """:func:`fit_classifier` without the thread setting."""
     labels = np.asarray(labels, dtype=np.int64)
     n = len(labels)
     if n < 2 or labels.min() < 0:
@@ -304,11 +349,7 @@ def fit_controller(
     x0: np.ndarray,
     params: np.ndarray,
     options: ControllerOptions = ControllerOptions(),
-    *,
-    checkpoint: str | Path | None = None,
-    config_hash: str = "",
-    name: str = "controller",
-    progress: Callable[[int, int, dict], None] | None = None,
+    **kwargs: Any,
 ) -> tuple[RNNController, TrainLog]:
     """Algorithm 4: train an RNN controller on instances by BPTT through the dynamics.
 
@@ -325,8 +366,12 @@ def fit_controller(
         Hyperparameters.
     checkpoint
         File saved after every epoch and resumed from.
+    config_hash
+        Stored in the checkpoint; a checkpoint of another configuration is refused.
     name
         Seeds the epoch shuffles, so different controllers see different orders.
+    progress
+        Called as ``progress(epoch, epochs, info)`` after every epoch.
 
     Returns
     -------
@@ -334,6 +379,22 @@ def fit_controller(
         The controller and its :class:`TrainLog` (exact robustness and fraction satisfied on
         the training instances after every epoch).
     """
+    with torch_threads(options.threads):
+        return _fit_controller(scenario, x0, params, options, **kwargs)
+
+
+def _fit_controller(
+    scenario: Any,
+    x0: np.ndarray,
+    params: np.ndarray,
+    options: ControllerOptions = ControllerOptions(),
+    *,
+    checkpoint: str | Path | None = None,
+    config_hash: str = "",
+    name: str = "controller",
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> tuple[RNNController, TrainLog]:
+    """:func:`fit_controller` without the thread setting."""
     n = len(x0)
     if n < 1:
         raise StlsynthError(f"{name}: no training instances")
@@ -365,6 +426,11 @@ def fit_controller(
         perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
         total = 0.0
         for lo in range(0, n, options.batch_size):
+            if options.lr_schedule == "cosine":
+                progress_frac = (epoch + lo / n) / options.epochs
+                scale = 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress_frac))
+                for group in opt.param_groups:
+                    group["lr"] = options.lr * scale
             b = torch.as_tensor(perm[lo : lo + options.batch_size])
             X, U = _rollout_controller(model, system, X0[b], P[b], scenario.horizon)
             rho = robustness(scenario.spec(P[b]), X, sem)

@@ -9,6 +9,7 @@ robustness, whose temperature is annealed geometrically from ``temperature_start
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -292,13 +293,11 @@ class HybridSolver:
                 else:
                     keep = polished
                 out.append(
-                    SolveResult(
-                        **{
-                            **keep.__dict__,
-                            "method": self.method,
-                            "solve_time": per + polished.solve_time,
-                            "starts": (screened, *polished.starts),
-                        }
+                    dataclasses.replace(
+                        keep,
+                        method=self.method,
+                        solve_time=per + polished.solve_time,
+                        starts=(screened, *polished.starts),
                     )
                 )
         return out
