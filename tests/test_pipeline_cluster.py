@@ -92,3 +92,22 @@ def test_cli_classify_and_train(run):
         proc = subprocess.run([*base, *cmd, "--run", str(run)], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr
     assert "single: 24 instances, 2 epochs" in proc.stdout
+
+
+def test_train_stage_can_fine_tune_clusters_from_the_single_controller(run, tmp_path):
+    import shutil
+
+    from stlsynth.pipeline import classify_stage, train_stage
+
+    cfg = config_from_dict(
+        {**TINY, "train": {**TINY["train"], "init_from_single": True, "finetune_epochs": 1}}
+    )
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    cluster_stage(cfg, copy)
+    classify_stage(cfg, copy)
+    summary = train_stage(cfg, copy, controllers="clustered")
+    rows = summary["controllers"]
+    assert rows["single"]["epochs"] == 2 and not rows["single"]["fine_tuned_from_single"]
+    tuned = [r for k, r in rows.items() if k != "single"]
+    assert tuned and all(r["epochs"] == 1 and r["fine_tuned_from_single"] for r in tuned)

@@ -208,8 +208,14 @@ class TrainConfig:
     """The controller-training stage (Algorithms 3 and 4), and the single-RNN baseline.
 
     ``n_train`` new instances (seeded apart from the solve stage's) are split by the
-    classifier's prediction; every other key is a :class:`~stlsynth.train.ControllerOptions`
-    field (paper Table III: lr 0.01, 30 epochs, batch 8, one layer of 32).
+    classifier's prediction; the other keys are :class:`~stlsynth.train.ControllerOptions`
+    fields (paper Table III: lr 0.01, 30 epochs, batch 8, one layer of 32), except:
+
+    init_from_single
+        Beyond the paper: train the single controller first, then start every cluster's
+        controller from it and fine-tune it on the cluster's instances for
+        ``finetune_epochs`` at ``finetune_lr`` (smooth temperature fixed at
+        ``temperature_end``), instead of training each from scratch.
     """
 
     n_train: int = 2000
@@ -225,17 +231,36 @@ class TrainConfig:
     control_eps: float = 1e-4
     lr_schedule: Literal["constant", "cosine"] = "constant"
     threads: int = 1
+    init_from_single: bool = False
+    finetune_epochs: int = 10
+    finetune_lr: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.n_train < 1:
             raise ConfigError(f"train.n_train must be >= 1, got {self.n_train!r}")
+        if self.finetune_epochs < 1 or self.finetune_lr <= 0:
+            raise ConfigError(
+                f"train.finetune_epochs and finetune_lr must be positive, got "
+                f"{self.finetune_epochs!r}, {self.finetune_lr!r}"
+            )
         self.controller_options()  # validates the rest
 
     def controller_options(self) -> ControllerOptions:
-        """The options of :func:`~stlsynth.train.fit_controller`."""
+        """The options of :func:`~stlsynth.train.fit_controller` (training from scratch)."""
         d = dataclasses.asdict(self)
-        d.pop("n_train")
+        for key in ("n_train", "init_from_single", "finetune_epochs", "finetune_lr"):
+            d.pop(key)
         return ControllerOptions(**d)
+
+    def finetune_options(self) -> ControllerOptions:
+        """The options of the fine-tuning of cluster controllers (``init_from_single``)."""
+        return dataclasses.replace(
+            self.controller_options(),
+            epochs=self.finetune_epochs,
+            lr=self.finetune_lr,
+            lr_schedule="constant",
+            temperature_start=self.temperature_end,
+        )
 
 
 @dataclass(frozen=True)

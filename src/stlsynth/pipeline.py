@@ -225,6 +225,13 @@ def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
     return stable_hash(parts)
 
 
+def _drop_stale(path: Path, key: str) -> None:
+    """Delete a checkpoint written for another configuration (it cannot be resumed)."""
+    if path.is_file() and load_module(path)[1].get("config_hash") != key:
+        log.warning("%s was trained with another configuration; retraining", path)
+        path.unlink()
+
+
 def _write_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1))
 
@@ -248,7 +255,8 @@ def classify_stage(
     model_path = run_dir / "models" / "classifier.safetensors"
     if force:
         model_path.unlink(missing_ok=True)
-    elif summary_path.is_file() and model_path.is_file():
+    _drop_stale(model_path, key)
+    if summary_path.is_file() and model_path.is_file():
         summary = json.loads(summary_path.read_text())
         if summary.get("config_hash") == key:
             return summary
@@ -333,34 +341,41 @@ def train_stage(
         summary = {"config_hash": key, "controllers": {}}
     summary["cluster_sizes"] = [len(p) for p in parts]
     jobs: list[tuple[str, np.ndarray]] = []
+    if controllers in ("single", "all") or cfg.init_from_single:
+        jobs.append(("single", np.arange(cfg.n_train)))
     if controllers in ("clustered", "all"):
         jobs += [(f"cluster-{c + 1}", p) for c, p in enumerate(parts)]
-    if controllers in ("single", "all"):
-        jobs.append(("single", np.arange(cfg.n_train)))
+    if not cfg.init_from_single:  # the paper's order: clusters, then the baseline
+        jobs.sort(key=lambda job: job[0] == "single")
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     for name, idx in jobs:
         path = models / f"{name}.safetensors"
         if force:
             path.unlink(missing_ok=True)
+        _drop_stale(path, key)
+        finetune = cfg.init_from_single and name != "single"
+        options = cfg.finetune_options() if finetune else cfg.controller_options()
         done = summary["controllers"].get(name)
-        if done and done.get("epochs") == cfg.epochs and path.is_file() and not force:
+        if done and done.get("epochs") == options.epochs and path.is_file() and not force:
             continue
         if len(idx) == 0:
             # A cluster the classifier never predicts: train on everything so the switching
             # policy stays defined (it will never route an instance here).
             log.warning("train: cluster %s receives no instances; using all of them", name)
             idx = np.arange(cfg.n_train)
+        init = load_module(models / "single.safetensors")[0] if finetune else None
         bar = progress_factory(name) if callable(progress_factory) else None
         try:
             _, tlog = fit_controller(
                 scenario,
                 inst.x0[idx],
                 inst.params[idx],
-                cfg.controller_options(),
+                options,
                 checkpoint=path,
                 config_hash=key,
                 name=name,
                 progress=(lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None,
+                init=init,
             )
         finally:
             if bar is not None and hasattr(bar, "close"):
@@ -372,6 +387,7 @@ def train_stage(
             "train_time_s": sum(e.wall_time for e in tlog.epochs),
             "final_satisfied": tlog.epochs[-1].satisfied,
             "final_robustness": tlog.epochs[-1].robustness,
+            "fine_tuned_from_single": finetune,
         }
         _write_json(summary_path, summary)
     _write_json(summary_path, summary)

@@ -372,6 +372,9 @@ def fit_controller(
         Seeds the epoch shuffles, so different controllers see different orders.
     progress
         Called as ``progress(epoch, epochs, info)`` after every epoch.
+    init
+        A trained controller of the same architecture to start from (fine-tuning) instead
+        of a random initialisation.
 
     Returns
     -------
@@ -393,6 +396,7 @@ def _fit_controller(
     config_hash: str = "",
     name: str = "controller",
     progress: Callable[[int, int, dict], None] | None = None,
+    init: RNNController | None = None,
 ) -> tuple[RNNController, TrainLog]:
     """:func:`fit_controller` without the thread setting."""
     n = len(x0)
@@ -413,7 +417,11 @@ def _fit_controller(
         system.position_dims,
         angle_dims=getattr(system, "angle_dims", ()),
     )
-    model.fit_normalization(X0, P)
+    if init is not None:
+        # Fine-tune a copy of a trained controller (its normalisation included).
+        model.load_state_dict(init.state_dict())
+    else:
+        model.fit_normalization(X0, P)
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)
     path = Path(checkpoint) if checkpoint else None
     start, log = _resume(path, model, opt, config_hash)
