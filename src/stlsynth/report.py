@@ -253,8 +253,9 @@ def write_report(config: Any, run_dir: Path) -> Path:
     )
     clustered_total = 0.0
     for name, row in train["controllers"].items():
+        label = f"{name} (fine-tuned from single)" if row.get("fine_tuned_from_single") else name
         times += (
-            f"| {name} | {row['n_instances']} | {row['epochs']} | {row['train_time_s']:.1f} |\n"
+            f"| {label} | {row['n_instances']} | {row['epochs']} | {row['train_time_s']:.1f} |\n"
         )
         if name != "single":
             clustered_total += row["train_time_s"]
