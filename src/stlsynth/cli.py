@@ -228,6 +228,14 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_arguments(parser: argparse.ArgumentParser, run_help: str, force_help: str | None) -> None:
+    """The ``--run``, ``--config`` (and ``--force``) options of the per-stage commands."""
+    parser.add_argument("--run", required=True, help=run_help)
+    parser.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+    if force_help is not None:
+        parser.add_argument("--force", action="store_true", help=force_help)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stlsynth`` command."""
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
@@ -274,9 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Compute the Algorithm 1 features of the run's optimal trajectories, "
         "cluster them with X-means, and draw them by cluster (the paper's Fig. 5).",
     )
-    cluster.add_argument("--run", required=True, help="run folder written by 'stlsynth solve'")
-    cluster.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
-    cluster.add_argument("--force", action="store_true", help="recompute even if up to date")
+    _run_arguments(
+        cluster, "run folder written by 'stlsynth solve'", "recompute even if up to date"
+    )
     cluster.set_defaults(handler=_cluster)
 
     classify = sub.add_parser(
@@ -284,9 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="train the classification network (Algorithm 2)",
         description="Train the DeepSets classifier from (x0, obstacles) to the run's clusters.",
     )
-    classify.add_argument("--run", required=True, help="run folder with clusters.npz")
-    classify.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
-    classify.add_argument("--force", action="store_true", help="retrain from scratch")
+    _run_arguments(classify, "run folder with clusters.npz", "retrain from scratch")
     classify.set_defaults(handler=_classify)
 
     train = sub.add_parser(
@@ -295,15 +301,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Split new instances by the classifier and train one RNN controller per "
         "cluster by backpropagation through time, and the single-RNN baseline on all.",
     )
-    train.add_argument("--run", required=True, help="run folder with a trained classifier")
-    train.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
+    _run_arguments(train, "run folder with a trained classifier", "retrain from scratch")
     train.add_argument(
         "--controllers",
         default="all",
         choices=("clustered", "single", "all"),
         help="which controllers to train (default: all)",
     )
-    train.add_argument("--force", action="store_true", help="retrain from scratch")
     train.set_defaults(handler=_train)
 
     for name, handler, text in (
@@ -315,10 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("report", _report, "write report.md with the tables and figures of a run"),
     ):
         p = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
-        p.add_argument("--run", required=True, help="run folder")
-        p.add_argument("--config", help="TOML configuration (default: the run's config.toml)")
-        if name == "evaluate":
-            p.add_argument("--force", action="store_true", help="recompute")
+        _run_arguments(p, "run folder", "recompute" if name == "evaluate" else None)
         p.set_defaults(handler=handler)
 
     runp = sub.add_parser(
