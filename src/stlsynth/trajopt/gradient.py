@@ -21,6 +21,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.systems import rollout
+from stlsynth.trajopt.common import check_ranges, random_controls
 from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver, _best
 from stlsynth.trajopt.result import SolveResult, StartResult
 
@@ -77,11 +78,7 @@ class BatchedOptions:
             "chunk": isinstance(self.chunk, int) and self.chunk >= 1,
             "dtype": self.dtype in ("float32", "float64"),
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"batched.{name} is out of range: {getattr(self, name)!r}")
-        if not (self.zero_start or self.heuristic_starts or self.random_starts):
-            raise ConfigError("batched: no starts enabled (zero, heuristic and random are all off)")
+        check_ranges("batched", self, checks)
 
 
 class BatchedSolver:
@@ -132,14 +129,17 @@ class BatchedSolver:
             rows += list(range(b))
             names += ["zero"] * b
             parts.append(np.zeros((b, T, nu)))
-        lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
-        mid, half = (lo + hi) / 2, (hi - lo) / 2 * opt.random_scale
         for i in range(opt.random_starts):
             rows += list(range(b))
             names += [f"random{i}"] * b
         if opt.random_starts:
-            rand = np.stack([r.uniform(-1, 1, size=(opt.random_starts, T, nu)) for r in rngs])
-            parts.append((mid + half * rand).transpose(1, 0, 2, 3).reshape(-1, T, nu))
+            rand = np.stack(
+                [
+                    random_controls(sc.system, T, r, opt.random_starts, opt.random_scale)
+                    for r in rngs
+                ]
+            )
+            parts.append(rand.transpose(1, 0, 2, 3).reshape(-1, T, nu))
         rows_a = np.asarray(rows, dtype=np.int64)
         order = np.argsort(rows_a, kind="stable")  # group each instance's rows together
         u0 = np.concatenate(parts)[order]

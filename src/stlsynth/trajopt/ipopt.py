@@ -27,6 +27,7 @@ from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.stl.casadi import robustness_tree
 from stlsynth.systems import rollout
+from stlsynth.trajopt.common import check_ranges, random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
 
@@ -87,11 +88,7 @@ class IpoptOptions:
             "random_scale": 0 < self.random_scale <= 1,
             "max_starts": isinstance(self.max_starts, int) and self.max_starts >= 1,
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"ipopt.{name} is out of range: {getattr(self, name)!r}")
-        if not (self.zero_start or self.heuristic_starts or self.random_starts):
-            raise ConfigError("ipopt: no starts enabled (zero, heuristic and random are all off)")
+        check_ranges("ipopt", self, checks)
 
 
 class IpoptSolver:
@@ -179,10 +176,9 @@ class IpoptSolver:
             out.update({k: v for k, v in guesses.items() if k != "zero"})
         if opt.zero_start:
             out["zero"] = np.zeros((sc.horizon, sc.system.n_u))
-        lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
-        mid, half = (lo + hi) / 2, (hi - lo) / 2 * opt.random_scale
-        for i in range(opt.random_starts):
-            out[f"random{i}"] = mid + half * rng.uniform(-1, 1, size=(sc.horizon, len(lo)))
+        rand = random_controls(sc.system, sc.horizon, rng, opt.random_starts, opt.random_scale)
+        for i, u in enumerate(rand):
+            out[f"random{i}"] = u
         names = list(out)[: opt.max_starts]
         return {k: out[k] for k in names}
 
