@@ -21,7 +21,7 @@ test: $(VENV)/.installed
 	$(PY) -m pytest -m "not slow" -q
 
 test-slow: $(VENV)/.installed
-	$(PY) -m pytest -m slow -q
+	$(PY) -m pytest -m slow -q || [ $$? -eq 5 ]  # exit 5: no test is marked slow yet
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_robustness.py
