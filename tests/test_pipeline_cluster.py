@@ -111,3 +111,27 @@ def test_train_stage_can_fine_tune_clusters_from_the_single_controller(run, tmp_
     assert rows["single"]["epochs"] == 2 and not rows["single"]["fine_tuned_from_single"]
     tuned = [r for k, r in rows.items() if k != "single"]
     assert tuned and all(r["epochs"] == 1 and r["fine_tuned_from_single"] for r in tuned)
+
+
+def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file
+
+    from stlsynth.pipeline import classify_stage, train_stage
+
+    paths = {}
+    for workers in (1, 2):
+        cfg = config_from_dict({**TINY, "train": {**TINY["train"], "workers": workers}})
+        copy = tmp_path / f"w{workers}"
+        shutil.copytree(run, copy, ignore=shutil.ignore_patterns("models", "train.json"))
+        cluster_stage(cfg, copy)
+        classify_stage(cfg, copy)
+        train_stage(cfg, copy)
+        paths[workers] = copy / "models"
+    names = sorted(p.name for p in paths[1].glob("*.safetensors"))
+    assert names == sorted(p.name for p in paths[2].glob("*.safetensors")) and len(names) >= 3
+    for name in names:
+        a, b = load_file(str(paths[1] / name)), load_file(str(paths[2] / name))
+        assert a.keys() == b.keys()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)

@@ -216,6 +216,9 @@ class TrainConfig:
         controller from it and fine-tune it on the cluster's instances for
         ``finetune_epochs`` at ``finetune_lr`` (smooth temperature fixed at
         ``temperature_end``), instead of training each from scratch.
+    workers
+        Controllers trained at the same time, each in its own process (0 = one per CPU
+        core). It changes where they are trained, not what they learn.
     """
 
     n_train: int = 2000
@@ -234,8 +237,11 @@ class TrainConfig:
     init_from_single: bool = False
     finetune_epochs: int = 10
     finetune_lr: float = 1e-3
+    workers: int = 0
 
     def __post_init__(self) -> None:
+        if self.workers < 0:
+            raise ConfigError(f"train.workers must be >= 0, got {self.workers!r}")
         if self.n_train < 1:
             raise ConfigError(f"train.n_train must be >= 1, got {self.n_train!r}")
         if self.finetune_epochs < 1 or self.finetune_lr <= 0:
@@ -248,9 +254,14 @@ class TrainConfig:
     def controller_options(self) -> ControllerOptions:
         """The options of :func:`~stlsynth.train.fit_controller` (training from scratch)."""
         d = dataclasses.asdict(self)
-        for key in ("n_train", "init_from_single", "finetune_epochs", "finetune_lr"):
+        for key in ("n_train", "init_from_single", "finetune_epochs", "finetune_lr", "workers"):
             d.pop(key)
         return ControllerOptions(**d)
+
+    @property
+    def n_workers(self) -> int:
+        """``workers``, with 0 resolved to the number of CPU cores."""
+        return self.workers or (os.cpu_count() or 1)
 
     def finetune_options(self) -> ControllerOptions:
         """The options of the fine-tuning of cluster controllers (``init_from_single``)."""

@@ -25,6 +25,7 @@ import dataclasses
 import json
 import logging
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,7 @@ from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.report import plot_clusters, write_report
 from stlsynth.train import (
+    checkpoint_meta,
     fit_classifier,
     fit_controller,
     load_module,
@@ -222,6 +224,8 @@ def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
     parts = {"solve": config.solve.results_hash(config.scenario), "n": config.solve.n}
     for name in sections:
         parts[name] = dataclasses.asdict(getattr(config, name))
+    if "train" in parts:
+        parts["train"].pop("workers")  # where controllers train, not what they learn
     return stable_hash(parts)
 
 
@@ -234,6 +238,78 @@ def _drop_stale(path: Path, key: str) -> None:
 
 def _write_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+def _train_job(job: dict, progress: object = None) -> dict:
+    """Train one controller (in this process or a worker) and write its log; its summary."""
+    init = load_module(job["init"])[0] if job["init"] is not None else None
+    _, tlog = fit_controller(
+        job["scenario"].build(),
+        job["x0"],
+        job["params"],
+        job["options"],
+        checkpoint=job["path"],
+        config_hash=job["key"],
+        name=job["name"],
+        progress=progress,
+        init=init,
+    )
+    atomic_write_text(job["log_path"], tlog.to_json_lines())
+    return {
+        "n_instances": len(job["x0"]),
+        "epochs": len(tlog.epochs),
+        "train_time_s": sum(e.wall_time for e in tlog.epochs),
+        "final_satisfied": tlog.epochs[-1].satisfied,
+        "final_robustness": tlog.epochs[-1].robustness,
+        "fine_tuned_from_single": job["init"] is not None,
+    }
+
+
+def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Iterator:
+    """Train independent controllers, up to ``workers`` at a time; yield (name, summary).
+
+    In worker processes a controller reports progress through its checkpoint, which it
+    rewrites after every epoch: the bars here follow the epoch in its header.
+    """
+    bars = {
+        j["name"]: progress_factory(j["name"]) if callable(progress_factory) else None for j in jobs
+    }
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                bar = bars[job["name"]]
+                cb = (lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None
+                yield job["name"], _train_job(job, cb)
+            return
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from multiprocessing import get_context
+
+        from stlsynth.parallel import _init_worker
+
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(
+            min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker
+        ) as pool:
+            # Largest first, so the longest job does not start last.
+            order = sorted(jobs, key=lambda j: -len(j["x0"]))
+            pending = {pool.submit(_train_job, job): job for job in order}
+            try:
+                while pending:
+                    done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        job = pending.pop(fut)
+                        yield job["name"], fut.result()
+                    for job in pending.values():
+                        bar, epoch = bars[job["name"]], checkpoint_meta(job["path"]).get("epoch")
+                        if bar is not None and epoch:
+                            bar.update(epoch, job["options"].epochs)
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    finally:
+        for bar in bars.values():
+            if bar is not None and hasattr(bar, "close"):
+                bar.close()
 
 
 def classify_stage(
@@ -308,7 +384,8 @@ def train_stage(
     Draws ``train.n_train`` new instances (stage ``"train"`` seeds, never those of the
     solve or test stages), splits them by the classifier's prediction, and trains one
     controller per cluster on its share and the single baseline on all of them, each with
-    the same epochs. Every controller resumes from its last finished epoch.
+    the same epochs. Every controller resumes from its last finished epoch. Controllers
+    train in parallel, ``train.workers`` processes at a time (one thread each).
 
     Parameters
     ----------
@@ -348,6 +425,7 @@ def train_stage(
     if not cfg.init_from_single:  # the paper's order: clusters, then the baseline
         jobs.sort(key=lambda job: job[0] == "single")
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    todo: list[dict] = []
     for name, idx in jobs:
         path = models / f"{name}.safetensors"
         if force:
@@ -363,33 +441,27 @@ def train_stage(
             # policy stays defined (it will never route an instance here).
             log.warning("train: cluster %s receives no instances; using all of them", name)
             idx = np.arange(cfg.n_train)
-        init = load_module(models / "single.safetensors")[0] if finetune else None
-        bar = progress_factory(name) if callable(progress_factory) else None
-        try:
-            _, tlog = fit_controller(
-                scenario,
-                inst.x0[idx],
-                inst.params[idx],
-                options,
-                checkpoint=path,
-                config_hash=key,
-                name=name,
-                progress=(lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None,
-                init=init,
-            )
-        finally:
-            if bar is not None and hasattr(bar, "close"):
-                bar.close()
-        atomic_write_text(run_dir / "logs" / f"{name}.jsonl", tlog.to_json_lines())
-        summary["controllers"][name] = {
-            "n_instances": len(idx),
-            "epochs": len(tlog.epochs),
-            "train_time_s": sum(e.wall_time for e in tlog.epochs),
-            "final_satisfied": tlog.epochs[-1].satisfied,
-            "final_robustness": tlog.epochs[-1].robustness,
-            "fine_tuned_from_single": finetune,
-        }
-        _write_json(summary_path, summary)
+        todo.append(
+            {
+                "scenario": config.scenario,
+                "x0": inst.x0[idx],
+                "params": inst.params[idx],
+                "options": options,
+                "path": path,
+                "key": key,
+                "name": name,
+                "init": models / "single.safetensors" if finetune else None,
+                "log_path": run_dir / "logs" / f"{name}.jsonl",
+            }
+        )
+    # Fine-tuned cluster controllers start from the single one: it trains first, alone.
+    waves = [[j for j in todo if j["name"] == "single"], [j for j in todo if j["name"] != "single"]]
+    if not cfg.init_from_single:
+        waves = [todo]
+    for wave in waves:
+        for name, entry in _train_wave(wave, cfg.n_workers, progress_factory):
+            summary["controllers"][name] = entry
+            _write_json(summary_path, summary)
     _write_json(summary_path, summary)
     return summary
 

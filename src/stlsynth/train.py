@@ -33,6 +33,7 @@ __all__ = [
     "ControllerOptions",
     "EpochLog",
     "TrainLog",
+    "checkpoint_meta",
     "fit_classifier",
     "fit_controller",
     "load_module",
@@ -183,6 +184,18 @@ def _read_header(path: Path) -> dict:
 
     with safe_open(str(path), framework="pt") as f:
         return f.metadata() or {}
+
+
+def checkpoint_meta(path: str | Path) -> dict:
+    """The metadata of a file written by :func:`save_module` (``{}`` if there is none yet),
+    read from its header alone (cheap: for progress while another process trains)."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(_read_header(path).get("meta", "{}"))
+    except (OSError, ValueError):  # replaced while being read: no news this time
+        return {}
 
 
 def load_module(path: str | Path) -> tuple[torch.nn.Module, dict, dict]:
