@@ -429,6 +429,7 @@ def _fit_controller(
         P.shape[2],
         system.position_dims,
         angle_dims=getattr(system, "angle_dims", ()),
+        heading_dim=getattr(system, "heading_dim", None),
     )
     if init is not None:
         # Fine-tune a copy of a trained controller (its normalisation included).

@@ -30,7 +30,7 @@ def _params(b=6, n_obs=4, seed=0):
 def test_outputs_are_exactly_equal_under_any_obstacle_permutation():
     torch.manual_seed(0)
     clf = DeepSetsClassifier(5, 3)
-    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0))
+    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), angle_dims=(2,), heading_dim=2)
     x0, p = torch.randn(6, 5), _params()
     logits = clf(x0, p)
     state = ctl.initial_state(6, x0)
@@ -45,7 +45,7 @@ def test_outputs_are_exactly_equal_under_any_obstacle_permutation():
 def test_controls_stay_inside_the_bounds_for_any_input():
     torch.manual_seed(1)
     lo, hi = (-2.0, -10.0), (2.0, 10.0)
-    ctl = RNNController(5, 2, lo, hi, hidden=8)
+    ctl = RNNController(5, 2, lo, hi, hidden=8, angle_dims=(2,), heading_dim=2)
     with torch.no_grad():
         for p in ctl.out.parameters():
             p.mul_(1e3)  # saturate the output layer
@@ -63,7 +63,15 @@ def test_gradcheck_of_a_rollout_wrt_the_weights(cell):
     torch.manual_seed(2)
     veh = Vehicle()
     ctl = RNNController(
-        5, 2, veh.u_min, veh.u_max, hidden=3, cell=cell, obstacle_features=2
+        5,
+        2,
+        veh.u_min,
+        veh.u_max,
+        hidden=3,
+        cell=cell,
+        obstacle_features=2,
+        angle_dims=veh.angle_dims,
+        heading_dim=veh.heading_dim,
     ).double()
     x0 = torch.randn(2, 5, dtype=torch.float64)
     p = _params(2, 2).double()
@@ -126,3 +134,25 @@ def test_angle_features_make_the_controller_periodic_in_the_heading():
     state = ctl.initial_state(8, x)
     torch.testing.assert_close(ctl.step(shifted, p, state)[0], ctl.step(x, p, state)[0])
     assert ctl.architecture()["angle_dims"] == [2]
+
+
+def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
+    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), heading_dim=2).double()
+    # Vehicle at (1, 1) heading +y; obstacle centre (1, 4), radius 2: 3 ahead, 0 left,
+    # clearance 1. A second at (0, 1), radius 0.5: 0 ahead, 1 to the left, clearance 0.5.
+    x = torch.tensor([[1.0, 1.0, torch.pi / 2, 0.7, 0.0]], dtype=torch.float64)
+    p = torch.tensor([[[1.0, 4.0, 2.0], [0.0, 1.0, 0.5]]], dtype=torch.float64)
+    z = ctl._relative(x, p)
+    want = [[0.0, 3.0, 2.0, 1.0, 3.0, 0.0], [-1.0, 0.0, 0.5, 0.5, 0.0, 1.0]]
+    torch.testing.assert_close(z[0], torch.tensor(want, dtype=torch.float64))
+    # Rotating positions, centres and heading together leaves clearance and body frame alone.
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(16, 5, generator=g, dtype=torch.float64)
+    p = torch.rand(16, 3, 3, generator=g, dtype=torch.float64) * 5
+    a = torch.rand(16, 1, generator=g, dtype=torch.float64) * 6.3
+    rot = torch.cat([torch.cos(a), -torch.sin(a), torch.sin(a), torch.cos(a)], -1).view(16, 2, 2)
+    xr, pr = x.clone(), p.clone()
+    xr[:, :2] = (rot @ x[:, :2, None])[..., 0]
+    xr[:, 2] = x[:, 2] + a[:, 0]
+    pr[..., :2] = (rot[:, None] @ p[..., :2, None])[..., 0]
+    torch.testing.assert_close(ctl._relative(xr, pr)[..., 3:], ctl._relative(x, p)[..., 3:])

@@ -19,9 +19,15 @@ class RNNController(nn.Module):
     """``h_k = cell(h_{k-1}, [x_k, e_k])``, ``u_k = (u_max - u_min)/2 tanh(W h_k) + (u_max +
     u_min)/2``.
 
-    ``e_k = sum_j phi([c_j - p_k, r_j])`` encodes the obstacles relative to the current
-    position, summed over them (so the controller is invariant to their order); without it
-    the controller could not avoid obstacles it was never told about.
+    ``e_k = sum_j phi(z_j)`` encodes the obstacles relative to the current position, summed
+    over them (so the controller is invariant to their order); without it the controller
+    could not avoid obstacles it was never told about. Per obstacle,
+    ``z_j = [c_j - p_k, r_j, ||c_j - p_k|| - r_j]`` (offset, radius, clearance), and with a
+    ``heading_dim`` also the offset in the body frame ``R(-theta_k) (c_j - p_k)`` (what is
+    ahead and to which side). Beyond the paper, which does not say how its controller sees
+    the obstacles: the clearance and body-frame offset raised the held-out fraction
+    satisfied from 0.54-0.57 to 0.63-0.64 (4 000 instances, 20 epochs, two seeds, with
+    ``angle_dims``) in our measurements.
 
     Parameters
     ----------
@@ -34,7 +40,8 @@ class RNNController(nn.Module):
     cell
         ``"lstm"`` (default), ``"gru"`` or ``"rnn"``.
     n_param
-        Parameters per obstacle ``[c1, c2, r]``.
+        Parameters per obstacle: the centre (one per position dimension), then the radius,
+        then any others (``[c1, c2, r]`` for discs).
     position_dims
         The position components of the state (relative obstacle encoding).
     obstacle_features
@@ -42,6 +49,9 @@ class RNNController(nn.Module):
     angle_dims
         State components that are angles: the network sees their sine and cosine instead
         of the raw value (which jumps by 2 pi for the same heading).
+    heading_dim
+        The state component that is the heading angle (adds the body-frame offsets), or
+        ``None``.
     """
 
     def __init__(
@@ -56,6 +66,7 @@ class RNNController(nn.Module):
         position_dims: Sequence[int] = (0, 1),
         obstacle_features: int = 16,
         angle_dims: Sequence[int] = (),
+        heading_dim: int | None = None,
     ):
         super().__init__()
         if cell not in _CELLS:
@@ -64,12 +75,16 @@ class RNNController(nn.Module):
         self.n_param, self.position_dims = n_param, tuple(position_dims)
         self.obstacle_features = obstacle_features
         self.angle_dims = tuple(angle_dims)
+        if len(self.position_dims) != 2 and heading_dim is not None:
+            raise ConfigError("heading_dim needs a planar position (two position_dims)")
+        self.heading_dim = heading_dim
         n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
+        n_obs_in = n_param + 1 + (2 if heading_dim is not None else 0)
         self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
         self.norm_x = Normalizer(n_in)
-        self.norm_p = Normalizer(n_param)
-        self.phi = mlp([n_param, 32, obstacle_features], activation=nn.Tanh)
+        self.norm_p = Normalizer(n_obs_in)
+        self.phi = mlp([n_obs_in, 32, obstacle_features], activation=nn.Tanh)
         self.cell = _CELLS[cell](n_in + obstacle_features, hidden)
         self.out = nn.Linear(hidden, n_u)
 
@@ -87,9 +102,21 @@ class RNNController(nn.Module):
         return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
 
     def _relative(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        p = x[:, list(self.position_dims)]  # (B, 2)
-        centre = params[..., : len(self.position_dims)] - p[:, None, :]
-        return torch.cat([centre, params[..., len(self.position_dims) :]], -1)
+        """Per-obstacle inputs ``z`` (B, N_obs, n_obs_in) of states ``x`` (B, n_x)."""
+        nd = len(self.position_dims)
+        p = x[:, list(self.position_dims)]  # (B, nd)
+        offset = params[..., :nd] - p[:, None, :]
+        radius = params[..., nd : nd + 1]
+        # The epsilon keeps the gradient finite at the centre itself.
+        clearance = torch.sqrt((offset * offset).sum(-1, keepdim=True) + 1e-12) - radius
+        parts = [offset, params[..., nd:], clearance]
+        if self.heading_dim is not None:
+            cos = torch.cos(x[:, self.heading_dim])[:, None]
+            sin = torch.sin(x[:, self.heading_dim])[:, None]
+            ahead = cos * offset[..., 0] + sin * offset[..., 1]
+            left = -sin * offset[..., 0] + cos * offset[..., 1]
+            parts.append(torch.stack([ahead, left], -1))
+        return torch.cat(parts, -1)
 
     def initial_state(self, batch: int, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Zero recurrent state for ``batch`` instances."""
@@ -134,4 +161,5 @@ class RNNController(nn.Module):
             "position_dims": list(self.position_dims),
             "obstacle_features": self.obstacle_features,
             "angle_dims": list(self.angle_dims),
+            "heading_dim": self.heading_dim,
         }

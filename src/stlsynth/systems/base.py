@@ -31,6 +31,9 @@ class System(ABC):
     position_dims: tuple[int, int] = (0, 1)
     #: Indices of angles in the state (controllers see their sine and cosine).
     angle_dims: tuple[int, ...] = ()
+    #: Index of the heading angle of a planar vehicle, or ``None`` (controllers then also
+    #: see the obstacles in the body frame).
+    heading_dim: int | None = None
 
     @abstractmethod
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -43,6 +43,8 @@ class Vehicle(System):
     n_u = 2
     state_names = ("p1", "p2", "theta", "v", "omega")
     position_dims = (0, 1)
+    angle_dims = (2,)
+    heading_dim = 2
 
     def __post_init__(self) -> None:
         if not (self.mass > 0 and self.inertia > 0):
