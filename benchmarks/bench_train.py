@@ -33,7 +33,10 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
     x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
     p = torch.as_tensor(inst.params, dtype=torch.float32)
     torch.manual_seed(0)
-    ctl = RNNController(5, 2, sc.system.u_min, sc.system.u_max)
+    veh = sc.system
+    ctl = RNNController(
+        5, 2, veh.u_min, veh.u_max, angle_dims=veh.angle_dims, heading_dim=veh.heading_dim
+    )
     ctl.fit_normalization(x0, p)
     opt = torch.optim.Adam(ctl.parameters(), lr=1e-2)
     spec = sc.spec(p)

@@ -135,3 +135,57 @@ def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
         a, b = load_file(str(paths[1] / name)), load_file(str(paths[2] / name))
         assert a.keys() == b.keys()
         assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+
+
+def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
+    import shutil
+
+    import torch
+
+    from stlsynth.models import SinglePolicy, rollout
+    from stlsynth.pipeline import classify_stage, evaluate_stage, refine_stage, train_stage
+    from stlsynth.stl import robustness
+    from stlsynth.train import load_module, load_policy
+
+    refine = {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 3}
+    cfg = config_from_dict({**TINY, "refine": refine, "evaluate": {"n_test": 16, "cases": 2}})
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("models", "train.json"))
+    cluster_stage(cfg, copy)
+    classify_stage(cfg, copy)
+    train_stage(cfg, copy)
+    summary = refine_stage(cfg, copy)
+    assert [r["round"] for r in summary["rounds"]] == [0, 1]
+    assert all(sum(r["label_counts"]) == 24 for r in summary["rounds"])
+    policy = load_policy(copy, "refined")
+    # The last labels are the argmax of the refined controllers' exact robustness,
+    # recomputed here one controller at a time.
+    sc = cfg.scenario.build()
+    inst = sc.instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    with torch.no_grad():
+        rho = torch.stack(
+            [
+                robustness(
+                    sc.spec(p),
+                    rollout(sc.system, SinglePolicy(c), inst.x0, inst.params, sc.horizon)[0],
+                )
+                for c in policy.controllers
+            ],
+            -1,
+        )
+    counts = np.bincount(rho.argmax(-1).numpy(), minlength=len(policy.controllers)).tolist()
+    assert summary["rounds"][-1]["label_counts"] == counts
+    assert summary["rounds"][-1]["best_satisfied"] == pytest.approx(
+        (rho.max(-1).values > 0).float().mean().item()
+    )
+    # Refined controllers were fine-tuned: they differ from the train stage's.
+    first = load_module(copy / "models" / "cluster-1.safetensors")[0]
+    if summary["rounds"][0]["label_counts"][0]:
+        assert not torch.equal(first.out.weight, policy.controllers[0].out.weight)
+    stamp = (copy / "models" / "refined" / "classifier.safetensors").stat().st_mtime_ns
+    assert refine_stage(cfg, copy) == summary
+    assert (copy / "models" / "refined" / "classifier.safetensors").stat().st_mtime_ns == stamp
+    assert "clustered_refined" in evaluate_stage(cfg, copy)["metrics"]
+    # Disabled, the stage does nothing.
+    assert refine_stage(config_from_dict(TINY), copy) == {}

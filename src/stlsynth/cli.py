@@ -192,6 +192,32 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refine(args: argparse.Namespace) -> int:
+    from stlsynth.pipeline import refine_stage
+    from stlsynth.progress import TqdmProgress
+
+    config = _run_config(args)
+    if not config.refine.enabled:
+        print("refine.enabled is false in this configuration: nothing to do")
+        return 0
+    summary = refine_stage(
+        config,
+        args.run,
+        force=args.force,
+        progress_factory=lambda name: TqdmProgress(name, unit="epoch"),
+    )
+    for r in summary["rounds"]:
+        print(
+            f"round {r['round']}: instances per controller {r['label_counts']}, "
+            f"best controller satisfies {r['best_satisfied']:.3f}"
+        )
+    print(
+        f"refined classifier: held-out accuracy {summary['classifier_val_accuracy']:.3f}; "
+        f"its choice satisfies {summary['switching_satisfied']:.3f} of the training instances"
+    )
+    return 0
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import evaluate_stage
     from stlsynth.report import table_metrics
@@ -310,6 +336,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.set_defaults(handler=_train)
 
+    refine = sub.add_parser(
+        "refine",
+        help="refine the switching policy on its controllers' results (beyond the paper)",
+        description="Label the training instances by the cluster controller that satisfies "
+        "them best, fine-tune each controller on its instances, and train a classifier on "
+        "the final labels ([refine] in the configuration).",
+    )
+    _run_arguments(refine, "run folder with trained cluster controllers", "redo from scratch")
+    refine.set_defaults(handler=_refine)
+
     for name, handler, text in (
         (
             "evaluate",
@@ -324,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     runp = sub.add_parser(
         "run",
-        help="run every stage: solve, cluster, classify, train, evaluate, report",
+        help="run every stage: solve, cluster, classify, train, refine, evaluate, report",
         description="Run the whole experiment; stages already done for the same configuration "
         "are skipped, so an interrupted run continues where it stopped.",
     )

@@ -30,6 +30,7 @@ __all__ = [
     "ClusterConfig",
     "EvaluateConfig",
     "ExperimentConfig",
+    "RefineConfig",
     "ScenarioConfig",
     "SolveConfig",
     "TrainConfig",
@@ -301,6 +302,38 @@ class EvaluateConfig:
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """Beyond the paper: refine the switching policy on its own controllers' results.
+
+    The classifier of Algorithm 2 learns the clusters of the optimal trajectories, which
+    says little about which trained controller will satisfy the specification on an
+    instance. With ``enabled``, every training instance (the train stage's ``n_train``) is
+    labelled with the cluster controller that reaches the highest exact robustness on it;
+    for ``rounds`` rounds every controller is fine-tuned on the instances so labelled
+    (``epochs``, ``lr``, ``batch_size``, the smooth temperature at ``train.temperature_end``)
+    and the instances are labelled again; then a classifier of the ``[classify]``
+    architecture is trained on the final labels (``classifier_epochs``,
+    ``classifier_batch_size``). The evaluation reports the refined switching policy beside
+    the paper's. A hard-assignment alternation, like k-means over controllers.
+    """
+
+    enabled: bool = False
+    rounds: int = 2
+    epochs: int = 10
+    lr: float = 1e-3
+    batch_size: int = 64
+    classifier_epochs: int = 100
+    classifier_batch_size: int = 128
+
+    def __post_init__(self) -> None:
+        if self.rounds < 0:
+            raise ConfigError(f"refine.rounds must be >= 0, got {self.rounds!r}")
+        for name in ("epochs", "lr", "batch_size", "classifier_epochs", "classifier_batch_size"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"refine.{name} must be > 0, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment: one section per stage."""
 
@@ -309,6 +342,7 @@ class ExperimentConfig:
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     classify: ClassifierOptions = field(default_factory=ClassifierOptions)
     train: TrainConfig = field(default_factory=TrainConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
 
@@ -400,6 +434,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     cluster = _build(ClusterConfig, dict(data.get("cluster", {})), "cluster")
     classify = _build(ClassifierOptions, dict(data.get("classify", {})), "classify")
     train = _build(TrainConfig, dict(data.get("train", {})), "train")
+    refine = _build(RefineConfig, dict(data.get("refine", {})), "refine")
     evaluate = _build(EvaluateConfig, dict(data.get("evaluate", {})), "evaluate")
     return ExperimentConfig(
         scenario=scenario,
@@ -407,6 +442,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         cluster=cluster,
         classify=classify,
         train=train,
+        refine=refine,
         evaluate=evaluate,
     )
 

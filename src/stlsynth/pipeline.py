@@ -14,6 +14,8 @@ folder::
     runs/NAME/logs/               one JSON line per epoch of every network
     runs/NAME/classify.json       held-out accuracy of the classifier
     runs/NAME/train.json          cluster sizes (Algorithm 3) and training times (Table IV)
+    runs/NAME/models/refined/     with refine.enabled: the refined classifier and controllers
+    runs/NAME/refine.json         labels per refinement round, refined classifier accuracy
     runs/NAME/evaluate.json       Table V, Table VI and per-cluster metrics on test instances
     runs/NAME/evaluate.npz        the test rollouts of every policy
     runs/NAME/report.md           tables and figures, every number from the files above
@@ -25,6 +27,7 @@ import dataclasses
 import json
 import logging
 import shutil
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -59,6 +62,7 @@ __all__ = [
     "classify_stage",
     "cluster_stage",
     "evaluate_stage",
+    "refine_stage",
     "report_stage",
     "run",
     "solve_stage",
@@ -238,6 +242,13 @@ def _drop_stale(path: Path, key: str) -> None:
 
 def _write_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+def _as_float32(a: np.ndarray) -> object:
+    """``a`` as a float32 torch tensor."""
+    import torch
+
+    return torch.as_tensor(a, dtype=torch.float32)
 
 
 def _train_job(job: dict, progress: object = None) -> dict:
@@ -466,6 +477,151 @@ def train_stage(
     return summary
 
 
+def _robustness_matrix(
+    scenario: object, controllers: list, x0: np.ndarray, params: np.ndarray
+) -> np.ndarray:
+    """Exact robustness of every controller on every instance: (N, n_controllers)."""
+    import torch
+
+    from stlsynth.models.policy import _rollout_controller
+    from stlsynth.stl import robustness
+
+    X0 = torch.as_tensor(x0, dtype=torch.float32)
+    P = torch.as_tensor(params, dtype=torch.float32)
+    out = np.empty((len(x0), len(controllers)), dtype=np.float64)
+    with torch.no_grad():
+        for lo in range(0, len(x0), 4096):
+            x, p = X0[lo : lo + 4096], P[lo : lo + 4096]
+            spec = scenario.spec(p)
+            for c, ctl in enumerate(controllers):
+                X, _ = _rollout_controller(ctl, scenario.system, x, p, scenario.horizon)
+                out[lo : lo + len(x), c] = robustness(spec, X).numpy()
+    return out
+
+
+def refine_stage(
+    config: ExperimentConfig,
+    run_dir: str | Path,
+    *,
+    force: bool = False,
+    progress_factory: object = None,
+) -> dict:
+    """Beyond the paper: refine the switching policy on its controllers' own results.
+
+    See :class:`~stlsynth.config.RefineConfig`. Reads the cluster controllers of the train
+    stage, writes ``models/refined/`` (``classifier.safetensors`` and
+    ``cluster-<c>.safetensors``) and ``refine.json``; a no-op returning ``{}`` unless
+    ``refine.enabled``. Every controller and the classifier resume from their checkpoints.
+    """
+    cfg = config.refine
+    if not cfg.enabled:
+        return {}
+    run_dir = Path(run_dir)
+    models = run_dir / "models"
+    refined = models / "refined"
+    key = _stage_hash(config, "cluster", "classify", "train", "refine")
+    out_path = run_dir / "refine.json"
+    final = refined / "classifier.safetensors"
+    if not force and out_path.is_file() and final.is_file():
+        summary = json.loads(out_path.read_text())
+        if summary.get("config_hash") == key:
+            return summary
+    clf_path = models / "classifier.safetensors"
+    if not clf_path.is_file():
+        raise StlsynthError(f"{clf_path} does not exist: run the classify and train stages first")
+    n_c = load_module(clf_path)[0].n_classes
+    paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
+    for path in paths:
+        if checkpoint_meta(path).get("epoch") is None:
+            raise StlsynthError(f"{path} does not exist: run the train stage first")
+    scenario = config.scenario.build()
+    inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
+    options = dataclasses.replace(
+        config.train.finetune_options(), epochs=cfg.epochs, lr=cfg.lr, batch_size=cfg.batch_size
+    )
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    rounds = []
+    t0 = time.perf_counter()
+    for r in range(1, cfg.rounds + 2):
+        controllers = [load_module(p)[0] for p in paths]
+        rho = _robustness_matrix(scenario, controllers, inst.x0, inst.params)
+        labels = rho.argmax(1)
+        rounds.append(
+            {
+                "round": r - 1,
+                "label_counts": np.bincount(labels, minlength=n_c).tolist(),
+                "best_satisfied": float((rho.max(1) > 0).mean()),
+            }
+        )
+        if r > cfg.rounds:
+            break
+        jobs = []
+        for c in range(n_c):
+            idx = np.nonzero(labels == c)[0]
+            path = refined / f"round{r}-cluster-{c + 1}.safetensors"
+            if force:
+                path.unlink(missing_ok=True)
+            _drop_stale(path, key)
+            if len(idx) == 0:  # no instance is best served by it: keep it as it is
+                continue
+            jobs.append(
+                {
+                    "scenario": config.scenario,
+                    "x0": inst.x0[idx],
+                    "params": inst.params[idx],
+                    "options": options,
+                    "path": path,
+                    "key": key,
+                    "name": f"refine{r}-cluster-{c + 1}",
+                    "init": paths[c],
+                    "log_path": run_dir / "logs" / f"refine{r}-cluster-{c + 1}.jsonl",
+                }
+            )
+            paths[c] = path
+        for _ in _train_wave(jobs, config.train.n_workers, progress_factory):
+            pass
+    clf_options = dataclasses.replace(
+        config.classify, epochs=cfg.classifier_epochs, batch_size=cfg.classifier_batch_size
+    )
+    ckpt = refined / "classifier.partial.safetensors"
+    if force:
+        ckpt.unlink(missing_ok=True)
+    _drop_stale(ckpt, key)
+    bar = progress_factory("refined classifier") if callable(progress_factory) else None
+    try:
+        classifier, clf_log = fit_classifier(
+            inst.x0,
+            inst.params,
+            labels,
+            clf_options,
+            checkpoint=ckpt,
+            config_hash=key,
+            progress=(lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None,
+        )
+    finally:
+        if bar is not None and hasattr(bar, "close"):
+            bar.close()
+    atomic_write_text(run_dir / "logs" / "refined-classifier.jsonl", clf_log.to_json_lines())
+    for c, path in enumerate(paths):
+        target = refined / f"cluster-{c + 1}.safetensors"
+        tmp = target.with_suffix(".tmp")
+        shutil.copyfile(path, tmp)
+        tmp.replace(target)
+    chosen = classifier.predict(_as_float32(inst.x0), _as_float32(inst.params)).numpy()
+    summary = {
+        "config_hash": key,
+        "rounds": rounds,
+        "n_instances": len(inst.x0),
+        "classifier_val_accuracy": clf_log.epochs[-1].val_accuracy,
+        "classifier_train_accuracy": clf_log.epochs[-1].train_accuracy,
+        "switching_satisfied": float((rho[np.arange(len(chosen)), chosen] > 0).mean()),
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    ckpt.replace(final)
+    _write_json(out_path, summary)
+    return summary
+
+
 def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool = False) -> dict:
     """The paper's evaluation on ``evaluate.n_test`` fresh test instances.
 
@@ -475,7 +631,7 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     ``evaluate.npz`` (every test rollout).
     """
     run_dir = Path(run_dir)
-    key = _stage_hash(config, "cluster", "classify", "train", "evaluate")
+    key = _stage_hash(config, "cluster", "classify", "train", "refine", "evaluate")
     out_path = run_dir / "evaluate.json"
     if not force and out_path.is_file():
         summary = json.loads(out_path.read_text())
@@ -490,6 +646,8 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     }
     if cfg.simulate:
         policies["clustered_simulate"] = load_policy(run_dir, "switching", select="simulate")
+    if config.refine.enabled:
+        policies["clustered_refined"] = load_policy(run_dir, "refined")
     runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
     pair = compare({k: runs[k] for k in ("single", "clustered")}, scenario.gamma)
@@ -574,5 +732,6 @@ def run(
     cluster_stage(config, run_dir, force=force)
     with_bar("classifier", classify_stage)
     train_stage(config, run_dir, force=force, progress_factory=progress_factory)
+    refine_stage(config, run_dir, force=force, progress_factory=progress_factory)
     evaluate_stage(config, run_dir, force=force)
     return report_stage(config, run_dir)

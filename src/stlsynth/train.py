@@ -498,9 +498,11 @@ def load_policy(
 
     ``name="single"`` loads ``models/single.safetensors``; ``name="switching"`` loads
     ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
-    cluster.
+    cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage).
     """
     models = Path(run_dir) / "models"
+    if name == "refined":
+        models, name = models / "refined", "switching"
     if name == "single":
         controller, _, _ = load_module(models / "single.safetensors")
         return SinglePolicy(controller)
@@ -511,4 +513,4 @@ def load_policy(
             for c in range(classifier.n_classes)
         ]
         return SwitchingPolicy(classifier, controllers, select=select)
-    raise ConfigError(f"unknown policy {name!r} (known: single, switching)")
+    raise ConfigError(f"unknown policy {name!r} (known: single, switching, refined)")
