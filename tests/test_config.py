@@ -14,7 +14,9 @@ from stlsynth.errors import ConfigError
 
 
 def test_defaults_round_trip_through_toml(tmp_path):
-    cfg = config_from_dict({"scenario": {"horizon": 20, "goal": [[6, 14], [10, 16]]}})
+    cfg = config_from_dict(
+        {"scenario": {"horizon": 20, "goal": [[6, 14], [10, 16]]}, "refine": {"enabled": True}}
+    )
     path = tmp_path / "c.toml"
     path.write_text(dump_config(cfg))
     assert load_config(path) == cfg
@@ -38,6 +40,10 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"scenario": {"wind": 3}}, r"scenario: unknown option\(s\) wind"),
         ({"scenario": {"R": "ten"}}, r"^scenario"),
         ({"training": {}}, r"training: unknown section"),
+        ({"refine": {"rounds": -1}}, r"refine\.rounds must be >= 0"),
+        ({"refine": {"enabled": "yes"}}, r"refine\.enabled: must be true or false"),
+        ({"refine": {"classifier_epochs": 0}}, r"refine\.classifier_epochs must be > 0"),
+        ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
         ({"train": {"cell": "transformer"}}, r"train\.cell: must be one of"),
         ({"evaluate": {"n_test": 0}}, r"evaluate"),
         ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion: must be one of"),

@@ -19,6 +19,7 @@ TINY = {
     "cluster": {"n_landmarks": 10, "mds_dims": 4, "kmax": 3},
     "classify": {"epochs": 5},
     "train": {"n_train": 32, "epochs": 2, "batch_size": 16, "hidden": 8},
+    "refine": {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 2},
     "evaluate": {"n_test": 20, "cases": 4},
 }
 
@@ -43,6 +44,8 @@ def test_stlsynth_run_end_to_end(tmp_path):
         "report.md",
         "models/classifier.safetensors",
         "models/single.safetensors",
+        "refine.json",
+        "models/refined/classifier.safetensors",
     ):
         assert (out / name).is_file(), name
     summary = json.loads((out / "evaluate.json").read_text())
@@ -60,6 +63,7 @@ def test_stlsynth_run_end_to_end(tmp_path):
     report = (out / "report.md").read_text()
     figures = re.findall(r"\(([\w.]+\.png)\)", report)
     assert len(set(figures)) >= 4
+    assert "clustered_refined" in summary["metrics"] and "## Refinement" in report
     for fig in figures:
         assert (out / fig).is_file(), fig
     # Everything is done: a second run skips every stage and reports the same numbers.
