@@ -650,7 +650,12 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         policies["clustered_refined"] = load_policy(run_dir, "refined")
     runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
-    pair = compare({k: runs[k] for k in ("single", "clustered")}, scenario.gamma)
+    # The paper's pairwise comparison: control over the instances both policies satisfy.
+    vs_single = {
+        name: compare({"single": runs["single"], name: runs[name]}, scenario.gamma)
+        for name in runs
+        if name != "single"
+    }
     cases = []
     for i in range(min(cfg.cases, cfg.n_test)):
         row = {"case": i + 1, "cluster": int(runs["clustered"].cluster[i]) + 1}
@@ -679,7 +684,10 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "n_test": cfg.n_test,
         "gamma": scenario.gamma,
         "metrics": {k: dataclasses.asdict(v) for k, v in metrics.items()},
-        "metrics_single_vs_clustered": {k: dataclasses.asdict(v) for k, v in pair.items()},
+        "vs_single": {
+            name: {k: dataclasses.asdict(v) for k, v in pair.items()}
+            for name, pair in vs_single.items()
+        },
         "cases": cases,
         "per_cluster": per_cluster,
     }

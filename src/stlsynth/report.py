@@ -19,6 +19,7 @@ __all__ = [
     "save_figure",
     "table_cases",
     "table_metrics",
+    "table_vs_single",
     "write_report",
 ]
 
@@ -185,6 +186,24 @@ def table_metrics(metrics: dict[str, dict]) -> str:
     return head + body
 
 
+def table_vs_single(vs_single: dict[str, dict]) -> str:
+    """Each policy against the single RNN alone: control and total over the instances that
+    both satisfy (the paper's pairwise definition), markdown."""
+    head = (
+        "| policy | instances both satisfy | control: single / policy "
+        "| total: single / policy |\n|---|---|---|---|\n"
+    )
+    body = ""
+    for name, pair in vs_single.items():
+        a, b = pair["single"], pair[name]
+        body += (
+            f"| {_LABELS.get(name, name)} | {b['n_jointly_satisfied']} "
+            f"| {a['mean_control_cost']:.2f} / {b['mean_control_cost']:.2f} "
+            f"| {a['mean_total']:.3f} / {b['mean_total']:.3f} |\n"
+        )
+    return head + body
+
+
 def table_cases(cases: list[dict]) -> str:
     """Table VI: per-case robustness, control, total and distance cost (markdown)."""
     if not cases:
@@ -257,7 +276,9 @@ def write_report(config: Any, run_dir: Path) -> Path:
         f"| {classify['wall_time_s']:.1f} |\n"
     )
     clustered_total = 0.0
-    for name, row in train["controllers"].items():
+    # Clusters in order, then the baseline (the file lists them as they finished).
+    order = sorted(train["controllers"], key=lambda n: (n == "single", len(n), n))
+    for name, row in ((n, train["controllers"][n]) for n in order):
         label = f"{name} (fine-tuned from single)" if row.get("fine_tuned_from_single") else name
         times += (
             f"| {label} | {row['n_instances']} | {row['epochs']} | {row['train_time_s']:.1f} |\n"
@@ -266,6 +287,7 @@ def write_report(config: Any, run_dir: Path) -> Path:
             clustered_total += row["train_time_s"]
     times += f"| all clustered controllers | {tr.n_train} | | {clustered_total:.1f} |\n"
     sat = float(optimal.satisfied.mean())
+    vs_single = table_vs_single(evaluation.get("vs_single", {}))
     refine = ""
     if (run_dir / "refine.json").is_file() and config.refine.enabled:
         ref = json.loads((run_dir / "refine.json").read_text())
@@ -320,6 +342,9 @@ The control loss is averaged over the {evaluation["metrics"]["single"]["n_jointl
 instances that every policy satisfies; total = -robustness + gamma x control.
 
 {table_metrics(evaluation["metrics"])}
+Each policy against the single RNN alone (control over the instances both satisfy):
+
+{vs_single}
 ![switched (red) and single (black) trajectories](fig_trajectories.png)
 
 ## Per case (the paper's Table VI)
