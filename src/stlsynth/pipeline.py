@@ -251,6 +251,31 @@ def _as_float32(a: np.ndarray) -> object:
     return torch.as_tensor(a, dtype=torch.float32)
 
 
+def _job(
+    config: ExperimentConfig,
+    inst: object,
+    idx: np.ndarray,
+    options: object,
+    path: Path,
+    key: str,
+    name: str,
+    init: Path | None,
+    run_dir: Path,
+) -> dict:
+    """The arguments of one :func:`_train_job` (picklable, for a worker process)."""
+    return {
+        "scenario": config.scenario,
+        "x0": inst.x0[idx],
+        "params": inst.params[idx],
+        "options": options,
+        "path": path,
+        "key": key,
+        "name": name,
+        "init": init,
+        "log_path": run_dir / "logs" / f"{name}.jsonl",
+    }
+
+
 def _train_job(job: dict, progress: object = None) -> dict:
     """Train one controller (in this process or a worker) and write its log; its summary."""
     init = load_module(job["init"])[0] if job["init"] is not None else None
@@ -452,19 +477,8 @@ def train_stage(
             # policy stays defined (it will never route an instance here).
             log.warning("train: cluster %s receives no instances; using all of them", name)
             idx = np.arange(cfg.n_train)
-        todo.append(
-            {
-                "scenario": config.scenario,
-                "x0": inst.x0[idx],
-                "params": inst.params[idx],
-                "options": options,
-                "path": path,
-                "key": key,
-                "name": name,
-                "init": models / "single.safetensors" if finetune else None,
-                "log_path": run_dir / "logs" / f"{name}.jsonl",
-            }
-        )
+        init = models / "single.safetensors" if finetune else None
+        todo.append(_job(config, inst, idx, options, path, key, name, init, run_dir))
     # Fine-tuned cluster controllers start from the single one: it trains first, alone.
     waves = [[j for j in todo if j["name"] == "single"], [j for j in todo if j["name"] != "single"]]
     if not cfg.init_from_single:
@@ -564,19 +578,8 @@ def refine_stage(
             _drop_stale(path, key)
             if len(idx) == 0:  # no instance is best served by it: keep it as it is
                 continue
-            jobs.append(
-                {
-                    "scenario": config.scenario,
-                    "x0": inst.x0[idx],
-                    "params": inst.params[idx],
-                    "options": options,
-                    "path": path,
-                    "key": key,
-                    "name": f"refine{r}-cluster-{c + 1}",
-                    "init": paths[c],
-                    "log_path": run_dir / "logs" / f"refine{r}-cluster-{c + 1}.jsonl",
-                }
-            )
+            name = f"refine{r}-cluster-{c + 1}"
+            jobs.append(_job(config, inst, idx, options, path, key, name, paths[c], run_dir))
             paths[c] = path
         for _ in _train_wave(jobs, config.train.n_workers, progress_factory):
             pass
