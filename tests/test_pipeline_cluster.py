@@ -187,5 +187,13 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     assert refine_stage(cfg, copy) == summary
     assert (copy / "models" / "refined" / "classifier.safetensors").stat().st_mtime_ns == stamp
     assert "clustered_refined" in evaluate_stage(cfg, copy)["metrics"]
+    # Raising the rounds keeps the rounds already done.
+    done = sorted((copy / "models" / "refined").glob("round1-*.safetensors"))
+    stamps = [p.stat().st_mtime_ns for p in done]
+    more = config_from_dict(
+        {**TINY, "refine": {**refine, "rounds": 2}, "evaluate": {"n_test": 16, "cases": 2}}
+    )
+    assert len(refine_stage(more, copy)["rounds"]) == 3
+    assert done and [p.stat().st_mtime_ns for p in done] == stamps
     # Disabled, the stage does nothing.
     assert refine_stage(config_from_dict(TINY), copy) == {}

@@ -534,6 +534,14 @@ def refine_stage(
     models = run_dir / "models"
     refined = models / "refined"
     key = _stage_hash(config, "cluster", "classify", "train", "refine")
+    # A round's controllers depend on the earlier rounds and the fine-tuning options, not on
+    # how many rounds follow: raising refine.rounds keeps the rounds already done.
+    round_key = stable_hash(
+        {
+            "train": _stage_hash(config, "cluster", "classify", "train"),
+            "refine": [cfg.epochs, cfg.lr, cfg.batch_size],
+        }
+    )
     out_path = run_dir / "refine.json"
     final = refined / "classifier.safetensors"
     if not force and out_path.is_file() and final.is_file():
@@ -575,11 +583,11 @@ def refine_stage(
             path = refined / f"round{r}-cluster-{c + 1}.safetensors"
             if force:
                 path.unlink(missing_ok=True)
-            _drop_stale(path, key)
+            _drop_stale(path, round_key)
             if len(idx) == 0:  # no instance is best served by it: keep it as it is
                 continue
             name = f"refine{r}-cluster-{c + 1}"
-            jobs.append(_job(config, inst, idx, options, path, key, name, paths[c], run_dir))
+            jobs.append(_job(config, inst, idx, options, path, round_key, name, paths[c], run_dir))
             paths[c] = path
         for _ in _train_wave(jobs, config.train.n_workers, progress_factory):
             pass
