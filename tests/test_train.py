@@ -135,3 +135,20 @@ def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
         load_policy(tmp_path / "nowhere", "single")
     with pytest.raises(ConfigError, match="unknown policy"):
         load_policy(tmp_path, "best")
+
+
+def test_checkpoint_meta_reads_the_header_alone(tmp_path):
+    from stlsynth.models import RNNController
+    from stlsynth.train import checkpoint_meta, save_module
+
+    path = tmp_path / "c.safetensors"
+    assert checkpoint_meta(path) == {}
+    ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=4)
+    save_module(path, ctl, {"epoch": 3, "name": "x"})
+    assert checkpoint_meta(path) == {"epoch": 3, "name": "x"}
+    path.write_bytes(b"not a safetensors file")
+    assert checkpoint_meta(path) == {}
+    from stlsynth.train import load_module
+
+    with pytest.raises(StlsynthError, match="not a model file written by stlsynth"):
+        load_module(path)

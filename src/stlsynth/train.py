@@ -192,9 +192,11 @@ def checkpoint_meta(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         return {}
+    from safetensors import SafetensorError
+
     try:
         return json.loads(_read_header(path).get("meta", "{}"))
-    except (OSError, ValueError):  # replaced while being read: no news this time
+    except (OSError, ValueError, SafetensorError):  # unreadable or being replaced: no news
         return {}
 
 
@@ -209,8 +211,15 @@ def load_module(path: str | Path) -> tuple[torch.nn.Module, dict, dict]:
     path = Path(path)
     if not path.is_file():
         raise StlsynthError(f"model file {str(path)!r} does not exist")
-    header = _read_header(path)
-    arch = json.loads(header["architecture"])
+    from safetensors import SafetensorError
+
+    try:
+        header = _read_header(path)
+        arch = json.loads(header["architecture"])
+    except (SafetensorError, KeyError, ValueError) as err:
+        raise StlsynthError(
+            f"{str(path)!r} is not a model file written by stlsynth: {err}"
+        ) from None
     kind = arch.pop("kind")
     cls = {"DeepSetsClassifier": DeepSetsClassifier, "RNNController": RNNController}[kind]
     module = cls(**arch)
