@@ -334,7 +334,10 @@ def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Ite
                     done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
                     for fut in done:
                         job = pending.pop(fut)
-                        yield job["name"], fut.result()
+                        entry = fut.result()
+                        if bars[job["name"]] is not None:
+                            bars[job["name"]].update(entry["epochs"], job["options"].epochs)
+                        yield job["name"], entry
                     for job in pending.values():
                         bar, epoch = bars[job["name"]], checkpoint_meta(job["path"]).get("epoch")
                         if bar is not None and epoch:
