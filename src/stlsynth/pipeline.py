@@ -244,11 +244,9 @@ def _write_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1))
 
 
-def _as_float32(a: np.ndarray) -> object:
-    """``a`` as a float32 torch tensor."""
-    import torch
-
-    return torch.as_tensor(a, dtype=torch.float32)
+def _epoch_callback(bar: object) -> object:
+    """``progress(epoch, epochs, info)`` for the fit functions, updating ``bar`` (or None)."""
+    return (lambda e, n, info: bar.update(e, n, **info)) if bar is not None else None
 
 
 def _job(
@@ -313,9 +311,7 @@ def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Ite
     try:
         if workers <= 1 or len(jobs) <= 1:
             for job in jobs:
-                bar = bars[job["name"]]
-                cb = (lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None
-                yield job["name"], _train_job(job, cb)
+                yield job["name"], _train_job(job, _epoch_callback(bars[job["name"]]))
             return
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from multiprocessing import get_context
@@ -610,7 +606,7 @@ def refine_stage(
             clf_options,
             checkpoint=ckpt,
             config_hash=key,
-            progress=(lambda e, n, info, b=bar: b.update(e, n, **info)) if bar else None,
+            progress=_epoch_callback(bar),
         )
     finally:
         if bar is not None and hasattr(bar, "close"):
@@ -621,7 +617,12 @@ def refine_stage(
         tmp = target.with_suffix(".tmp")
         shutil.copyfile(path, tmp)
         tmp.replace(target)
-    chosen = classifier.predict(_as_float32(inst.x0), _as_float32(inst.params)).numpy()
+    import torch
+
+    chosen = classifier.predict(
+        torch.as_tensor(inst.x0, dtype=torch.float32),
+        torch.as_tensor(inst.params, dtype=torch.float32),
+    ).numpy()
     summary = {
         "config_hash": key,
         "rounds": rounds,
