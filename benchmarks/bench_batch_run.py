@@ -1,12 +1,14 @@
-"""Batch size at a run's own scale: retrain its single controller at another batch size.
+"""Batch size at a run's own scale: retrain its single controller at other batch sizes.
 
-Reads a finished run folder (``stlsynth run``), trains the single-RNN baseline again on the
-same ``train.n_train`` instances for the same epochs with only ``batch_size`` (and,
-optionally, ``lr``) changed, and compares the exact fraction satisfied of both controllers
-on the run's own test instances (``evaluate.n_test``, the test seed). The run's controller is
-the baseline; both numbers come from this command.
+Reads a finished run folder (``stlsynth run``) and trains the single-RNN baseline again on
+the same ``train.n_train`` instances, once per ``--batch`` (with the matching ``--lr`` and
+``--schedule``), all for the same number of epochs (``--epochs``, default the run's). Each
+controller's exact fraction satisfied is measured on the run's own test instances
+(``evaluate.n_test``, the test seed). The first setting is the baseline; with the run's
+epochs, the run's own controller is printed as well. Every number comes from this command.
 
-Run: ``python benchmarks/bench_batch_run.py --run runs/paper --batch 256 [--lr 0.01]``.
+Run: ``python benchmarks/bench_batch_run.py --run runs/paper-b64 --epochs 10
+--batch 8 256 --lr 0.01 0.012 --schedule constant cosine``.
 """
 
 from __future__ import annotations
@@ -35,34 +37,35 @@ def satisfied(scenario, controller, inst) -> float:
         return (robustness(scenario.spec(p), X) > 0).float().mean().item()
 
 
+def _per_setting(values: list, n: int, name: str) -> list:
+    """Broadcast a one-element option list to ``n`` settings."""
+    if len(values) == 1:
+        return values * n
+    if len(values) != n:
+        raise SystemExit(f"--{name}: give 1 or {n} values, got {len(values)}")
+    return values
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", required=True, help="a finished run folder")
-    parser.add_argument("--batch", type=int, default=256)
-    parser.add_argument("--lr", type=float, default=None, help="default: the run's")
+    parser.add_argument("--batch", type=int, nargs="+", default=[256])
+    parser.add_argument("--lr", type=float, nargs="+", default=None, help="default: the run's")
+    parser.add_argument("--schedule", nargs="+", default=None, help="default: the run's")
+    parser.add_argument("--epochs", type=int, default=None, help="default: the run's")
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
     scenario = config.scenario.build()
-    base, meta, _ = load_module(run / "models" / "single.safetensors")
-    if meta.get("epoch") != config.train.epochs:
-        raise SystemExit(f"{run}: the single controller has not finished training")
     options = config.train.controller_options()
-    changed = dataclasses.replace(
-        options, batch_size=args.batch, lr=args.lr if args.lr is not None else options.lr
-    )
-    inst = config.scenario.build().instances(
-        config.train.seed, "train", range(config.train.n_train)
-    )
+    epochs = args.epochs or options.epochs
+    n = len(args.batch)
+    lrs = _per_setting(args.lr or [options.lr], n, "lr")
+    schedules = _per_setting(args.schedule or [options.lr_schedule], n, "schedule")
+    inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
     test = scenario.instances(config.evaluate.seed, "test", range(config.evaluate.n_test))
-    summary = json.loads((run / "train.json").read_text())["controllers"]["single"]
-    t0 = time.perf_counter()
-    ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")
-    train_s = time.perf_counter() - t0
-    for label, model, opts, secs in (
-        ("run", base, options, summary["train_time_s"]),
-        ("changed", ctl, changed, train_s),
-    ):
+
+    def report(label: str, model, opts, secs: float) -> None:
         print(
             json.dumps(
                 {
@@ -80,6 +83,20 @@ def main() -> None:
             ),
             flush=True,
         )
+
+    if epochs == options.epochs:
+        base, meta, _ = load_module(run / "models" / "single.safetensors")
+        if meta.get("epoch") != options.epochs:
+            raise SystemExit(f"{run}: the single controller has not finished training")
+        summary = json.loads((run / "train.json").read_text())["controllers"]["single"]
+        report("run", base, options, summary["train_time_s"])
+    for batch, lr, schedule in zip(args.batch, lrs, schedules):
+        changed = dataclasses.replace(
+            options, batch_size=batch, lr=lr, lr_schedule=schedule, epochs=epochs
+        )
+        t0 = time.perf_counter()
+        ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")
+        report(f"batch {batch}", ctl, changed, time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

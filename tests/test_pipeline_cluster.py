@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from stlsynth.config import config_from_dict
-from stlsynth.errors import StlsynthError
-from stlsynth.pipeline import cluster_stage, solve_stage
+from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.pipeline import best_controllers, cluster_stage, solve_stage
 
 TINY = {
     "solve": {"n": 12, "solver": "batched", "workers": 1, "batched": {"iterations": 30}},
@@ -174,8 +174,28 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
             ],
             -1,
         )
+        cost = torch.stack(
+            [
+                sc.control_cost(
+                    rollout(sc.system, SinglePolicy(c), inst.x0, inst.params, sc.horizon)[1]
+                )
+                for c in policy.controllers
+            ],
+            -1,
+        )
     counts = np.bincount(rho.argmax(-1).numpy(), minlength=len(policy.controllers)).tolist()
     assert summary["rounds"][-1]["label_counts"] == counts
+    # The classifier's labels: the satisfying controller of lowest objective, else the most
+    # robust one, computed here instance by instance.
+    final = []
+    for r_i, c_i in zip(rho.tolist(), cost.tolist()):
+        ok = [j for j in range(len(r_i)) if r_i[j] > 0]
+        if ok:
+            final.append(min(ok, key=lambda j: -r_i[j] + sc.gamma * c_i[j]))
+        else:
+            final.append(max(range(len(r_i)), key=lambda j: r_i[j]))
+    assert summary["label"] == "objective"
+    assert summary["final_label_counts"] == np.bincount(final, minlength=len(counts)).tolist()
     assert summary["rounds"][-1]["best_satisfied"] == pytest.approx(
         (rho.max(-1).values > 0).float().mean().item()
     )
@@ -197,3 +217,15 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     assert done and [p.stat().st_mtime_ns for p in done] == stamps
     # Disabled, the stage does nothing.
     assert refine_stage(config_from_dict(TINY), copy) == {}
+
+
+def test_best_controllers_by_hand():
+    rho = np.array([[0.5, 0.2, -0.1], [-0.3, -0.1, -0.2], [0.1, 0.4, 0.3], [0.0, -1.0, 0.2]])
+    cost = np.array([[60.0, 20.0, 0.0], [1.0, 50.0, 9.0], [10.0, 30.0, 5.0], [0.0, 0.0, 99.0]])
+    # Objectives -rho + 0.01 * cost of the satisfying controllers:
+    # row 0: 0.1, 0.0 -> 1; row 1: none satisfies -> most robust 1;
+    # row 2: 0.0, -0.1, -0.25 -> 2; row 3: rho = 0 does not satisfy -> 2.
+    assert best_controllers(rho, cost, 0.01).tolist() == [1, 1, 2, 2]
+    assert best_controllers(rho, cost, 0.01, "robustness").tolist() == [0, 1, 1, 2]
+    with pytest.raises(ConfigError, match="unknown label rule 'cheap'"):
+        best_controllers(rho, cost, 0.01, "cheap")

@@ -315,6 +315,12 @@ class RefineConfig:
     architecture is trained on the final labels (``classifier_epochs``,
     ``classifier_batch_size``). The evaluation reports the refined switching policy beside
     the paper's. A hard-assignment alternation, like k-means over controllers.
+
+    The rounds widen what the controllers cover; ``label`` sets the final labels, those the
+    classifier learns: ``"objective"`` (default) picks, among the controllers that satisfy
+    the specification on the instance, the one of lowest paper objective (12)
+    ``-robustness + gamma * control cost`` (the most robust one where none satisfies);
+    ``"robustness"`` the most robust one, as in the rounds.
     """
 
     enabled: bool = False
@@ -324,8 +330,11 @@ class RefineConfig:
     batch_size: int = 64
     classifier_epochs: int = 100
     classifier_batch_size: int = 128
+    label: str = "objective"
 
     def __post_init__(self) -> None:
+        if self.label not in ("objective", "robustness"):
+            raise ConfigError(f"refine.label must be objective or robustness, got {self.label!r}")
         if self.rounds < 0:
             raise ConfigError(f"refine.rounds must be >= 0, got {self.rounds!r}")
         for name in ("epochs", "lr", "batch_size", "classifier_epochs", "classifier_batch_size"):

@@ -59,6 +59,7 @@ from stlsynth.train import (
 from stlsynth.trajopt.run import solve_shard
 
 __all__ = [
+    "best_controllers",
     "classify_stage",
     "cluster_stage",
     "evaluate_stage",
@@ -492,8 +493,11 @@ def train_stage(
 
 def _robustness_matrix(
     scenario: object, controllers: list, x0: np.ndarray, params: np.ndarray
-) -> np.ndarray:
-    """Exact robustness of every controller on every instance: (N, n_controllers)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact robustness and control cost of every controller on every instance.
+
+    Returns two (N, n_controllers) arrays.
+    """
     import torch
 
     from stlsynth.models.policy import _rollout_controller
@@ -501,15 +505,48 @@ def _robustness_matrix(
 
     X0 = torch.as_tensor(x0, dtype=torch.float32)
     P = torch.as_tensor(params, dtype=torch.float32)
-    out = np.empty((len(x0), len(controllers)), dtype=np.float64)
+    rho = np.empty((len(x0), len(controllers)), dtype=np.float64)
+    cost = np.empty_like(rho)
     with torch.no_grad():
         for lo in range(0, len(x0), 4096):
             x, p = X0[lo : lo + 4096], P[lo : lo + 4096]
             spec = scenario.spec(p)
             for c, ctl in enumerate(controllers):
-                X, _ = _rollout_controller(ctl, scenario.system, x, p, scenario.horizon)
-                out[lo : lo + len(x), c] = robustness(spec, X).numpy()
-    return out
+                X, U = _rollout_controller(ctl, scenario.system, x, p, scenario.horizon)
+                rho[lo : lo + len(x), c] = robustness(spec, X).numpy()
+                cost[lo : lo + len(x), c] = scenario.control_cost(U).numpy()
+    return rho, cost
+
+
+def best_controllers(
+    rho: np.ndarray, control_cost: np.ndarray, gamma: float, rule: str = "objective"
+) -> np.ndarray:
+    """The controller that serves each instance best (the refine stage's labels).
+
+    Parameters
+    ----------
+    rho, control_cost
+        Exact robustness and control cost of every controller on every instance,
+        (N, n_controllers).
+    gamma
+        The objective's control weight (paper eq. (12)).
+    rule
+        ``"objective"``: among the controllers with ``rho > 0``, the lowest
+        ``-rho + gamma * control_cost``; the highest ``rho`` where none satisfies.
+        ``"robustness"``: the highest ``rho``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) controller indices.
+    """
+    most_robust = rho.argmax(1)
+    if rule == "robustness":
+        return most_robust
+    if rule != "objective":
+        raise ConfigError(f"unknown label rule {rule!r} (known: objective, robustness)")
+    objective = np.where(rho > 0, -rho + gamma * control_cost, np.inf)
+    return np.where((rho > 0).any(1), objective.argmin(1), most_robust)
 
 
 def refine_stage(
@@ -565,8 +602,8 @@ def refine_stage(
     t0 = time.perf_counter()
     for r in range(1, cfg.rounds + 2):
         controllers = [load_module(p)[0] for p in paths]
-        rho = _robustness_matrix(scenario, controllers, inst.x0, inst.params)
-        labels = rho.argmax(1)
+        rho, cost = _robustness_matrix(scenario, controllers, inst.x0, inst.params)
+        labels = best_controllers(rho, cost, scenario.gamma, "robustness")
         rounds.append(
             {
                 "round": r - 1,
@@ -575,6 +612,7 @@ def refine_stage(
             }
         )
         if r > cfg.rounds:
+            labels = best_controllers(rho, cost, scenario.gamma, cfg.label)
             break
         jobs = []
         for c in range(n_c):
@@ -626,6 +664,8 @@ def refine_stage(
     summary = {
         "config_hash": key,
         "rounds": rounds,
+        "label": cfg.label,
+        "final_label_counts": np.bincount(labels, minlength=n_c).tolist(),
         "n_instances": len(inst.x0),
         "classifier_val_accuracy": clf_log.epochs[-1].val_accuracy,
         "classifier_train_accuracy": clf_log.epochs[-1].train_accuracy,

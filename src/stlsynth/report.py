@@ -296,12 +296,18 @@ def write_report(config: Any, run_dir: Path) -> Path:
             f"| {r['best_satisfied']:.3f} |\n"
             for r in ref["rounds"]
         )
+        final = (
+            "the satisfying controller of lowest objective -robustness + gamma x control"
+            if ref.get("label") == "objective"
+            else "the most robust controller"
+        )
         refine = f"""## Refinement (beyond the paper)
 
 Each of the {ref["n_instances"]} training instances is labelled with the cluster controller
-that satisfies it best; each controller is fine-tuned on its instances
-({config.refine.epochs} epochs per round); a classifier learns the final labels. The
-"clustering-based, refined" column above is this policy.
+of highest exact robustness on it; each controller is fine-tuned on its instances
+({config.refine.epochs} epochs per round); a classifier learns the final labels
+({final}: {", ".join(map(str, ref.get("final_label_counts", [])))} instances per
+controller). The "clustering-based, refined" column above is this policy.
 
 | round | instances per controller | best controller satisfies |
 |---|---|---|
