@@ -145,7 +145,7 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     from stlsynth.models import SinglePolicy, rollout
     from stlsynth.pipeline import classify_stage, evaluate_stage, refine_stage, train_stage
     from stlsynth.stl import robustness
-    from stlsynth.train import load_module, load_policy
+    from stlsynth.train import checkpoint_meta, load_module, load_policy
 
     refine = {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 3}
     cfg = config_from_dict({**TINY, "refine": refine, "evaluate": {"n_test": 16, "cases": 2}})
@@ -156,6 +156,9 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     train_stage(cfg, copy)
     summary = refine_stage(cfg, copy)
     assert [r["round"] for r in summary["rounds"]] == [0, 1]
+    round_files = sorted((copy / "models" / "refined").glob("round*-cluster-*.safetensors"))
+    epochs_s = [e["wall_time"] for p in round_files for e in checkpoint_meta(p)["log"]]
+    assert round_files and summary["controllers_train_time_s"] == pytest.approx(sum(epochs_s))
     assert all(sum(r["label_counts"]) == 24 for r in summary["rounds"])
     policy = load_policy(copy, "refined")
     # The last labels are the argmax of the refined controllers' exact robustness,

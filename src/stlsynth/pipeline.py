@@ -599,6 +599,7 @@ def refine_stage(
     )
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     rounds = []
+    trained = []  # every round's checkpoints, for the training time
     t0 = time.perf_counter()
     for r in range(1, cfg.rounds + 2):
         controllers = [load_module(p)[0] for p in paths]
@@ -626,6 +627,7 @@ def refine_stage(
             name = f"refine{r}-cluster-{c + 1}"
             jobs.append(_job(config, inst, idx, options, path, round_key, name, paths[c], run_dir))
             paths[c] = path
+            trained.append(path)
         for _ in _train_wave(jobs, config.train.n_workers, progress_factory):
             pass
     clf_options = dataclasses.replace(
@@ -670,6 +672,11 @@ def refine_stage(
         "classifier_val_accuracy": clf_log.epochs[-1].val_accuracy,
         "classifier_train_accuracy": clf_log.epochs[-1].train_accuracy,
         "switching_satisfied": float((rho[np.arange(len(chosen)), chosen] > 0).mean()),
+        # Summed from the epoch logs, so that rounds resumed or reused still count.
+        "controllers_train_time_s": sum(
+            e["wall_time"] for p in trained for e in checkpoint_meta(p).get("log", [])
+        ),
+        "classifier_train_time_s": sum(e.wall_time for e in clf_log.epochs),
         "wall_time_s": time.perf_counter() - t0,
     }
     ckpt.replace(final)

@@ -314,7 +314,8 @@ controller). The "clustering-based, refined" column above is this policy.
 {rows}
 Refined classifier: held out {ref["classifier_val_accuracy"]:.3f}, training
 {ref["classifier_train_accuracy"]:.3f}; its choice satisfies {ref["switching_satisfied"]:.3f} of
-the training instances; {ref["wall_time_s"]:.0f} s in all.
+the training instances. Training time: {ref.get("controllers_train_time_s", 0):.0f} s for the
+controllers of all rounds, {ref.get("classifier_train_time_s", 0):.0f} s for the classifier.
 
 """
     text = f"""# stlsynth report: {run_dir.name}
