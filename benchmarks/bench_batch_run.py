@@ -53,6 +53,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, nargs="+", default=None, help="default: the run's")
     parser.add_argument("--schedule", nargs="+", default=None, help="default: the run's")
     parser.add_argument("--epochs", type=int, default=None, help="default: the run's")
+    parser.add_argument("--warmup", type=float, default=0.0, help="warm-up epochs")
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
@@ -76,6 +77,7 @@ def main() -> None:
                     "batch": opts.batch_size,
                     "lr": opts.lr,
                     "lr_schedule": opts.lr_schedule,
+                    "warmup_epochs": opts.warmup_epochs,
                     "train_s": round(secs, 1),
                     "n_test": config.evaluate.n_test,
                     "test_satisfied": round(satisfied(scenario, model, test), 4),
@@ -92,7 +94,12 @@ def main() -> None:
         report("run", base, options, summary["train_time_s"])
     for batch, lr, schedule in zip(args.batch, lrs, schedules):
         changed = dataclasses.replace(
-            options, batch_size=batch, lr=lr, lr_schedule=schedule, epochs=epochs
+            options,
+            batch_size=batch,
+            lr=lr,
+            lr_schedule=schedule,
+            epochs=epochs,
+            warmup_epochs=args.warmup,
         )
         t0 = time.perf_counter()
         ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")

@@ -3,7 +3,7 @@ checkpoints rebuild without pickle, and a killed training resumes to the same we
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -20,6 +20,7 @@ from stlsynth.train import (
     fit_controller,
     load_module,
     load_policy,
+    lr_scale,
     save_module,
     split_by_cluster,
 )
@@ -152,3 +153,38 @@ def test_checkpoint_meta_reads_the_header_alone(tmp_path):
 
     with pytest.raises(StlsynthError, match="not a model file written by stlsynth"):
         load_module(path)
+
+
+def test_lr_scale_by_hand():
+    import math
+
+    n = 100
+    const = ControllerOptions(epochs=4, batch_size=10)
+    assert lr_scale(const, 0.0, n) == 1.0 and lr_scale(const, 3.9, n) == 1.0
+    cos = ControllerOptions(epochs=4, batch_size=10, lr_schedule="cosine")
+    assert lr_scale(cos, 0.0, n) == pytest.approx(1.0)
+    assert lr_scale(cos, 2.0, n) == pytest.approx(0.05 + 0.95 * 0.5)  # half-way
+    assert lr_scale(cos, 4.0, n) == pytest.approx(0.05)
+    warm = ControllerOptions(epochs=4, batch_size=10, lr_schedule="cosine", warmup_epochs=2)
+    # The first batch ends at 0.1 epochs: 0.1 / 2 of the cosine value at 0.
+    assert lr_scale(warm, 0.0, n) == pytest.approx(0.05)
+    c1 = 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * 1.0 / 4))
+    assert lr_scale(warm, 1.0, n) == pytest.approx(c1 * 1.1 / 2)
+    assert lr_scale(warm, 2.5, n) == pytest.approx(lr_scale(cos, 2.5, n))
+    ramp = [lr_scale(ControllerOptions(epochs=4, warmup_epochs=1), e / 10, n) for e in range(11)]
+    assert ramp == sorted(ramp) and ramp[-1] == 1.0
+    with pytest.raises(ConfigError, match=r"train\.warmup_epochs must be in"):
+        ControllerOptions(epochs=4, warmup_epochs=5)
+
+
+def test_warmup_changes_training_only_when_set():
+    """A warm-up too short to matter trains exactly as none; a real one changes the weights."""
+    task = ReachBox()
+    x0, params = task.sample(6, 0)
+    base = ControllerOptions(epochs=2, batch_size=3, hidden=4, lr=1e-2)
+    a, _ = fit_controller(task, x0, params, base)
+    b, _ = fit_controller(task, x0, params, replace(base, warmup_epochs=1e-9))
+    c, _ = fit_controller(task, x0, params, replace(base, warmup_epochs=1.0))
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        assert torch.equal(pa, pb)
+    assert any(not torch.equal(pa, pc) for pa, pc in zip(a.parameters(), c.parameters()))

@@ -234,6 +234,7 @@ class TrainConfig:
     temperature_end: float = 20.0
     control_eps: float = 1e-4
     lr_schedule: Literal["constant", "cosine"] = "constant"
+    warmup_epochs: float = 0.0
     threads: int = 1
     init_from_single: bool = False
     finetune_epochs: int = 10
@@ -271,6 +272,7 @@ class TrainConfig:
             epochs=self.finetune_epochs,
             lr=self.finetune_lr,
             lr_schedule="constant",
+            warmup_epochs=0.0,
             temperature_start=self.temperature_end,
         )
 

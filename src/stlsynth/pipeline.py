@@ -231,6 +231,8 @@ def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
         parts[name] = dataclasses.asdict(getattr(config, name))
     if "train" in parts:
         parts["train"].pop("workers")  # where controllers train, not what they learn
+        if not parts["train"]["warmup_epochs"]:  # absent before the key existed: runs stay valid
+            parts["train"].pop("warmup_epochs")
     return stable_hash(parts)
 
 

@@ -38,6 +38,7 @@ __all__ = [
     "fit_controller",
     "load_module",
     "load_policy",
+    "lr_scale",
     "save_module",
     "split_by_cluster",
 ]
@@ -116,6 +117,8 @@ class ControllerOptions:
     robustness over the epochs. ``grad_clip``: maximum gradient norm. ``control_eps``: the
     epsilon under the control cost's square root. ``lr_schedule``: ``"constant"`` (the
     paper) or ``"cosine"`` (decayed per batch to 5% of ``lr`` at the last epoch).
+    ``warmup_epochs``: the learning rate rises linearly from 0 over this many epochs (per
+    batch) before the schedule applies (0: no warm-up).
     ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
     """
 
@@ -131,8 +134,13 @@ class ControllerOptions:
     seed: int = 0
     lr_schedule: str = "constant"
     threads: int | None = 1
+    warmup_epochs: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.warmup_epochs <= self.epochs:
+            raise ConfigError(
+                f"train.warmup_epochs must be in [0, epochs], got {self.warmup_epochs!r}"
+            )
         if self.lr_schedule not in ("constant", "cosine"):
             raise ConfigError(
                 f"train.lr_schedule must be constant or cosine, got {self.lr_schedule!r}"
@@ -408,6 +416,33 @@ def fit_controller(
         return _fit_controller(scenario, x0, params, options, **kwargs)
 
 
+def lr_scale(options: ControllerOptions, epochs_done: float, n: int) -> float:
+    """The factor on ``options.lr`` for the batch that starts after ``epochs_done`` epochs.
+
+    Parameters
+    ----------
+    options
+        ``lr_schedule``, ``epochs``, ``warmup_epochs`` and ``batch_size`` are read.
+    epochs_done
+        Epochs completed before this batch, fractional (``epoch + first_index / n``).
+    n
+        Training instances per epoch.
+
+    Returns
+    -------
+    float
+        Cosine: ``0.05 + 0.95 (1 + cos(pi epochs_done / epochs)) / 2`` (1 at the start, 0.05
+        at the end), constant: 1; times ``(epochs_done + batch_size / n) / warmup_epochs``
+        while ``epochs_done < warmup_epochs`` (the batch's end, so the first step moves).
+    """
+    scale = 1.0
+    if options.lr_schedule == "cosine":
+        scale = 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * epochs_done / options.epochs))
+    if epochs_done < options.warmup_epochs:
+        scale *= min(1.0, (epochs_done + options.batch_size / n) / options.warmup_epochs)
+    return scale
+
+
 def _fit_controller(
     scenario: Any,
     x0: np.ndarray,
@@ -457,11 +492,9 @@ def _fit_controller(
         perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
         total = 0.0
         for lo in range(0, n, options.batch_size):
-            if options.lr_schedule == "cosine":
-                progress_frac = (epoch + lo / n) / options.epochs
-                scale = 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress_frac))
+            if options.lr_schedule == "cosine" or options.warmup_epochs:
                 for group in opt.param_groups:
-                    group["lr"] = options.lr * scale
+                    group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
             b = torch.as_tensor(perm[lo : lo + options.batch_size])
             X, U = _rollout_controller(model, system, X0[b], P[b], scenario.horizon)
             rho = robustness(scenario.spec(P[b]), X, sem)
