@@ -54,6 +54,7 @@ def main() -> None:
     parser.add_argument("--schedule", nargs="+", default=None, help="default: the run's")
     parser.add_argument("--epochs", type=int, default=None, help="default: the run's")
     parser.add_argument("--warmup", type=float, default=0.0, help="warm-up epochs")
+    parser.add_argument("--grad-clip", type=float, default=None, help="default: the run's")
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
@@ -78,6 +79,7 @@ def main() -> None:
                     "lr": opts.lr,
                     "lr_schedule": opts.lr_schedule,
                     "warmup_epochs": opts.warmup_epochs,
+                    "grad_clip": opts.grad_clip,
                     "train_s": round(secs, 1),
                     "n_test": config.evaluate.n_test,
                     "test_satisfied": round(satisfied(scenario, model, test), 4),
@@ -100,6 +102,7 @@ def main() -> None:
             lr_schedule=schedule,
             epochs=epochs,
             warmup_epochs=args.warmup,
+            grad_clip=args.grad_clip or options.grad_clip,
         )
         t0 = time.perf_counter()
         ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")
