@@ -117,8 +117,8 @@ class ControllerOptions:
     robustness over the epochs. ``grad_clip``: maximum gradient norm. ``control_eps``: the
     epsilon under the control cost's square root. ``lr_schedule``: ``"constant"`` (the
     paper) or ``"cosine"`` (decayed per batch to 5% of ``lr`` at the last epoch).
-    ``warmup_epochs``: the learning rate rises linearly from 0 over this many epochs (per
-    batch) before the schedule applies (0: no warm-up).
+    ``warmup_epochs``: the schedule's rate is multiplied by a ramp rising linearly (per
+    batch) from 0 to 1 over this many epochs (0: no warm-up; see :func:`lr_scale`).
     ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
     """
 
