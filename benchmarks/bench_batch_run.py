@@ -55,6 +55,9 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=None, help="default: the run's")
     parser.add_argument("--warmup", type=float, default=0.0, help="warm-up epochs")
     parser.add_argument("--grad-clip", type=float, default=None, help="default: the run's")
+    parser.add_argument(
+        "--seed", type=int, nargs="+", default=None, help="weight seeds (default: the run's)"
+    )
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
@@ -64,6 +67,7 @@ def main() -> None:
     n = len(args.batch)
     lrs = _per_setting(args.lr or [options.lr], n, "lr")
     schedules = _per_setting(args.schedule or [options.lr_schedule], n, "schedule")
+    seeds = _per_setting(args.seed or [options.seed], n, "seed")
     inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
     test = scenario.instances(config.evaluate.seed, "test", range(config.evaluate.n_test))
 
@@ -80,6 +84,7 @@ def main() -> None:
                     "lr_schedule": opts.lr_schedule,
                     "warmup_epochs": opts.warmup_epochs,
                     "grad_clip": opts.grad_clip,
+                    "seed": opts.seed,
                     "train_s": round(secs, 1),
                     "n_test": config.evaluate.n_test,
                     "test_satisfied": round(satisfied(scenario, model, test), 4),
@@ -94,7 +99,7 @@ def main() -> None:
             raise SystemExit(f"{run}: the single controller has not finished training")
         summary = json.loads((run / "train.json").read_text())["controllers"]["single"]
         report("run", base, options, summary["train_time_s"])
-    for batch, lr, schedule in zip(args.batch, lrs, schedules):
+    for batch, lr, schedule, seed in zip(args.batch, lrs, schedules, seeds):
         changed = dataclasses.replace(
             options,
             batch_size=batch,
@@ -103,6 +108,7 @@ def main() -> None:
             epochs=epochs,
             warmup_epochs=args.warmup,
             grad_clip=args.grad_clip or options.grad_clip,
+            seed=seed,
         )
         t0 = time.perf_counter()
         ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")

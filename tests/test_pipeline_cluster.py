@@ -230,5 +230,5 @@ def test_best_controllers_by_hand():
     # row 2: 0.0, -0.1, -0.25 -> 2; row 3: rho = 0 does not satisfy -> 2.
     assert best_controllers(rho, cost, 0.01).tolist() == [1, 1, 2, 2]
     assert best_controllers(rho, cost, 0.01, "robustness").tolist() == [0, 1, 1, 2]
-    with pytest.raises(ConfigError, match="unknown label rule 'cheap'"):
+    with pytest.raises(ConfigError, match="unknown selection rule 'cheap'"):
         best_controllers(rho, cost, 0.01, "cheap")

@@ -290,17 +290,28 @@ class EvaluateConfig:
     cases
         How many test instances get a per-case row (Table VI) and a panel in the figure.
     simulate
-        Also evaluate the switching policy with ``select="simulate"`` (beyond the paper).
+        Also evaluate the switching policies with ``select="simulate"`` (beyond the paper):
+        the paper's controllers and, with ``refine.enabled``, the refined ones.
+    simulate_rule
+        How simulate-select picks: ``"objective"`` (default), among the controllers that
+        satisfy the instance, the lowest paper objective (12); ``"robustness"``, the most
+        robust (see :func:`stlsynth.models.best_controllers`).
     """
 
     n_test: int = 200
     seed: int = 0
     cases: int = 8
     simulate: bool = True
+    simulate_rule: str = "objective"
 
     def __post_init__(self) -> None:
         if self.n_test < 1 or self.cases < 0:
             raise ConfigError(f"evaluate: need n_test >= 1 and cases >= 0, got {self}")
+        if self.simulate_rule not in ("objective", "robustness"):
+            raise ConfigError(
+                "evaluate.simulate_rule must be objective or robustness, "
+                f"got {self.simulate_rule!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from stlsynth.data import (
 )
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.evaluate import compare, roll_out
+from stlsynth.models.policy import best_controllers
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.report import plot_clusters, write_report
@@ -520,37 +521,6 @@ def _robustness_matrix(
     return rho, cost
 
 
-def best_controllers(
-    rho: np.ndarray, control_cost: np.ndarray, gamma: float, rule: str = "objective"
-) -> np.ndarray:
-    """The controller that serves each instance best (the refine stage's labels).
-
-    Parameters
-    ----------
-    rho, control_cost
-        Exact robustness and control cost of every controller on every instance,
-        (N, n_controllers).
-    gamma
-        The objective's control weight (paper eq. (12)).
-    rule
-        ``"objective"``: among the controllers with ``rho > 0``, the lowest
-        ``-rho + gamma * control_cost``; the highest ``rho`` where none satisfies.
-        ``"robustness"``: the highest ``rho``.
-
-    Returns
-    -------
-    numpy.ndarray
-        (N,) controller indices.
-    """
-    most_robust = rho.argmax(1)
-    if rule == "robustness":
-        return most_robust
-    if rule != "objective":
-        raise ConfigError(f"unknown label rule {rule!r} (known: objective, robustness)")
-    objective = np.where(rho > 0, -rho + gamma * control_cost, np.inf)
-    return np.where((rho > 0).any(1), objective.argmin(1), most_robust)
-
-
 def refine_stage(
     config: ExperimentConfig,
     run_dir: str | Path,
@@ -689,8 +659,9 @@ def refine_stage(
 def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool = False) -> dict:
     """The paper's evaluation on ``evaluate.n_test`` fresh test instances.
 
-    Compares the single RNN, the clustering-based switching policy (eq. (18)) and, with
-    ``evaluate.simulate``, the switching policy that picks its controller by simulation.
+    Compares the single RNN, the clustering-based switching policy (eq. (18)), with
+    ``refine.enabled`` the refined one, and with ``evaluate.simulate`` the same controllers
+    picked by simulation (``evaluate.simulate_rule``).
     Writes ``evaluate.json`` (metrics per policy, per case and per cluster) and
     ``evaluate.npz`` (every test rollout).
     """
@@ -708,10 +679,18 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "single": load_policy(run_dir, "single"),
         "clustered": load_policy(run_dir, "switching"),
     }
+    simulate = {
+        "select": "simulate",
+        "rule": cfg.simulate_rule,
+        "control_cost": scenario.control_cost,
+        "gamma": scenario.gamma,
+    }
     if cfg.simulate:
-        policies["clustered_simulate"] = load_policy(run_dir, "switching", select="simulate")
+        policies["clustered_simulate"] = load_policy(run_dir, "switching", **simulate)
     if config.refine.enabled:
         policies["clustered_refined"] = load_policy(run_dir, "refined")
+        if cfg.simulate:
+            policies["clustered_refined_simulate"] = load_policy(run_dir, "refined", **simulate)
     runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
     # The paper's pairwise comparison: control over the instances both policies satisfy.

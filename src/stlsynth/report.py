@@ -160,6 +160,7 @@ _LABELS = {
     "clustered": "clustering-based RNN",
     "clustered_simulate": "clustering-based, simulate-select",
     "clustered_refined": "clustering-based, refined",
+    "clustered_refined_simulate": "clustering-based, refined, simulate-select",
 }
 
 

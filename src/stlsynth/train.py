@@ -534,13 +534,15 @@ def _fit_controller(
 
 
 def load_policy(
-    run_dir: str | Path, name: str, select: str = "classifier"
+    run_dir: str | Path, name: str, select: str = "classifier", **switching: Any
 ) -> SinglePolicy | SwitchingPolicy:
     """Rebuild a trained policy from a run folder, without pickle.
 
     ``name="single"`` loads ``models/single.safetensors``; ``name="switching"`` loads
     ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
     cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage).
+    ``select`` and ``switching`` (``rule``, ``control_cost``, ``gamma``) are passed to
+    :class:`~stlsynth.models.SwitchingPolicy`.
     """
     models = Path(run_dir) / "models"
     if name == "refined":
@@ -554,5 +556,5 @@ def load_policy(
             load_module(models / f"cluster-{c + 1}.safetensors")[0]
             for c in range(classifier.n_classes)
         ]
-        return SwitchingPolicy(classifier, controllers, select=select)
+        return SwitchingPolicy(classifier, controllers, select=select, **switching)
     raise ConfigError(f"unknown policy {name!r} (known: single, switching, refined)")

@@ -18,7 +18,7 @@ from stlsynth.models import (
 )
 from stlsynth.models.deepsets import canonical_order
 from stlsynth.scenarios import ReachViaTransit
-from stlsynth.stl import robustness
+from stlsynth.stl import parse, robustness
 from stlsynth.systems import Vehicle
 
 
@@ -116,6 +116,47 @@ def test_switching_policy_routes_each_instance_to_its_cluster():
         rollout(veh, sim, x0, p, 6)
     with pytest.raises(ConfigError, match="2 clusters"):
         SwitchingPolicy(clf, [c1])
+
+
+def test_simulate_select_by_objective_matches_a_naive_loop():
+    torch.manual_seed(4)
+    sc = ReachViaTransit()
+    veh = sc.system
+    clf = DeepSetsClassifier(5, 3)
+    ctls = [RNNController(5, 2, veh.u_min, veh.u_max) for _ in range(3)]
+    inst = sc.instances(0, "test", range(64))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
+    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    # Obstacle avoidance alone: untrained controllers satisfy it on many instances.
+    spec = parse("G[0,25] !obs1 & G[0,25] !obs2", predicates=sc.predicates(p))
+    gamma = 0.5  # large, so the cheaper controller often wins over the more robust one
+    runs = [rollout(veh, SinglePolicy(c), x0, p, sc.horizon) for c in ctls]
+    rho = [robustness(spec, X) for X, _ in runs]
+    cost = [sc.control_cost(U) for _, U in runs]
+    expected = []
+    for i in range(len(x0)):  # naive: the satisfying controller of lowest objective
+        sat = [c for c in range(3) if rho[c][i] > 0]
+        if sat:
+            expected.append(min(sat, key=lambda c: -rho[c][i] + gamma * cost[c][i]))
+        else:
+            expected.append(max(range(3), key=lambda c: rho[c][i]))
+    sim = SwitchingPolicy(
+        clf, ctls, select="simulate", rule="objective", control_cost=sc.control_cost, gamma=gamma
+    )
+    X, U = rollout(veh, sim, x0, p, sc.horizon, spec=spec)
+    most_robust = torch.stack(rho, -1).argmax(-1)
+    assert (torch.tensor(expected) != most_robust).sum() >= 5  # the two rules differ here
+    for i, c in enumerate(expected):
+        torch.testing.assert_close(X[i], runs[c][0][i])
+        torch.testing.assert_close(U[i], runs[c][1][i])
+    by_rob = SwitchingPolicy(clf, ctls, select="simulate")
+    assert (robustness(spec, rollout(veh, by_rob, x0, p, sc.horizon, spec=spec)[0]) > 0).sum() == (
+        robustness(spec, X) > 0
+    ).sum()  # the rule changes which satisfying controller, never whether one satisfies
+    with pytest.raises(ConfigError, match="control_cost"):
+        SwitchingPolicy(clf, ctls, select="simulate", rule="objective")
+    with pytest.raises(ConfigError, match="rule must be"):
+        SwitchingPolicy(clf, ctls, select="simulate", rule="cheapest")
 
 
 def test_bad_cell_name():

@@ -2,7 +2,13 @@
 
 from stlsynth.models.controller import RNNController
 from stlsynth.models.deepsets import DeepSetsClassifier, Normalizer
-from stlsynth.models.policy import Policy, SinglePolicy, SwitchingPolicy, rollout
+from stlsynth.models.policy import (
+    Policy,
+    SinglePolicy,
+    SwitchingPolicy,
+    best_controllers,
+    rollout,
+)
 
 __all__ = [
     "DeepSetsClassifier",
@@ -11,5 +17,6 @@ __all__ = [
     "RNNController",
     "SinglePolicy",
     "SwitchingPolicy",
+    "best_controllers",
     "rollout",
 ]

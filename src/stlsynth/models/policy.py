@@ -3,15 +3,16 @@
 ``SinglePolicy`` wraps one controller (the paper's baseline). ``SwitchingPolicy`` is eq. (18):
 the classifier picks a cluster once from ``(x0, obstacles)`` and that cluster's controller
 drives the system; with ``select="simulate"`` (beyond the paper) every controller is rolled
-out on the model and the one with the highest exact robustness is kept.
+out on the model and the one that serves the instance best is kept (:func:`best_controllers`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -20,7 +21,41 @@ from stlsynth.models.controller import RNNController
 from stlsynth.models.deepsets import DeepSetsClassifier
 from stlsynth.systems import System
 
-__all__ = ["Policy", "SinglePolicy", "SwitchingPolicy", "rollout"]
+__all__ = ["Policy", "SinglePolicy", "SwitchingPolicy", "best_controllers", "rollout"]
+
+
+def best_controllers(
+    rho: np.ndarray, control_cost: np.ndarray | None, gamma: float, rule: str = "objective"
+) -> np.ndarray:
+    """The controller that serves each instance best.
+
+    Parameters
+    ----------
+    rho, control_cost
+        Exact robustness and control cost of every controller on every instance,
+        (N, n_controllers); ``control_cost`` is not read with ``rule="robustness"``.
+    gamma
+        The objective's control weight (paper eq. (12)).
+    rule
+        ``"objective"``: among the controllers with ``rho > 0``, the lowest
+        ``-rho + gamma * control_cost`` (the paper's objective (12)); the highest ``rho``
+        where none satisfies. ``"robustness"``: the highest ``rho``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) controller indices.
+    """
+    rho = np.asarray(rho)
+    most_robust = rho.argmax(1)
+    if rule == "robustness":
+        return most_robust
+    if rule != "objective":
+        raise ConfigError(f"unknown selection rule {rule!r} (known: objective, robustness)")
+    if control_cost is None:
+        raise ConfigError("rule='objective' needs the control cost")
+    objective = np.where(rho > 0, -rho + gamma * np.asarray(control_cost), np.inf)
+    return np.where((rho > 0).any(1), objective.argmin(1), most_robust)
 
 
 class Policy(nn.Module, ABC):
@@ -78,7 +113,13 @@ class SwitchingPolicy(Policy):
         One controller per cluster, in cluster order.
     select
         ``"classifier"`` (the paper) or ``"simulate"``: roll every controller out on the model
-        and keep, per instance, the one with the highest exact robustness (needs ``spec``).
+        and keep, per instance, the best one by ``rule`` (needs ``spec`` at rollout).
+    rule
+        With ``select="simulate"``: ``"robustness"`` keeps the highest exact robustness;
+        ``"objective"`` keeps, among the controllers that satisfy the instance, the lowest
+        ``-rho + gamma * control_cost(U)`` (see :func:`best_controllers`).
+    control_cost, gamma
+        The control cost ``(B, T, n_u) -> (B,)`` and its weight, read by ``rule="objective"``.
     """
 
     def __init__(
@@ -86,10 +127,17 @@ class SwitchingPolicy(Policy):
         classifier: DeepSetsClassifier,
         controllers: Sequence[RNNController],
         select: str = "classifier",
+        rule: str = "robustness",
+        control_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        gamma: float = 0.0,
     ):
         super().__init__()
         if select not in ("classifier", "simulate"):
             raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
+        if rule not in ("objective", "robustness"):
+            raise ConfigError(f"rule must be 'objective' or 'robustness', got {rule!r}")
+        if rule == "objective" and control_cost is None:
+            raise ConfigError("rule='objective' needs control_cost=...")
         if len(controllers) != classifier.n_classes:
             raise ConfigError(
                 f"{len(controllers)} controllers for a classifier of "
@@ -98,6 +146,9 @@ class SwitchingPolicy(Policy):
         self.classifier = classifier
         self.controllers = nn.ModuleList(controllers)
         self.select = select
+        self.rule = rule
+        self.control_cost = control_cost
+        self.gamma = gamma
 
     def choose(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """The classifier's cluster of each instance (B,)."""
@@ -118,7 +169,11 @@ class SwitchingPolicy(Policy):
             runs = [_rollout_controller(c, system, x0, params, horizon) for c in self.controllers]
             with torch.no_grad():
                 rho = torch.stack([robustness(spec, X) for X, _ in runs], -1)  # (B, n_c)
-            pick = rho.argmax(-1)
+                cost = None
+                if self.rule == "objective":
+                    cost = torch.stack([self.control_cost(U) for _, U in runs], -1).cpu().numpy()
+                best = best_controllers(rho.cpu().numpy(), cost, self.gamma, self.rule)
+                pick = torch.as_tensor(best, device=x0.device)
             X = torch.stack([r[0] for r in runs], 0)[pick, torch.arange(len(x0))]
             U = torch.stack([r[1] for r in runs], 0)[pick, torch.arange(len(x0))]
             return X, U
