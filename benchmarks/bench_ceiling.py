@@ -5,7 +5,10 @@ no evaluated policy satisfies are solved with the run's own ``[solve]`` solver a
 (IPOPT multi-start at paper scale). An instance that the solver satisfies could have been
 satisfied by a controller too; the others are most likely infeasible. The printed ceiling,
 ``(satisfied by some policy + satisfied only by the solver) / n_test``, bounds the accuracy a
-policy can be shown to reach on this test set. Every number comes from this command.
+policy can be shown to reach on this test set. Where the scenario can prove instances
+infeasible (``unavoidable_collision``: every control sequence ends inside an obstacle), the
+printed ``upper_bound`` is ``1 - proven infeasible / n_test``: no policy can do better.
+Every number comes from this command.
 
 Run: ``python benchmarks/bench_ceiling.py --run runs/paper-b64``.
 """
@@ -43,8 +46,16 @@ def main() -> None:
     optimal = solve_instances(scenario, make_solver(scenario, config.solve), inst, args.seed)
     solver_s = time.perf_counter() - t0
     n_test = len(rho)
+    proven = None
+    if hasattr(scenario, "unavoidable_collision"):
+        steps = scenario.unavoidable_collision(rollouts["x0"], rollouts["params"])
+        proven = int((steps > 0).sum())
+        if (rho[steps > 0] > 0).any():
+            raise SystemExit("a policy satisfies an instance proven infeasible: a bug")
     by_policy = int((rho > 0).any(1).sum())
     by_solver = int(optimal.satisfied.sum())
+    if proven is not None and (optimal.satisfied & (steps[unsolved] > 0)).any():
+        raise SystemExit("the solver satisfies an instance proven infeasible: a bug")
     print(
         json.dumps(
             {
@@ -58,6 +69,8 @@ def main() -> None:
                 "solver_satisfies_of_those": by_solver,
                 "solver_s": round(solver_s, 1),
                 "ceiling": round((by_policy + by_solver) / n_test, 4),
+                "proven_infeasible": proven,
+                "upper_bound": None if proven is None else round(1 - proven / n_test, 4),
                 **{
                     f"accuracy.{p}": round(float((rho[:, i] > 0).mean()), 4)
                     for i, p in enumerate(policies)

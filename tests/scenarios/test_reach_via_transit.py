@@ -13,6 +13,7 @@ import torch
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import ReachViaTransit, make_scenario
 from stlsynth.stl import Smooth, parse, robustness, to_casadi
+from stlsynth.systems import rollout
 
 matplotlib.use("Agg")
 
@@ -140,3 +141,29 @@ def test_plot_returns_the_axes():
     out = sc.plot(ax, sc.sample(1, np.random.default_rng(0)).params[0])
     assert out is ax and len(ax.patches) == 2 + 1 + 1 + 1 + 2
     plt.close(fig)
+
+
+def test_unavoidable_collision_by_hand_and_against_random_controls():
+    sc = ReachViaTransit()
+    x0 = np.array([[5.0, 1.5, math.pi / 2, 1.0, 0.0], [5.0, 1.5, -math.pi / 2, 0.5, 0.0]])
+    # A disc 2 straight ahead of the first vehicle (its first step ends 1 from the centre,
+    # inside the radius 1.5); the second one drives away from it.
+    params = np.array([[[5.0, 3.5, 1.5], [12.0, 12.0, 1.5]]] * 2)
+    np.testing.assert_array_equal(sc.unavoidable_collision(x0, params), [1, 0])
+    # On sampled test instances: wherever a collision is proven, every control sequence tried
+    # (uniform and bang-bang) ends inside that disc at that step.
+    inst = sc.instances(0, "test", range(400))
+    steps = sc.unavoidable_collision(inst.x0, inst.params)
+    assert (steps > 0).sum() >= 5 and (steps > 1).sum() >= 2
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(sc.system.u_min), np.array(sc.system.u_max)
+    u = np.concatenate(
+        [rng.uniform(lo, hi, size=(200, 8, 2)), np.where(rng.random((200, 8, 2)) < 0.5, lo, hi)]
+    )
+    for i in np.nonzero(steps)[0]:
+        X = rollout(sc.system, torch.from_numpy(np.tile(inst.x0[i], (400, 1))), torch.from_numpy(u))
+        p = X[:, steps[i], :2].numpy()
+        dist = np.linalg.norm(p[:, None, :] - inst.params[i, None, :, :2], axis=-1)
+        assert (dist < inst.params[i, None, :, 2]).any(1).all()
+    with pytest.raises(ConfigError, match="need x0"):
+        sc.unavoidable_collision(inst.x0[0], inst.params)

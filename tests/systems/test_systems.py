@@ -53,3 +53,57 @@ def test_clip_and_bad_input():
         Vehicle(u_min=(1.0, -1.0), u_max=(0.0, 1.0))
     with pytest.raises(ConfigError, match="mass"):
         Vehicle(mass=0.0)
+
+
+def _inside_hull(points: np.ndarray, q: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether ``q`` (2,) lies in the convex hull of ``points`` (V, 2), by a small LP-free test."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        eq = ConvexHull(points).equations  # rows (a, b, c): a x + b y + c <= 0 inside
+        return bool((eq[:, :2] @ q + eq[:, 2] <= tol).all())
+    except QhullError:  # a point or a segment
+        if len(points) == 1:
+            return bool(np.linalg.norm(points[0] - q) <= tol)
+        a, b = (
+            points[np.argmin(points[:, 0] + points[:, 1])],
+            points[np.argmax(points[:, 0] + points[:, 1])],
+        )
+        t = np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1)
+        return bool(np.linalg.norm(a + t * (b - a) - q) <= tol)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_position_hulls_contain_every_simulated_position(seed):
+    rng = np.random.default_rng(seed)
+    veh = Vehicle(mass=10.0, inertia=30.0 + 40 * seed)
+    x0 = np.array(
+        [
+            rng.uniform(0, 5),
+            rng.uniform(0, 5),
+            rng.uniform(-4, 4),
+            rng.uniform(0, 1.5),
+            rng.uniform(-0.2, 0.2),
+        ]
+    )
+    hulls = veh.position_hulls(x0, 6)
+    assert len(hulls) >= 3
+    lo, hi = np.array(veh.u_min), np.array(veh.u_max)
+    # Uniform controls, and bang-bang ones (the extremes the hull must reach out to).
+    u = np.concatenate(
+        [rng.uniform(lo, hi, size=(300, 6, 2)), np.where(rng.random((300, 6, 2)) < 0.5, lo, hi)]
+    )
+    X = rollout(veh, torch.from_numpy(np.tile(x0, (600, 1))), torch.from_numpy(u)).numpy()
+    for k, points in enumerate(hulls, start=1):
+        for q in X[:, k, :2]:
+            assert _inside_hull(points, q)
+    # Tight at step 1 (one point) and 2 (the segment of reachable speeds).
+    np.testing.assert_allclose(
+        hulls[0], [x0[:2] + x0[3] * np.array([np.cos(x0[2]), np.sin(x0[2])])]
+    )
+    assert len(hulls[1]) == 2
+
+
+def test_position_hulls_stop_where_the_heading_arc_reaches_pi():
+    veh = Vehicle(inertia=1.0)  # tau / I up to 10 rad per step: the arc passes pi at step 2
+    assert len(veh.position_hulls(np.array([0, 0, 0, 1.0, 0]), 10)) == 2

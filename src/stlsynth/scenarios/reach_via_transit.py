@@ -245,6 +245,41 @@ class ReachViaTransit(Scenario):
         """Paper eq. (21) for obstacles ``params`` ((B, N_obs, 3), (N_obs, 3) or CasADi)."""
         return parse(self.spec_text(), predicates=self.predicates(params))
 
+    def unavoidable_collision(self, x0: Any, params: Any, steps: int = 8) -> np.ndarray:
+        """The first step at which every control sequence puts the vehicle inside an obstacle.
+
+        Proves an instance infeasible (no controller and no solver can satisfy it): at that
+        step every reachable position (an outer approximation,
+        :meth:`~stlsynth.systems.Vehicle.position_hulls`) lies strictly inside one disc, so
+        ``G !obs`` has negative robustness whatever the controls.
+
+        Parameters
+        ----------
+        x0, params
+            Instances (N, 5) and (N, N_obs, 3).
+        steps
+            How many steps to examine (at most the horizon); later ones rarely prove anything,
+            as the reachable set outgrows the discs.
+
+        Returns
+        -------
+        numpy.ndarray
+            (N,) ints: the step, or 0 where no collision is proven.
+        """
+        x0, params = np.asarray(x0, float), np.asarray(params, float)
+        if x0.ndim != 2 or params.ndim != 3 or len(x0) != len(params):
+            raise ConfigError(
+                f"need x0 (N, 5) and params (N, N_obs, 3), got {x0.shape} and {params.shape}"
+            )
+        found = np.zeros(len(x0), dtype=int)
+        for i in range(len(x0)):
+            for k, points in enumerate(self.system.position_hulls(x0[i], min(steps, self.horizon))):
+                dist = np.linalg.norm(points[None, :, :] - params[i, :, None, :2], axis=-1)
+                if (dist.max(1) < params[i, :, 2]).any():
+                    found[i] = k + 1
+                    break
+        return found
+
     # --------------------------------------------------------------------------- costs
 
     def stage_cost(self, u: torch.Tensor, eps: float = 0.0) -> torch.Tensor:

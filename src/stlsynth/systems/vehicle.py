@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import casadi
+import numpy as np
 import torch
 
 from stlsynth.errors import ConfigError
@@ -79,6 +81,55 @@ class Vehicle(System):
             u[0] / self.mass,
             u[1] / self.inertia,
         )
+
+    def position_hulls(self, x0: np.ndarray, steps: int) -> list[np.ndarray]:
+        """Points whose convex hull contains every position reachable at steps 1, 2, ...
+
+        An outer approximation, from the closed form ``p_k = p_0 + sum_{j<k} v_j d(theta_j)``:
+        ``v_j`` lies in ``v_0 + j [F_min, F_max] / m`` and ``theta_j`` in ``theta_0 +
+        j omega_0 + j (j - 1) / 2 [tau_min, tau_max] / I``; each term ``v_j d(theta_j)`` lies
+        in the hull of the speed bounds times a triangle around the arc of headings (its two
+        ends and the crossing of their tangents), and the sum of those hulls (their
+        correlations dropped) contains ``p_k``. Written by hand: no library computes reachable
+        sets of this system in closed form.
+
+        Parameters
+        ----------
+        x0
+            One initial state (5,).
+        steps
+            The last step wanted; fewer are returned once the arc of headings reaches pi,
+            where the triangle no longer exists.
+
+        Returns
+        -------
+        list of numpy.ndarray
+            Entry ``k - 1`` holds (V, 2) points whose hull contains every ``p_k``.
+        """
+        from scipy.spatial import ConvexHull, QhullError
+
+        p, theta, v, omega = np.asarray(x0[:2], float), x0[2], x0[3], x0[4]
+        (f_lo, t_lo), (f_hi, t_hi) = self.u_min, self.u_max
+        points, hulls = p[None, :], []
+        for j in range(steps):
+            lo = theta + j * omega + j * (j - 1) / 2 * t_lo / self.inertia
+            hi = theta + j * omega + j * (j - 1) / 2 * t_hi / self.inertia
+            half = (hi - lo) / 2
+            if half >= math.pi / 2:
+                break
+            mid = (hi + lo) / 2
+            arc = [(math.cos(a), math.sin(a)) for a in (lo, hi)]
+            arc.append((math.cos(mid) / math.cos(half), math.sin(mid) / math.cos(half)))
+            speeds = (v + j * f_lo / self.mass, v + j * f_hi / self.mass)
+            term = np.array([s * np.array(d) for s in speeds for d in arc])  # (6, 2)
+            points = (points[:, None, :] + term[None, :, :]).reshape(-1, 2)
+            if len(points) > 3:
+                try:
+                    points = points[ConvexHull(points).vertices]
+                except QhullError:  # degenerate (a segment, a point): keep every point
+                    points = np.unique(points.round(12), axis=0)
+            hulls.append(points)
+        return hulls
 
 
 @dataclass(frozen=True)
