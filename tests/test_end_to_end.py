@@ -60,7 +60,17 @@ def test_stlsynth_run_end_to_end(tmp_path):
             # (NaN when no test instance is satisfied by every policy, as in a tiny run.)
             total = -m["mean_robustness"] + sc.gamma * m["mean_control_cost"]
             np.testing.assert_equal(m["mean_total"], total)
+        # The proven-infeasible instances are the scenario's own proof, and none is satisfied.
+        infeasible = sc.proven_infeasible(data["x0"], data["params"])
+        np.testing.assert_array_equal(data["proven_infeasible"], infeasible)
+        proof = summary["proven_infeasible"]
+        assert proof["n_proven"] == infeasible.sum()
+        for name in summary["metrics"]:
+            sat = data[f"{name}.robustness"] > 0
+            assert not sat[infeasible].any()
+            assert proof["accuracy_among_rest"][name] == sat[~infeasible].mean()
     report = (out / "report.md").read_text()
+    assert "proven infeasible" in report
     figures = re.findall(r"\(([\w.]+\.png)\)", report)
     assert len(set(figures)) >= 4
     assert "clustered_refined" in summary["metrics"] and "## Refinement" in report

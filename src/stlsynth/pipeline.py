@@ -722,10 +722,23 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
             }
             for name, r in runs.items()
         }
+    infeasible = scenario.proven_infeasible(test.x0, test.params)
+    proof = None
+    if infeasible is not None:
+        rest = ~infeasible
+        proof = {
+            "n_proven": int(infeasible.sum()),
+            "accuracy_upper_bound": float(rest.mean()),
+            "accuracy_among_rest": {
+                name: float(r.satisfied[rest].mean()) if rest.any() else float("nan")
+                for name, r in runs.items()
+            },
+        }
     summary = {
         "config_hash": key,
         "n_test": cfg.n_test,
         "gamma": scenario.gamma,
+        "proven_infeasible": proof,
         "metrics": {k: dataclasses.asdict(v) for k, v in metrics.items()},
         "vs_single": {
             name: {k: dataclasses.asdict(v) for k, v in pair.items()}
@@ -735,6 +748,8 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "per_cluster": per_cluster,
     }
     arrays = {"index": test.index, "x0": test.x0, "params": test.params}
+    if infeasible is not None:
+        arrays["proven_infeasible"] = infeasible
     for name, r in runs.items():
         arrays.update(
             {

@@ -289,6 +289,18 @@ def write_report(config: Any, run_dir: Path) -> Path:
     times += f"| all clustered controllers | {tr.n_train} | | {clustered_total:.1f} |\n"
     sat = float(optimal.satisfied.mean())
     vs_single = table_vs_single(evaluation.get("vs_single", {}))
+    proof = evaluation.get("proven_infeasible")
+    bound = ""
+    if proof is not None:
+        among = ", ".join(
+            f"{_LABELS.get(k, k)} {v:.3f}" for k, v in proof["accuracy_among_rest"].items()
+        )
+        bound = (
+            f"{proof['n_proven']} of the {evaluation['n_test']} test instances are proven "
+            "infeasible (every control sequence collides), so no policy can exceed an accuracy "
+            f"of {proof['accuracy_upper_bound']:.3f}; accuracy among the other "
+            f"{evaluation['n_test'] - proof['n_proven']}: {among}.\n\n"
+        )
     refine = ""
     if (run_dir / "refine.json").is_file() and config.refine.enabled:
         ref = json.loads((run_dir / "refine.json").read_text())
@@ -350,7 +362,7 @@ The control loss is averaged over the {evaluation["metrics"]["single"]["n_jointl
 instances that every policy satisfies; total = -robustness + gamma x control.
 
 {table_metrics(evaluation["metrics"])}
-Each policy against the single RNN alone (control over the instances both satisfy):
+{bound}Each policy against the single RNN alone (control over the instances both satisfy):
 
 {vs_single}
 ![switched (red) and single (black) trajectories](fig_trajectories.png)

@@ -69,6 +69,22 @@ class Scenario(ABC):
 
     # ------------------------------------------------------------------ shared helpers
 
+    def proven_infeasible(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray | None:
+        """Which instances no controls can satisfy, where the scenario can prove it.
+
+        Parameters
+        ----------
+        x0, params
+            Instances (N, n_x), (N, N_obs, 3).
+
+        Returns
+        -------
+        numpy.ndarray or None
+            (N,) bools (``True``: proven infeasible; ``False``: not proven either way), or
+            ``None`` where the scenario has no such proof (this default).
+        """
+        return None
+
     def instances(self, seed: int, stage: str, indices: Any) -> Instances:
         """Instances numbered ``indices``, instance ``i`` drawn from ``instance_rng(seed,
         stage, i)``: the same instance whatever else is drawn, in any order or process."""

@@ -280,6 +280,10 @@ class ReachViaTransit(Scenario):
                     break
         return found
 
+    def proven_infeasible(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """Instances with an unavoidable collision (:meth:`unavoidable_collision`), (N,)."""
+        return self.unavoidable_collision(x0, params) > 0
+
     # --------------------------------------------------------------------------- costs
 
     def stage_cost(self, u: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
