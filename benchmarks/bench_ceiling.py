@@ -46,10 +46,11 @@ def main() -> None:
     optimal = solve_instances(scenario, make_solver(scenario, config.solve), inst, args.seed)
     solver_s = time.perf_counter() - t0
     n_test = len(rho)
-    proven = None
+    proven, by_step = None, None
     if hasattr(scenario, "unavoidable_collision"):
         steps = scenario.unavoidable_collision(rollouts["x0"], rollouts["params"])
         proven = int((steps > 0).sum())
+        by_step = {int(k): int((steps == k).sum()) for k in np.unique(steps[steps > 0])}
         if (rho[steps > 0] > 0).any():
             raise SystemExit("a policy satisfies an instance proven infeasible: a bug")
     by_policy = int((rho > 0).any(1).sum())
@@ -70,6 +71,7 @@ def main() -> None:
                 "solver_s": round(solver_s, 1),
                 "ceiling": round((by_policy + by_solver) / n_test, 4),
                 "proven_infeasible": proven,
+                "proven_at_step": by_step,
                 "upper_bound": None if proven is None else round(1 - proven / n_test, 4),
                 **{
                     f"accuracy.{p}": round(float((rho[:, i] > 0).mean()), 4)
