@@ -44,6 +44,8 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"refine": {"enabled": "yes"}}, r"refine\.enabled: must be true or false"),
         ({"refine": {"classifier_epochs": 0}}, r"refine\.classifier_epochs must be > 0"),
         ({"refine": {"label": "cheapest"}}, r"refine\.label must be objective or robustness"),
+        ({"refine": {"keep": "first"}}, r"refine\.keep must be best or last"),
+        ({"evaluate": {"simulate_rule": "x"}}, r"evaluate\.simulate_rule must be objective"),
         ({"train": {"warmup_epochs": 99}}, r"train\.warmup_epochs must be in \[0, epochs\]"),
         ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
         ({"train": {"cell": "transformer"}}, r"train\.cell: must be one of"),

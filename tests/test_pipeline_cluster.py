@@ -147,7 +147,7 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     from stlsynth.stl import robustness
     from stlsynth.train import checkpoint_meta, load_module, load_policy
 
-    refine = {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 3}
+    refine = {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 3, "keep": "last"}
     cfg = config_from_dict({**TINY, "refine": refine, "evaluate": {"n_test": 16, "cases": 2}})
     copy = tmp_path / "run"
     shutil.copytree(run, copy, ignore=shutil.ignore_patterns("models", "train.json"))
@@ -218,6 +218,30 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     )
     assert len(refine_stage(more, copy)["rounds"]) == 3
     assert done and [p.stat().st_mtime_ns for p in done] == stamps
+    # keep = "best": the latest round whose best controller serves the most instances, and
+    # the refined policy is made of that round's controllers.
+    best = config_from_dict(
+        {
+            **TINY,
+            "refine": {**refine, "rounds": 2, "keep": "best"},
+            "evaluate": {"n_test": 16, "cases": 2},
+        }
+    )
+    kept = refine_stage(best, copy)
+    served = [r["best_satisfied"] for r in kept["rounds"]]
+    assert kept["kept_round"] == max(i for i, v in enumerate(served) if v == max(served))
+    with torch.no_grad():
+        rho = torch.stack(
+            [
+                robustness(
+                    sc.spec(p),
+                    rollout(sc.system, SinglePolicy(c), inst.x0, inst.params, sc.horizon)[0],
+                )
+                for c in load_policy(copy, "refined").controllers
+            ],
+            -1,
+        )
+    assert (rho.max(-1).values > 0).float().mean().item() == pytest.approx(max(served))
     # Disabled, the stage does nothing.
     assert refine_stage(config_from_dict(TINY), copy) == {}
 

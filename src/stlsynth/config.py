@@ -333,7 +333,9 @@ class RefineConfig:
     classifier learns: ``"objective"`` (default) picks, among the controllers that satisfy
     the specification on the instance, the one of lowest paper objective (12)
     ``-robustness + gamma * control cost`` (the most robust one where none satisfies);
-    ``"robustness"`` the most robust one, as in the rounds.
+    ``"robustness"`` the most robust one, as in the rounds. ``keep``: ``"best"`` (default)
+    keeps the controllers of the round (0 = the train stage's) whose best controller
+    satisfies the most training instances, ``"last"`` those of the last round.
     """
 
     enabled: bool = False
@@ -344,10 +346,13 @@ class RefineConfig:
     classifier_epochs: int = 100
     classifier_batch_size: int = 128
     label: str = "objective"
+    keep: str = "best"
 
     def __post_init__(self) -> None:
         if self.label not in ("objective", "robustness"):
             raise ConfigError(f"refine.label must be objective or robustness, got {self.label!r}")
+        if self.keep not in ("best", "last"):
+            raise ConfigError(f"refine.keep must be best or last, got {self.keep!r}")
         if self.rounds < 0:
             raise ConfigError(f"refine.rounds must be >= 0, got {self.rounds!r}")
         for name in ("epochs", "lr", "batch_size", "classifier_epochs", "classifier_batch_size"):

@@ -572,6 +572,7 @@ def refine_stage(
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     rounds = []
     trained = []  # every round's checkpoints, for the training time
+    snapshots = []  # every round's controllers and their results on the training instances
     t0 = time.perf_counter()
     for r in range(1, cfg.rounds + 2):
         controllers = [load_module(p)[0] for p in paths]
@@ -584,8 +585,8 @@ def refine_stage(
                 "best_satisfied": float((rho.max(1) > 0).mean()),
             }
         )
+        snapshots.append((list(paths), rho, cost))
         if r > cfg.rounds:
-            labels = best_controllers(rho, cost, scenario.gamma, cfg.label)
             break
         jobs = []
         for c in range(n_c):
@@ -602,6 +603,12 @@ def refine_stage(
             trained.append(path)
         for _ in _train_wave(jobs, config.train.n_workers, progress_factory):
             pass
+    kept = len(rounds) - 1
+    if cfg.keep == "best":  # the latest of the rounds that satisfy the most instances
+        served = np.array([e["best_satisfied"] for e in rounds])
+        kept = int(np.flatnonzero(served == served.max())[-1])
+    paths, rho, cost = snapshots[kept]
+    labels = best_controllers(rho, cost, scenario.gamma, cfg.label)
     clf_options = dataclasses.replace(
         config.classify, epochs=cfg.classifier_epochs, batch_size=cfg.classifier_batch_size
     )
@@ -638,6 +645,7 @@ def refine_stage(
     summary = {
         "config_hash": key,
         "rounds": rounds,
+        "kept_round": kept,
         "label": cfg.label,
         "final_label_counts": np.bincount(labels, minlength=n_c).tolist(),
         "n_instances": len(inst.x0),

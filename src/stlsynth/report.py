@@ -314,13 +314,15 @@ def write_report(config: Any, run_dir: Path) -> Path:
             if ref.get("label") == "objective"
             else "the most robust controller"
         )
+        kept = ref.get("kept_round", len(ref["rounds"]) - 1)
         refine = f"""## Refinement (beyond the paper)
 
 Each of the {ref["n_instances"]} training instances is labelled with the cluster controller
 of highest exact robustness on it; each controller is fine-tuned on its instances
 ({config.refine.epochs} epochs per round); a classifier learns the final labels
 ({final}: {", ".join(map(str, ref.get("final_label_counts", [])))} instances per
-controller). The "clustering-based, refined" column above is this policy.
+controller). The policy keeps the controllers after round {kept} (`refine.keep =
+"{config.refine.keep}"`). The "clustering-based, refined" column above is this policy.
 
 | round | instances per controller | best controller satisfies |
 |---|---|---|
