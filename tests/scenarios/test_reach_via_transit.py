@@ -167,3 +167,17 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
         assert (dist < inst.params[i, None, :, 2]).any(1).all()
     with pytest.raises(ConfigError, match="need x0"):
         sc.unavoidable_collision(inst.x0[0], inst.params)
+
+
+def test_reject_infeasible_draws_only_instances_without_a_proven_collision():
+    plain, strict = ReachViaTransit(), ReachViaTransit(reject_infeasible=True)
+    a = plain.instances(0, "test", range(300))
+    b = strict.instances(0, "test", range(300))
+    proven = plain.unavoidable_collision(a.x0, a.params) > 0
+    assert proven.sum() >= 3 and not (strict.unavoidable_collision(b.x0, b.params) > 0).any()
+    # Only the rejected draws change: the other instances are the same draws.
+    keep = ~proven
+    np.testing.assert_array_equal(a.x0[keep], b.x0[keep])
+    np.testing.assert_array_equal(a.params[keep], b.params[keep])
+    with pytest.raises(ConfigError, match="reject_infeasible must be true or false"):
+        ReachViaTransit(reject_infeasible="yes")

@@ -77,6 +77,10 @@ class ReachViaTransit(Scenario):
         Number of discs, the box their centres are drawn from, the range of their radii.
     clearance
         Minimum distance from the initial position to every disc (0.25).
+    reject_infeasible
+        Beyond SCENARIO.md (default ``False``): also reject the draws that
+        :meth:`unavoidable_collision` proves infeasible (about 3% of them), as SCENARIO.md
+        rejects a disc on the goal.
     max_tries
         Rejection-sampling draws allowed per instance before giving up with a ConfigError.
     mass, inertia, u_min, u_max
@@ -95,6 +99,7 @@ class ReachViaTransit(Scenario):
     obstacle_region: _Rect = ((2.0, 3.0), (14.0, 14.0))
     obstacle_radius: tuple[float, float] = (1.5, 2.0)
     clearance: float = 0.25
+    reject_infeasible: bool = False
     max_tries: int = 10_000
     workspace: _Rect = ((0.0, 0.0), (16.0, 16.0))
     mass: float = 10.0
@@ -136,6 +141,10 @@ class ReachViaTransit(Scenario):
             raise ConfigError(f"n_obstacles must be an integer >= 0, got {self.n_obstacles!r}")
         if self.clearance < 0:
             raise ConfigError(f"clearance must be >= 0, got {self.clearance!r}")
+        if not isinstance(self.reject_infeasible, bool):
+            raise ConfigError(
+                f"reject_infeasible must be true or false, got {self.reject_infeasible!r}"
+            )
         if not isinstance(self.max_tries, int) or self.max_tries < 1:
             raise ConfigError(f"max_tries must be an integer >= 1, got {self.max_tries!r}")
         # Validates mass, inertia and bounds with messages that name them.
@@ -200,11 +209,15 @@ class ReachViaTransit(Scenario):
                 discs.append(np.array([c[0], c[1], r]))
             if len(discs) == self.n_obstacles:
                 x0 = np.array([p[0], p[1], theta, speed, 0.0])
-                return x0, np.array(discs).reshape(self.n_obstacles, 3)
+                params = np.array(discs).reshape(self.n_obstacles, 3)
+                if self.reject_infeasible and self.unavoidable_collision(x0[None], params[None])[0]:
+                    continue
+                return x0, params
         raise ConfigError(
             f"could not place {self.n_obstacles} obstacles (radius {self.obstacle_radius}) in "
             f"obstacle_region {self.obstacle_region} clear of the transits, the goal and the "
-            f"initial position within max_tries={self.max_tries} draws"
+            f"initial position{' (and no unavoidable collision)' if self.reject_infeasible else ''}"
+            f" within max_tries={self.max_tries} draws"
         )
 
     # ------------------------------------------------------------------ specification
