@@ -291,7 +291,9 @@ def write_report(config: Any, run_dir: Path) -> Path:
     vs_single = table_vs_single(evaluation.get("vs_single", {}))
     proof = evaluation.get("proven_infeasible")
     bound = ""
-    if proof is not None:
+    if proof is not None and proof["n_proven"] == 0:
+        bound = f"None of the {evaluation['n_test']} test instances is proven infeasible.\n\n"
+    elif proof is not None:
         among = ", ".join(
             f"{_LABELS.get(k, k)} {v:.3f}" for k, v in proof["accuracy_among_rest"].items()
         )
