@@ -289,6 +289,9 @@ def write_report(config: Any, run_dir: Path) -> Path:
     times += f"| all clustered controllers | {tr.n_train} | | {clustered_total:.1f} |\n"
     sat = float(optimal.satisfied.mean())
     vs_single = table_vs_single(evaluation.get("vs_single", {}))
+    given = [(k, v) for k, v in config.scenario.options if k not in ("horizon", "gamma")]
+    options = f", horizon T = {scenario.horizon}, gamma = {scenario.gamma}"
+    options += "".join(f", {k} = {json.dumps(v)}" for k, v in given)
     proof = evaluation.get("proven_infeasible")
     bound = ""
     if proof is not None and proof["n_proven"] == 0:
@@ -342,7 +345,7 @@ read from them.
 
 ## Scenario and configuration
 
-- scenario `{config.scenario.name}`, horizon T = {scenario.horizon}, gamma = {scenario.gamma}
+- scenario `{config.scenario.name}`{options}
 - specification: `{scenario.spec_text()}`
 - optimal trajectories: {len(optimal)} instances solved with `{solve.solver}`,
   {sat:.1%} satisfied (exact robustness > 0)
