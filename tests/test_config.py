@@ -67,3 +67,20 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("[solve\nn = 3")
     with pytest.raises(ConfigError, match=r"bad\.toml"):
         load_config(bad)
+
+
+def test_every_shipped_config_loads_and_the_feasible_ones_change_one_key():
+    import dataclasses
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    configs = {p.stem: load_config(p) for p in sorted(root.glob("*.toml"))}
+    assert {"quick", "paper", "paper_b64"} <= set(configs)
+    for name, cfg in configs.items():
+        cfg.scenario.build()
+        if name.endswith("_feasible"):
+            base = configs[name.removesuffix("_feasible")]
+            options = dict(cfg.scenario.options)
+            assert options.pop("reject_infeasible") is True
+            assert options == dict(base.scenario.options)
+            assert dataclasses.replace(cfg, scenario=base.scenario) == base
