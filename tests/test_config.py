@@ -69,7 +69,7 @@ def test_missing_and_malformed_files(tmp_path):
         load_config(bad)
 
 
-def test_every_shipped_config_loads_and_the_feasible_ones_change_one_key():
+def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
     import dataclasses
     from pathlib import Path
 
@@ -78,9 +78,12 @@ def test_every_shipped_config_loads_and_the_feasible_ones_change_one_key():
     assert {"quick", "paper", "paper_b64"} <= set(configs)
     for name, cfg in configs.items():
         cfg.scenario.build()
-        if name.endswith("_feasible"):
-            base = configs[name.removesuffix("_feasible")]
-            options = dict(cfg.scenario.options)
-            assert options.pop("reject_infeasible") is True
-            assert options == dict(base.scenario.options)
+        # The shipped experiments state the sampler they use rather than rely on its default.
+        assert isinstance(dict(cfg.scenario.options).get("reject_infeasible"), bool), name
+        if name.endswith("_unfiltered"):
+            base = configs[name.removesuffix("_unfiltered")]
+            options, base_options = dict(cfg.scenario.options), dict(base.scenario.options)
+            assert options.pop("reject_infeasible") is False
+            assert base_options.pop("reject_infeasible") is True
+            assert options == base_options
             assert dataclasses.replace(cfg, scenario=base.scenario) == base

@@ -150,9 +150,9 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
     # inside the radius 1.5); the second one drives away from it.
     params = np.array([[[5.0, 3.5, 1.5], [12.0, 12.0, 1.5]]] * 2)
     np.testing.assert_array_equal(sc.unavoidable_collision(x0, params), [1, 0])
-    # On sampled test instances: wherever a collision is proven, every control sequence tried
-    # (uniform and bang-bang) ends inside that disc at that step.
-    inst = sc.instances(0, "test", range(400))
+    # On instances of SCENARIO.md's sampler: wherever a collision is proven, every control
+    # sequence tried (uniform and bang-bang) ends inside that disc at that step.
+    inst = ReachViaTransit(reject_infeasible=False).instances(0, "test", range(400))
     steps = sc.unavoidable_collision(inst.x0, inst.params)
     assert (steps > 0).sum() >= 5 and (steps > 1).sum() >= 2
     rng = np.random.default_rng(0)
@@ -170,7 +170,7 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
 
 
 def test_reject_infeasible_draws_only_instances_without_a_proven_collision():
-    plain, strict = ReachViaTransit(), ReachViaTransit(reject_infeasible=True)
+    plain, strict = ReachViaTransit(reject_infeasible=False), ReachViaTransit()
     a = plain.instances(0, "test", range(300))
     b = strict.instances(0, "test", range(300))
     proven = plain.unavoidable_collision(a.x0, a.params) > 0

@@ -78,9 +78,11 @@ class ReachViaTransit(Scenario):
     clearance
         Minimum distance from the initial position to every disc (0.25).
     reject_infeasible
-        Beyond SCENARIO.md (default ``False``): also reject the draws that
-        :meth:`unavoidable_collision` proves infeasible (about 3% of them), as SCENARIO.md
-        rejects a disc on the goal.
+        Beyond SCENARIO.md (default ``True``): also reject the draws that
+        :meth:`unavoidable_collision` proves infeasible (about 3% of them: a disc covers
+        every position the vehicle can reach within the first steps), for the reason
+        SCENARIO.md rejects a disc on the goal. ``False`` is SCENARIO.md's sampler exactly;
+        the other draws are the same either way.
     max_tries
         Rejection-sampling draws allowed per instance before giving up with a ConfigError.
     mass, inertia, u_min, u_max
@@ -99,7 +101,7 @@ class ReachViaTransit(Scenario):
     obstacle_region: _Rect = ((2.0, 3.0), (14.0, 14.0))
     obstacle_radius: tuple[float, float] = (1.5, 2.0)
     clearance: float = 0.25
-    reject_infeasible: bool = False
+    reject_infeasible: bool = True
     max_tries: int = 10_000
     workspace: _Rect = ((0.0, 0.0), (16.0, 16.0))
     mass: float = 10.0
