@@ -242,6 +242,48 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
             -1,
         )
     assert (rho.max(-1).values > 0).float().mean().item() == pytest.approx(max(served))
+    # simulate_pool = "rounds": the refined simulate-select policy picks, per test instance,
+    # among every controller file the stage went through, by the objective rule; recomputed
+    # here one file at a time.
+    pooled = config_from_dict(
+        {
+            **TINY,
+            "refine": {**refine, "rounds": 2, "keep": "best"},
+            "evaluate": {"n_test": 16, "cases": 2, "simulate_pool": "rounds"},
+        }
+    )
+    ev = evaluate_stage(pooled, copy)
+    files = sorted((copy / "models").glob("cluster-*.safetensors")) + sorted(
+        (copy / "models" / "refined").glob("round*-cluster-*.safetensors")
+    )
+    assert ev["simulate_pool"] == "rounds"
+    assert ev["simulate_pools"]["clustered_refined_simulate"] == len(files)
+    assert len(files) > len(policy.controllers)
+    test = sc.instances(pooled.evaluate.seed, "test", range(16))
+    tp = torch.as_tensor(test.params, dtype=torch.float32)
+    rho_f, cost_f = [], []
+    with torch.no_grad():
+        for f in files:
+            ctl = SinglePolicy(load_module(f)[0])
+            X, U = rollout(sc.system, ctl, test.x0, test.params, sc.horizon)
+            rho_f.append(robustness(sc.spec(tp), X).numpy())
+            cost_f.append(sc.control_cost(U).numpy())
+    rho_f, cost_f = np.stack(rho_f, 1), np.stack(cost_f, 1)
+    pick = best_controllers(rho_f, cost_f, sc.gamma)
+    arrays = np.load(copy / "evaluate.npz")
+    np.testing.assert_allclose(
+        arrays["clustered_refined_simulate.robustness"], rho_f[np.arange(16), pick], atol=1e-4
+    )
+    # The kept controllers are in the pool, so the pool satisfies whatever they satisfy.
+    kept_sim = load_policy(copy, "refined", select="simulate", rule="robustness")
+    with torch.no_grad():
+        X, _ = rollout(sc.system, kept_sim, test.x0, test.params, sc.horizon, spec=sc.spec(tp))
+    kept_ok = robustness(sc.spec(tp), X).numpy() > 0
+    assert (arrays["clustered_refined_simulate.robustness"] > 0)[kept_ok].all()
+    with pytest.raises(ConfigError, match="has no classifier"):
+        load_policy(copy, "refined_rounds", rounds=2)
+    with pytest.raises(ConfigError, match="simulate_pool must be kept or rounds"):
+        config_from_dict({**TINY, "evaluate": {"simulate_pool": "all"}})
     # Disabled, the stage does nothing.
     assert refine_stage(config_from_dict(TINY), copy) == {}
 

@@ -296,6 +296,11 @@ class EvaluateConfig:
         How simulate-select picks: ``"objective"`` (default), among the controllers that
         satisfy the instance, the lowest paper objective (12); ``"robustness"``, the most
         robust (see :func:`stlsynth.models.best_controllers`).
+    simulate_pool
+        The controllers the refined simulate-select policy picks from: ``"kept"`` (default)
+        the refined policy's, one per cluster; ``"rounds"`` every controller the refine
+        stage went through (the train stage's and every round's, ``refine.rounds + 1`` per
+        cluster at most), since a later round can lose instances an earlier one served.
     """
 
     n_test: int = 200
@@ -303,6 +308,7 @@ class EvaluateConfig:
     cases: int = 8
     simulate: bool = True
     simulate_rule: str = "objective"
+    simulate_pool: str = "kept"
 
     def __post_init__(self) -> None:
         if self.n_test < 1 or self.cases < 0:
@@ -311,6 +317,10 @@ class EvaluateConfig:
             raise ConfigError(
                 "evaluate.simulate_rule must be objective or robustness, "
                 f"got {self.simulate_rule!r}"
+            )
+        if self.simulate_pool not in ("kept", "rounds"):
+            raise ConfigError(
+                f"evaluate.simulate_pool must be kept or rounds, got {self.simulate_pool!r}"
             )
 
 

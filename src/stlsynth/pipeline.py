@@ -45,7 +45,7 @@ from stlsynth.data import (
 )
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.evaluate import compare, roll_out
-from stlsynth.models.policy import best_controllers
+from stlsynth.models.policy import SwitchingPolicy, best_controllers
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.report import plot_clusters, write_report
@@ -698,7 +698,12 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     if config.refine.enabled:
         policies["clustered_refined"] = load_policy(run_dir, "refined")
         if cfg.simulate:
-            policies["clustered_refined_simulate"] = load_policy(run_dir, "refined", **simulate)
+            if cfg.simulate_pool == "rounds":
+                policies["clustered_refined_simulate"] = load_policy(
+                    run_dir, "refined_rounds", rounds=config.refine.rounds, **simulate
+                )
+            else:
+                policies["clustered_refined_simulate"] = load_policy(run_dir, "refined", **simulate)
     runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
     # The paper's pairwise comparison: control over the instances both policies satisfy.
@@ -747,6 +752,13 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "n_test": cfg.n_test,
         "gamma": scenario.gamma,
         "proven_infeasible": proof,
+        # The controllers each simulate-select policy picks from.
+        "simulate_pools": {
+            name: len(p.controllers)
+            for name, p in policies.items()
+            if isinstance(p, SwitchingPolicy) and p.select == "simulate"
+        },
+        "simulate_pool": cfg.simulate_pool,
         "metrics": {k: dataclasses.asdict(v) for k, v in metrics.items()},
         "vs_single": {
             name: {k: dataclasses.asdict(v) for k, v in pair.items()}

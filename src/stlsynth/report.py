@@ -147,10 +147,11 @@ def plot_training(logs: dict[str, list[dict]], path: str | Path) -> Path:
             )
     a.set_xlabel("epoch")
     a.set_ylabel("fraction satisfied (training set, exact)")
-    a.legend(fontsize=7)
     b.set_xlabel("epoch")
     b.set_ylabel("classifier accuracy")
-    b.legend(fontsize=7)
+    for ax in (a, b):
+        if ax.lines:  # a run folder may lack a log (copied in by hand, say)
+            ax.legend(fontsize=7)
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -320,6 +321,14 @@ def write_report(config: Any, run_dir: Path) -> Path:
             else "the most robust controller"
         )
         kept = ref.get("kept_round", len(ref["rounds"]) - 1)
+        n_pool = evaluation.get("simulate_pools", {}).get("clustered_refined_simulate")
+        pool = ""
+        if evaluation.get("simulate_pool") == "rounds" and n_pool:
+            pool = (
+                '\nThe "clustering-based, refined, simulate-select" column picks from every '
+                f"controller the stage went through ({n_pool}: the train stage's and every "
+                'round\'s, `evaluate.simulate_pool = "rounds"`).'
+            )
         refine = f"""## Refinement (beyond the paper)
 
 Each of the {ref["n_instances"]} training instances is labelled with the cluster controller
@@ -327,7 +336,7 @@ of highest exact robustness on it; each controller is fine-tuned on its instance
 ({config.refine.epochs} epochs per round); a classifier learns the final labels
 ({final}: {", ".join(map(str, ref.get("final_label_counts", [])))} instances per
 controller). The policy keeps the controllers after round {kept} (`refine.keep =
-"{config.refine.keep}"`). The "clustering-based, refined" column above is this policy.
+"{config.refine.keep}"`). The "clustering-based, refined" column above is this policy.{pool}
 
 | round | instances per controller | best controller satisfies |
 |---|---|---|

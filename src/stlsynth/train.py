@@ -534,17 +534,39 @@ def _fit_controller(
 
 
 def load_policy(
-    run_dir: str | Path, name: str, select: str = "classifier", **switching: Any
+    run_dir: str | Path,
+    name: str,
+    select: str = "classifier",
+    rounds: int | None = None,
+    **switching: Any,
 ) -> SinglePolicy | SwitchingPolicy:
     """Rebuild a trained policy from a run folder, without pickle.
 
     ``name="single"`` loads ``models/single.safetensors``; ``name="switching"`` loads
     ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
-    cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage).
-    ``select`` and ``switching`` (``rule``, ``control_cost``, ``gamma``) are passed to
-    :class:`~stlsynth.models.SwitchingPolicy`.
+    cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage);
+    ``name="refined_rounds"`` (``select="simulate"`` only) every controller the refine stage
+    went through, a library without a classifier: the train stage's cluster controllers and
+    ``models/refined/round<r>-cluster-<c>.safetensors`` for ``r = 1..rounds`` (those a
+    round did not retrain are absent and skipped). ``select`` and ``switching`` (``rule``,
+    ``control_cost``, ``gamma``) are passed to :class:`~stlsynth.models.SwitchingPolicy`.
     """
     models = Path(run_dir) / "models"
+    if name == "refined_rounds":
+        if select != "simulate":
+            raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
+        if rounds is None or rounds < 0:
+            raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
+        n_c = load_module(models / "classifier.safetensors")[0].n_classes
+        paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
+        paths += [
+            p
+            for r in range(1, rounds + 1)
+            for c in range(n_c)
+            if (p := models / "refined" / f"round{r}-cluster-{c + 1}.safetensors").is_file()
+        ]
+        controllers = [load_module(p)[0] for p in paths]
+        return SwitchingPolicy(None, controllers, select=select, **switching)
     if name == "refined":
         models, name = models / "refined", "switching"
     if name == "single":
@@ -557,4 +579,6 @@ def load_policy(
             for c in range(classifier.n_classes)
         ]
         return SwitchingPolicy(classifier, controllers, select=select, **switching)
-    raise ConfigError(f"unknown policy {name!r} (known: single, switching, refined)")
+    raise ConfigError(
+        f"unknown policy {name!r} (known: single, switching, refined, refined_rounds)"
+    )

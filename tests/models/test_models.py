@@ -153,6 +153,17 @@ def test_simulate_select_by_objective_matches_a_naive_loop():
     assert (robustness(spec, rollout(veh, by_rob, x0, p, sc.horizon, spec=spec)[0]) > 0).sum() == (
         robustness(spec, X) > 0
     ).sum()  # the rule changes which satisfying controller, never whether one satisfies
+    # Without a classifier (a library of controllers), simulate-select is the same choice.
+    library = SwitchingPolicy(
+        None, ctls, select="simulate", rule="objective", control_cost=sc.control_cost, gamma=gamma
+    )
+    torch.testing.assert_close(rollout(veh, library, x0, p, sc.horizon, spec=spec)[0], X)
+    with pytest.raises(ConfigError, match="needs a classifier"):
+        SwitchingPolicy(None, ctls)
+    with pytest.raises(ConfigError, match="has no classifier"):
+        library.choose(x0, p)
+    with pytest.raises(ConfigError, match="at least one controller"):
+        SwitchingPolicy(None, [], select="simulate")
     with pytest.raises(ConfigError, match="control_cost"):
         SwitchingPolicy(clf, ctls, select="simulate", rule="objective")
     with pytest.raises(ConfigError, match="rule must be"):

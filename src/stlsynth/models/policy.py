@@ -108,7 +108,9 @@ class SwitchingPolicy(Policy):
     Parameters
     ----------
     classifier
-        Maps ``(x0, params)`` to cluster logits.
+        Maps ``(x0, params)`` to cluster logits. ``None`` is allowed with
+        ``select="simulate"``, which does not read it: ``controllers`` is then any library
+        of controllers (every refine round's, say), not one per cluster.
     controllers
         One controller per cluster, in cluster order.
     select
@@ -124,7 +126,7 @@ class SwitchingPolicy(Policy):
 
     def __init__(
         self,
-        classifier: DeepSetsClassifier,
+        classifier: DeepSetsClassifier | None,
         controllers: Sequence[RNNController],
         select: str = "classifier",
         rule: str = "robustness",
@@ -138,7 +140,11 @@ class SwitchingPolicy(Policy):
             raise ConfigError(f"rule must be 'objective' or 'robustness', got {rule!r}")
         if rule == "objective" and control_cost is None:
             raise ConfigError("rule='objective' needs control_cost=...")
-        if len(controllers) != classifier.n_classes:
+        if classifier is None and select != "simulate":
+            raise ConfigError("select='classifier' needs a classifier (got None)")
+        if len(controllers) == 0:
+            raise ConfigError("SwitchingPolicy needs at least one controller")
+        if classifier is not None and len(controllers) != classifier.n_classes:
             raise ConfigError(
                 f"{len(controllers)} controllers for a classifier of "
                 f"{classifier.n_classes} clusters"
@@ -152,6 +158,8 @@ class SwitchingPolicy(Policy):
 
     def choose(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """The classifier's cluster of each instance (B,)."""
+        if self.classifier is None:
+            raise ConfigError("this SwitchingPolicy has no classifier (select='simulate' only)")
         return self.classifier.predict(x0, params)
 
     def rollout(
