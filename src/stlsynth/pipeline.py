@@ -698,12 +698,9 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     if config.refine.enabled:
         policies["clustered_refined"] = load_policy(run_dir, "refined")
         if cfg.simulate:
-            if cfg.simulate_pool == "rounds":
-                policies["clustered_refined_simulate"] = load_policy(
-                    run_dir, "refined_rounds", rounds=config.refine.rounds, **simulate
-                )
-            else:
-                policies["clustered_refined_simulate"] = load_policy(run_dir, "refined", **simulate)
+            pool = {"rounds": config.refine.rounds} if cfg.simulate_pool == "rounds" else {}
+            name = "refined_rounds" if pool else "refined"
+            policies["clustered_refined_simulate"] = load_policy(run_dir, name, **pool, **simulate)
     runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
     # The paper's pairwise comparison: control over the instances both policies satisfy.
