@@ -70,7 +70,7 @@ def _side(X, c, a, b):
     return np.sign(d[0] * (p[k, 1] - c[1]) - d[1] * (p[k, 0] - c[0]))
 
 
-def test_multi_start_finds_the_better_homotopy_class():
+def test_multi_start_keeps_a_solution_of_the_better_homotopy_class():
     # One transit region, and one obstacle straight ahead on the way from it to the goal,
     # offset to the right of the line from the transit's corner (3, 10) to the goal's
     # near corner: passing on its left is the short way round.
@@ -85,7 +85,13 @@ def test_multi_start_finds_the_better_homotopy_class():
     assert {"transit1+obs1L", "transit1+obs1R", "zero"} <= {s.start for s in best.starts}
     assert best.robustness > 0
     assert _side(best.X, c, a, b) == 1.0  # passes left of the obstacle
-    # Each class on its own: the left one is clearly better, and multi-start found it.
+    # The kept start is the best of the starts it tried.
+    assert best.objective == min(s.objective for s in best.starts)
+    # Each class on its own: the left one is clearly better, and multi-start found it. Which
+    # local optimum a start reaches within the left class depends on the machine's rounding
+    # (two left starts end 0.007 apart on some CPUs), so the kept solution is only required
+    # to be no worse than the forced left start (it tried that start) and clearly better
+    # than every start that ends on the right.
     guesses = sc.initial_guesses(x0, params)
     forced = {
         k: solver.solve(x0, params, guesses={k: guesses[k]})
@@ -95,7 +101,8 @@ def test_multi_start_finds_the_better_homotopy_class():
     left = min(r.objective for k, r in forced.items() if sides[k] == 1.0)
     right = min(r.objective for k, r in forced.items() if sides[k] == -1.0)
     assert left < right - 0.3
-    assert best.objective == pytest.approx(left, abs=1e-9)
+    assert best.objective <= left + 1e-9
+    assert best.objective < right - 0.3
     # A single start from zero control does not find it.
     assert forced["zero"].objective > best.objective + 0.3
 
