@@ -1,6 +1,6 @@
 """Throughput of STL robustness: stlsynth against RTAMT and stlcg++ in the same process.
 
-The paper's specification (SCENARIO.md, T = 25) on B random vehicle trajectories with
+The paper's specification (docs/scenario.md, T = 25) on B random vehicle trajectories with
 per-instance obstacles; exact and smooth (log-sum-exp, k = 20) semantics, forward and
 forward+backward. Prints one JSON line per measurement with throughput in trajectories/s and
 the ratio to each baseline measured in the same run.

@@ -1,7 +1,7 @@
 """The paper's evaluation (eqs. (19)-(24)): accuracy, mean robustness, control, total and
 distance costs of policies on test instances, per case and per cluster.
 
-Conventions (SCENARIO.md): accuracy is the fraction of test instances with exact robustness
+Conventions (docs/scenario.md): accuracy is the fraction of test instances with exact robustness
 ``> 0`` (eq. (19)); the mean control cost is taken over the instances that *every* compared
 policy satisfies (eq. (22)); total = ``-mean robustness + gamma * mean control cost``;
 ``C_dist = sum_{k=0}^{T-1} ||p_{k+1} - p_goal||`` with ``p_goal`` the goal's centre (eq. (24)).

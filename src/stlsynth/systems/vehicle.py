@@ -33,7 +33,7 @@ class Vehicle(System):
     mass, inertia
         ``m`` and ``I`` of the paper's Table I (10 and 100).
     u_min, u_max
-        Control bounds ``[F, tau]`` (SCENARIO.md: ``[-2, 2]`` and ``[-10, 10]``).
+        Control bounds ``[F, tau]`` (docs/scenario.md: ``[-2, 2]`` and ``[-10, 10]``).
     """
 
     mass: float = 10.0
