@@ -107,7 +107,9 @@ def _solve(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import solve_stage
     from stlsynth.progress import TqdmProgress
 
-    data = read_config_dict(args.config) if args.config else {}
+    from stlsynth.builtin_configs import resolve_config
+
+    data = read_config_dict(resolve_config(args.config))
     solve = dict(data.get("solve", {}))
     for key in ("n", "solver", "executor", "workers", "ray_address"):
         value = getattr(args, key)
@@ -134,9 +136,10 @@ def _solve(args: argparse.Namespace) -> int:
 
 def _run_config(args: argparse.Namespace) -> object:
     """The configuration of a run folder: ``--config`` if given, else its config.toml."""
+    from stlsynth.builtin_configs import resolve_config
     from stlsynth.config import load_config
 
-    path = Path(args.config) if args.config else Path(args.run) / "config.toml"
+    path = resolve_config(args.config) if args.config else Path(args.run) / "config.toml"
     if not args.config and not path.is_file():
         raise SignalError(f"{path} does not exist: run 'stlsynth solve --out {args.run}' first")
     return load_config(path)
@@ -238,12 +241,13 @@ def _report(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     import json
 
-    from stlsynth.config import ExperimentConfig, load_config
+    from stlsynth.builtin_configs import resolve_config
+    from stlsynth.config import load_config
     from stlsynth.pipeline import run
     from stlsynth.progress import TqdmProgress
     from stlsynth.report import table_metrics
 
-    config = load_config(args.config) if args.config else ExperimentConfig()
+    config = load_config(resolve_config(args.config))
     out = Path(args.out)
     report = run(
         config, out, force=args.force, progress_factory=lambda n: TqdmProgress(n, unit="it")
@@ -292,7 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Solve paper eq. (12) for random instances of the configured scenario, "
         "in parallel and resumably (rerunning continues an interrupted run).",
     )
-    solve.add_argument("--config", help="TOML configuration (default: built-in quick config)")
+    solve.add_argument(
+        "--config", help="TOML file or built-in configuration name (default: quick)"
+    )
     solve.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     solve.add_argument("--n", type=int, help="number of instances (overrides solve.n)")
     solve.add_argument("--solver", help="ipopt, batched or hybrid (overrides solve.solver)")
@@ -364,7 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the whole experiment; stages already done for the same configuration "
         "are skipped, so an interrupted run continues where it stopped.",
     )
-    runp.add_argument("--config", help="TOML configuration (default: the built-in quick one)")
+    runp.add_argument(
+        "--config", help="TOML file or built-in configuration name (default: quick)"
+    )
     runp.add_argument("--out", default="runs/quick", help="run folder (default: runs/quick)")
     runp.add_argument("--force", action="store_true", help="recompute every stage")
     runp.set_defaults(handler=_run)

@@ -1,0 +1,87 @@
+"""Built-in configurations by name, the default experiment, and a self-contained repository."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+import stlsynth.pipeline
+from stlsynth.builtin_configs import config_names, config_path, config_summary, resolve_config
+from stlsynth.cli import main
+from stlsynth.config import load_config
+from stlsynth.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_packaged_configs_are_the_repository_configs():
+    repo = sorted(p.name for p in (ROOT / "configs").glob("*.toml"))
+    assert [f"{n}.toml" for n in config_names()] == repo
+    for name in config_names():
+        assert config_path(name).read_bytes() == (ROOT / "configs" / f"{name}.toml").read_bytes()
+        assert config_summary(name)
+
+
+def test_resolve_config_takes_a_file_a_name_or_nothing(tmp_path):
+    assert resolve_config(None) == config_path("quick")
+    assert resolve_config("paper") == config_path("paper")
+    assert resolve_config("paper.toml") == config_path("paper")
+    own = tmp_path / "mine.toml"
+    own.write_text("[solve]\nn = 3\n")
+    assert resolve_config(own) == own
+
+
+def test_unknown_config_name_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="built-in: paper, .*quick"):
+        resolve_config("no_such_experiment")
+    with pytest.raises(ConfigError, match="does not exist"):
+        resolve_config("some/folder/missing.toml")
+
+
+def test_run_without_config_is_the_quick_experiment(tmp_path, monkeypatch):
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_run(config, out, **kwargs):
+        seen["config"] = config
+        raise Stop
+
+    monkeypatch.setattr(stlsynth.pipeline, "run", fake_run)
+    with pytest.raises(Stop):
+        main(["run", "--out", str(tmp_path / "r")])
+    assert seen["config"] == load_config(ROOT / "configs" / "quick.toml")
+
+
+def test_bad_config_name_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["run", "--config", "nonesuch", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "built-in: " in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def _tracked_files() -> list[Path]:
+    try:
+        out = subprocess.run(
+            ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    return [ROOT / line for line in out.splitlines() if (ROOT / line).is_file()]
+
+
+def test_repository_cites_no_document_outside_it():
+    # Users never see the documents the project was started from: the repository must not
+    # send them there (the names are split so that this file does not cite them either).
+    outside = ["SCENARIO" + ".md", "FIELD" + "-NOTES", "DESIGN" + ".md", "../" + "shared"]
+    offenders = []
+    for path in _tracked_files():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        offenders += [f"{path.relative_to(ROOT)}: {w}" for w in outside if w in text]
+    assert offenders == []
