@@ -27,51 +27,25 @@ class _Parser(argparse.ArgumentParser):
 
 
 def load_signal(path: str | Path) -> np.ndarray:
-    """Read a signal from ``.npy`` (shape (T+1, n) or (B, T+1, n)) or ``.csv``.
-
-    A CSV file holds one signal: a row per step, a column per component, comma-separated;
-    a first line that is not numeric is taken as a header and skipped.
+    """Read a signal file; kept here for compatibility, see :func:`stlsynth.signals.load_signal`.
 
     Returns
     -------
     numpy.ndarray
-        Shape (B, T+1, n), float64.
+        Shape (B, T+1, n), float64, every value finite.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise SignalError(f"signal file {str(path)!r} does not exist")
-    suffix = path.suffix.lower()
-    if suffix == ".npy":
-        try:
-            data = np.load(path, allow_pickle=False)
-        except ValueError as exc:
-            raise SignalError(
-                f"signal file {str(path)!r} is not a plain .npy array: {exc}"
-            ) from None
-    elif suffix == ".csv":
-        lines = path.read_text().strip().splitlines()
-        skip = 0
-        if lines:
-            try:
-                [float(v) for v in lines[0].split(",")]
-            except ValueError:
-                skip = 1
-        try:
-            data = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=skip)
-        except ValueError as exc:
-            raise SignalError(f"signal file {str(path)!r}: {exc}") from None
-    else:
-        raise SignalError(f"signal file {str(path)!r} must end in .npy or .csv")
-    if not np.issubdtype(data.dtype, np.number):
-        raise SignalError(f"signal file {str(path)!r} does not hold numbers (dtype {data.dtype})")
-    data = np.asarray(data, dtype=np.float64)
-    if data.ndim == 2:
-        data = data[None]
-    if data.ndim != 3:
-        raise SignalError(
-            f"signal file {str(path)!r} holds shape {data.shape}; expected (T+1, n) or (B, T+1, n)"
-        )
-    return data
+    from stlsynth.signals import load_signal as load
+
+    return load(path)
+
+
+def _json_row(index: int, rho: float, satisfied: bool) -> str:
+    """One strict-JSON line of ``check-spec --json``: a non-finite robustness is null, as text."""
+    row: dict[str, object] = {"signal": index, "robustness": rho, "satisfied": satisfied}
+    if not np.isfinite(rho):
+        row["robustness"] = None
+        row["robustness_text"] = "nan" if np.isnan(rho) else ("inf" if rho > 0 else "-inf")
+    return json.dumps(row, allow_nan=False)
 
 
 def _check_spec(args: argparse.Namespace) -> int:
@@ -85,7 +59,7 @@ def _check_spec(args: argparse.Namespace) -> int:
     sat = exact > 0
     if args.json:
         for i, (r, s) in enumerate(zip(rho.tolist(), sat.tolist())):
-            print(json.dumps({"signal": i, "robustness": r, "satisfied": s}))
+            print(_json_row(i, r, s))
     else:
         label = (
             "robustness"
@@ -103,11 +77,10 @@ def _check_spec(args: argparse.Namespace) -> int:
 def _solve(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from stlsynth.builtin_configs import resolve_config
     from stlsynth.config import config_from_dict, read_config_dict
     from stlsynth.pipeline import solve_stage
     from stlsynth.progress import TqdmProgress
-
-    from stlsynth.builtin_configs import resolve_config
 
     data = read_config_dict(resolve_config(args.config))
     solve = dict(data.get("solve", {}))
@@ -279,7 +252,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("formula", help="STL formula in stlsynth's text syntax")
     check.add_argument(
-        "--signal", required=True, help=".npy of shape (T+1, n) or (B, T+1, n), or .csv"
+        "--signal",
+        required=True,
+        metavar="FILE",
+        help=".npy of shape (T+1, n) or (B, T+1, n), or .csv of one signal: a row per step, "
+        "a comma-separated column per component, an optional first row of names",
     )
     check.add_argument(
         "--temperature",
@@ -287,7 +264,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="report the smooth (log-sum-exp) robustness with this temperature",
     )
-    check.add_argument("--json", action="store_true", help="one JSON object per signal")
+    check.add_argument(
+        "--json",
+        action="store_true",
+        help="print one strict JSON object per signal: signal, robustness, satisfied; a "
+        "robustness that is not finite is written as null, with 'robustness_text' set to "
+        "'inf', '-inf' or 'nan'",
+    )
     check.set_defaults(handler=_check_spec)
 
     solve = sub.add_parser(
@@ -296,9 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Solve paper eq. (12) for random instances of the configured scenario, "
         "in parallel and resumably (rerunning continues an interrupted run).",
     )
-    solve.add_argument(
-        "--config", help="TOML file or built-in configuration name (default: quick)"
-    )
+    solve.add_argument("--config", help="TOML file or built-in configuration name (default: quick)")
     solve.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     solve.add_argument("--n", type=int, help="number of instances (overrides solve.n)")
     solve.add_argument("--solver", help="ipopt, batched or hybrid (overrides solve.solver)")
@@ -370,9 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the whole experiment; stages already done for the same configuration "
         "are skipped, so an interrupted run continues where it stopped.",
     )
-    runp.add_argument(
-        "--config", help="TOML file or built-in configuration name (default: quick)"
-    )
+    runp.add_argument("--config", help="TOML file or built-in configuration name (default: quick)")
     runp.add_argument("--out", default="runs/quick", help="run folder (default: runs/quick)")
     runp.add_argument("--force", action="store_true", help="recompute every stage")
     runp.set_defaults(handler=_run)
