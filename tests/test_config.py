@@ -1,16 +1,51 @@
-"""Configuration: validation that names the key, TOML round trip."""
+"""Configuration: validation that names the key, TOML round trip, and the declared ranges of
+every field of every section (enumerated from the dataclasses)."""
 
 from __future__ import annotations
 
-import pytest
+import contextlib
+import dataclasses
+import io
+import math
+import re
+import tempfile
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal
 
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from stlsynth.cli import main
 from stlsynth.config import (
     ExperimentConfig,
+    ScenarioConfig,
     config_from_dict,
     dump_config,
     load_config,
 )
 from stlsynth.errors import ConfigError
+from stlsynth.scenarios import SCENARIOS, ReachViaTransit
+from stlsynth.train import ClassifierOptions, ControllerOptions
+from stlsynth.trajopt import IpoptOptions
+from stlsynth.trajopt.gradient import BatchedOptions
+from stlsynth.validation import (
+    MAX_SEED,
+    Box,
+    Each,
+    Interval,
+    NonEmpty,
+    Ordered,
+    at_least,
+    between,
+    field_rules,
+    positive,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_defaults_round_trip_through_toml(tmp_path):
@@ -27,32 +62,32 @@ def test_defaults_round_trip_through_toml(tmp_path):
 @pytest.mark.parametrize(
     ("data", "match"),
     [
-        ({"solve": {"n": "many"}}, r"solve\.n: must be an integer"),
-        ({"solve": {"n": 0}}, r"solve\.n must be >= 1"),
+        ({"solve": {"n": "many"}}, r"solve\.n must be an integer"),
+        ({"solve": {"n": 0}}, r"^solve\.n must be >= 1, got 0$"),
         ({"solve": {"colour": 1}}, r"solve\.colour: unknown key"),
-        ({"solve": {"solver": "newton"}}, r"solve\.solver: must be one of ipopt, batched, hybrid"),
-        ({"solve": {"ipopt": {"max_iter": 0}}}, r"solve\.ipopt\.max_iter"),
-        ({"solve": {"ipopt": {"tol": "small"}}}, r"solve\.ipopt\.tol: must be a number"),
+        ({"solve": {"solver": "newton"}}, r"solve\.solver must be ipopt, batched or hybrid"),
+        ({"solve": {"ipopt": {"max_iter": 0}}}, r"^solve\.ipopt\.max_iter must be >= 1, got 0$"),
+        ({"solve": {"ipopt": {"tol": "small"}}}, r"solve\.ipopt\.tol must be a number"),
         ({"solve": {"batched": {"dtype": "float16"}}}, r"solve\.batched\.dtype"),
         ({"solve": {"executor": "slurm"}}, r"solve\.executor"),
-        ({"scenario": {"horizon": 0}}, r"scenario: horizon"),
+        ({"scenario": {"horizon": 0}}, r"^scenario\.horizon must be >= 1, got 0$"),
         ({"scenario": {"name": "maze"}}, r"scenario\.name: unknown scenario"),
-        ({"scenario": {"wind": 3}}, r"scenario: unknown option\(s\) wind"),
+        ({"scenario": {"wind": 3}}, r"^scenario\.wind: unknown key \(known: R, clearance,"),
         ({"scenario": {"R": "ten"}}, r"^scenario"),
         ({"training": {}}, r"training: unknown section"),
         ({"refine": {"rounds": -1}}, r"refine\.rounds must be >= 0"),
-        ({"refine": {"enabled": "yes"}}, r"refine\.enabled: must be true or false"),
-        ({"refine": {"classifier_epochs": 0}}, r"refine\.classifier_epochs must be > 0"),
+        ({"refine": {"enabled": "yes"}}, r"refine\.enabled must be true or false"),
+        ({"refine": {"classifier_epochs": 0}}, r"refine\.classifier_epochs must be >= 1"),
         ({"refine": {"label": "cheapest"}}, r"refine\.label must be objective or robustness"),
         ({"refine": {"keep": "first"}}, r"refine\.keep must be best or last"),
         ({"evaluate": {"simulate_rule": "x"}}, r"evaluate\.simulate_rule must be objective"),
         ({"train": {"warmup_epochs": 99}}, r"train\.warmup_epochs must be in \[0, epochs\]"),
         ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
-        ({"train": {"cell": "transformer"}}, r"train\.cell: must be one of"),
-        ({"evaluate": {"n_test": 0}}, r"evaluate"),
-        ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion: must be one of"),
-        ({"cluster": {"weights": [1, "a"]}}, r"cluster\.weights\[1\]: must be a number"),
-        ({"cluster": {"k_init": 5, "kmax": 3}}, r"cluster\.k_init"),
+        ({"train": {"cell": "transformer"}}, r"train\.cell must be lstm, gru or rnn"),
+        ({"evaluate": {"n_test": 0}}, r"evaluate\.n_test must be >= 1"),
+        ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion must be bic, aic, mic or"),
+        ({"cluster": {"weights": [1, "a"]}}, r"cluster\.weights\[1\] must be a number"),
+        ({"cluster": {"k_init": 5, "kmax": 3}}, r"cluster\.k_init must be <= kmax \(3\), got 5"),
     ],
 )
 def test_bad_values_name_the_key(data, match):
@@ -70,10 +105,7 @@ def test_missing_and_malformed_files(tmp_path):
 
 
 def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
-    import dataclasses
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1] / "configs"
+    root = ROOT / "configs"
     configs = {p.stem: load_config(p) for p in sorted(root.glob("*.toml"))}
     assert {"quick", "paper", "paper_b64"} <= set(configs)
     for name, cfg in configs.items():
@@ -87,3 +119,449 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
             assert base_options.pop("reject_infeasible") is True
             assert options == base_options
             assert dataclasses.replace(cfg, scenario=base.scenario) == base
+
+
+# ------------------------------------------------------------- the probe's reproducers
+
+
+def _write(tmp_path: Path, text: str | bytes, name: str = "c.toml") -> Path:
+    path = tmp_path / name
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("solve = 5\n", "solve must be a table, got 5"),
+        ('solve = "abc"\n', "solve must be a table, got 'abc'"),
+        ("scenario = 5\n", "scenario must be a table, got 5"),
+        ("[solve]\nipopt = 5\n", "solve.ipopt must be a table, got 5"),
+        ("[solve]\nn = {a = 1}\n", "solve.n must be an integer, got {'a': 1}"),
+        ("[scenario]\nhorizon = [1]\n", "scenario.horizon must be an integer, got [1]"),
+    ],
+)
+def test_a_value_of_the_wrong_nesting_is_refused_naming_it(tmp_path, text, message):
+    with pytest.raises(ConfigError) as info:
+        load_config(_write(tmp_path, text))
+    assert str(info.value) == message
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"scenario": {"\n": 0}}, "scenario.\\n: unknown key (known: R, "),
+        ({"solve": {"a\nb": 1}}, "solve.a\\nb: unknown key (known: batched, "),
+        ({"x\ny": {}}, "x\\ny: unknown section (known: classify, "),
+    ],
+)
+def test_unknown_keys_with_control_characters_are_named_on_one_line(data, message):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data)
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+def test_non_utf8_config_file_is_refused_in_one_line(tmp_path):
+    path = _write(tmp_path, b"[solve]\nn = 3 # caf\xe9\n")
+    with pytest.raises(ConfigError, match=r"c\.toml: not UTF-8 text \(invalid byte at offset 19\)"):
+        load_config(path)
+
+
+def test_config_file_with_a_byte_order_mark_loads(tmp_path):
+    assert load_config(_write(tmp_path, b"\xef\xbb\xbf[solve]\nn = 3\n")).solve.n == 3
+
+
+def test_config_nested_deeper_than_the_limit_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
+        load_config(_write(tmp_path, "[scenario]\ngoal = " + "[" * 3000 + "]" * 3000 + "\n"))
+    with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
+        load_config(_write(tmp_path, "[scenario]\ngoal = " + "[" * 20 + "]" * 20 + "\n"))
+    with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
+        config_from_dict({"solve": {"n": [[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]}})
+
+
+@pytest.mark.parametrize("section", ["solve", "cluster", "classify", "train", "evaluate"])
+def test_negative_and_too_large_seeds_are_refused_in_every_section(section):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({section: {"seed": -1}})
+    assert str(info.value) == f"{section}.seed must be >= 0, got -1"
+    with pytest.raises(ConfigError, match=rf"^{section}\.seed must be <= 4294967295"):
+        config_from_dict({section: {"seed": MAX_SEED + 1}})
+    assert getattr(config_from_dict({section: {"seed": MAX_SEED}}), section).seed == MAX_SEED
+
+
+def test_scenario_value_of_the_wrong_type_names_the_key_before_any_comparison():
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"scenario": {"clearance": "x"}})
+    assert str(info.value) == "scenario.clearance must be a number, got 'x'"
+    with pytest.raises(ConfigError, match=r"^scenario\.obstacle_radius\[1\] must be a number"):
+        config_from_dict({"scenario": {"obstacle_radius": [1.5, "2"]}})
+
+
+NAN, INF = math.nan, math.inf
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"train": {"control_eps": NAN}}, "train.control_eps must be a finite number, got nan"),
+        ({"train": {"finetune_lr": NAN}}, "train.finetune_lr must be a finite number, got nan"),
+        (
+            {"scenario": {"init_speed": [NAN, 1]}},
+            "scenario.init_speed[0] must be a finite number, got nan",
+        ),
+        ({"scenario": {"R": [INF, 1]}}, "scenario.R[0] must be a finite number, got inf"),
+        ({"scenario": {"clearance": NAN}}, "scenario.clearance must be a finite number, got nan"),
+        (
+            {"scenario": {"init_theta": [-INF, INF]}},
+            "scenario.init_theta[0] must be a finite number, got -inf",
+        ),
+        (
+            {"scenario": {"obstacle_region": [[2, 3], [14, INF]]}},
+            "scenario.obstacle_region[1][1] must be a finite number, got inf",
+        ),
+        ({"solve": {"ipopt": {"tol": INF}}}, "solve.ipopt.tol must be a finite number, got inf"),
+        ({"scenario": {"gamma": 10**400}}, "scenario.gamma must be a finite number, got 1"),
+    ],
+)
+def test_non_finite_numbers_are_refused_naming_the_entry(data, message):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data)
+    assert str(info.value).startswith(message)
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"train": {"threads": 0}}, "train.threads must be >= 1, got 0"),
+        ({"classify": {"hidden_a": []}}, "classify.hidden_a must not be empty, got []"),
+        ({"classify": {"hidden_b": [64, 0]}}, "classify.hidden_b[1] must be >= 1, got 0"),
+        ({"classify": {"val_fraction": 1}}, "classify.val_fraction must be in [0, 1), got 1.0"),
+        ({"solve": {"workers": -1}}, "solve.workers must be >= 0, got -1"),
+        ({"solve": {"ipopt": {"random_scale": 0}}}, "solve.ipopt.random_scale must be in (0, 1]"),
+        ({"solve": {"batched": {"chunk": 0}}}, "solve.batched.chunk must be >= 1, got 0"),
+        ({"cluster": {"max_samples": 1}}, "cluster.max_samples must be 0 or >= 2, got 1"),
+        ({"cluster": {"weights": [1, 1, 0, -1, 0]}}, "cluster.weights[3] must be >= 0, got -1.0"),
+        ({"evaluate": {"cases": -1}}, "evaluate.cases must be >= 0, got -1"),
+        ({"scenario": {"n_obstacles": -1}}, "scenario.n_obstacles must be >= 0, got -1"),
+        ({"scenario": {"clearance": -0.5}}, "scenario.clearance must be >= 0, got -0.5"),
+        ({"scenario": {"mass": 0}}, "scenario.mass must be > 0, got 0.0"),
+        ({"scenario": {"init_speed": [1, 0.5]}}, "scenario.init_speed must be [min, max] with"),
+        ({"scenario": {"transits": []}}, "scenario.transits must not be empty"),
+        (
+            {"scenario": {"transits": [[[0, 7], [3, 10]], [[13, 7], [13, 10]]]}},
+            "scenario.transits[1] must be [[x_min, y_min], [x_max, y_max]] with each min",
+        ),
+        ({"scenario": {"u_min": [-2, 10]}}, "scenario.u_min must be below u_max [2.0, 10.0]"),
+        ({"scenario": {"u_max": [2]}}, "scenario.u_max must be a list of 2 entries, got [2]"),
+        (
+            {"cluster": {"weights": [1, 1]}},
+            "cluster.weights must have 0 or 5 entries (one per state component",
+        ),
+        (
+            {
+                "solve": {
+                    "batched": {"zero_start": False, "heuristic_starts": False, "random_starts": 0}
+                }
+            },
+            "solve.batched: no starts enabled",
+        ),
+    ],
+)
+def test_out_of_range_values_are_refused_naming_the_key(data, message):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data)
+    assert str(info.value).startswith(message)
+
+
+def test_options_built_from_python_raise_value_errors_naming_the_field():
+    cases = [
+        (lambda: IpoptOptions(max_iter=0), "ipopt.max_iter must be >= 1, got 0"),
+        (lambda: BatchedOptions(lr=math.nan), "batched.lr must be a finite number, got nan"),
+        (lambda: ClassifierOptions(hidden_a=()), "classify.hidden_a must not be empty, got []"),
+        (lambda: ControllerOptions(seed=-3), "train.seed must be >= 0, got -3"),
+        (lambda: ControllerOptions(epochs=2.0), "train.epochs must be an integer, got 2.0"),
+        (
+            lambda: ReachViaTransit(clearance=math.nan),
+            "clearance must be a finite number, got nan",
+        ),
+        (lambda: ReachViaTransit(horizon=True), "horizon must be an integer, got True"),
+        (
+            lambda: ScenarioConfig(options=(("gamma", -1),)),
+            "scenario.gamma must be >= 0, got -1.0",
+        ),
+    ]
+    for build, message in cases:
+        with pytest.raises(ValueError) as info:
+            build()
+        assert isinstance(info.value, ConfigError) and str(info.value) == message
+
+
+def test_python_values_are_normalised_as_a_config_file_reads_them():
+    sc = ReachViaTransit(R=[10, 1], goal=[[6, 14], [10, 16]], gamma=0)
+    assert sc.R == (10.0, 1.0) and type(sc.R[0]) is float and type(sc.gamma) is float
+    assert sc.goal == ((6.0, 14.0), (10.0, 16.0))
+    assert ClassifierOptions(hidden_a=[8]).hidden_a == (8,)
+    assert ClassifierOptions(threads=None).threads is None
+
+
+# ---------------------------------------------------------------- the declared ranges
+
+
+def test_interval_rules_state_and_enforce_their_bounds_by_hand():
+    assert at_least(0).describe() == ">= 0" and at_least(0).contains(0)
+    assert not at_least(0).contains(-1e-300)
+    assert positive().describe() == "> 0" and not positive().contains(0)
+    assert positive().contains(5e-324)
+    half_open = between(0, 1, hi_open=True)
+    assert half_open.describe() == "in [0, 1)"
+    assert [half_open.contains(v) for v in (-0.1, 0, 0.5, 1)] == [False, True, True, False]
+    assert between(0, 1, lo_open=True).describe() == "in (0, 1]"
+    assert Interval(lo=2, also=(0,)).describe() == "0 or >= 2"
+    assert [Interval(lo=2, also=(0,)).contains(v) for v in (0, 1, 2)] == [True, False, True]
+
+
+def _sections() -> list[tuple[tuple[str, ...], type]]:
+    """Every options dataclass a config reads, with the path of its table."""
+    hints = typing.get_type_hints(ExperimentConfig)
+    out = [(("scenario",), SCENARIOS[ScenarioConfig.name])]
+    stack = [((name,), hints[name]) for name in hints if name != "scenario"]
+    while stack:
+        path, cls = stack.pop()
+        out.append((path, cls))
+        sub = typing.get_type_hints(cls)
+        stack += [((*path, f.name), sub[f.name]) for f in dataclasses.fields(cls)]
+        stack = [(p, c) for p, c in stack if dataclasses.is_dataclass(c)]
+    return out
+
+
+def _leaves() -> list[tuple[tuple[str, ...], Any, dataclasses.Field]]:
+    """Every key of every section: its path, type hint and field."""
+    out = [(("scenario", "name"), str, dataclasses.fields(ScenarioConfig)[0])]
+    for path, cls in _sections():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if not dataclasses.is_dataclass(hints[f.name]):
+                out.append(((*path, f.name), hints[f.name], f))
+    return out
+
+
+LEAVES = _leaves()
+KEYS = {".".join(path) for path, _, _ in LEAVES}
+
+
+def test_the_enumeration_reaches_every_section_and_the_issues_keys():
+    sections = {".".join(p) for p, _ in _sections()}
+    assert sections == {
+        "scenario", "solve", "solve.ipopt", "solve.batched", "cluster", "classify", "train",
+        "refine", "evaluate",
+    }  # fmt: skip
+    assert {"solve.seed", "train.threads", "classify.hidden_a", "train.control_eps",
+            "train.finetune_lr", "scenario.init_speed", "scenario.R", "scenario.clearance",
+            "solve.ipopt.tol", "solve.batched.chunk"} <= KEYS  # fmt: skip
+
+
+def _numeric(tp: Any) -> bool:
+    args = [a for a in typing.get_args(tp) if a is not type(None) and a is not Ellipsis]
+    return tp in (int, float) or any(_numeric(a) for a in args)
+
+
+def test_every_integer_key_declares_a_range_and_every_number_is_finite():
+    for path, tp, f in LEAVES:
+        if _numeric(tp) and int in (tp, *typing.get_args(tp)):
+            bounds = [r for r in _intervals(field_rules(f)) if math.isfinite(r.lo)]
+            assert bounds, ".".join(path)
+        if _numeric(tp):
+            with pytest.raises(ConfigError, match=re.escape(".".join(path))):
+                config_from_dict(_nest(path, _replace_first_number(f.default, math.nan)))
+
+
+def _intervals(rules: tuple) -> list[Interval]:
+    """The intervals among ``rules``, those applied to each entry included."""
+    out = []
+    for rule in rules:
+        out += _intervals(rule.rules) if isinstance(rule, Each) else [rule]
+    return [r for r in out if isinstance(r, Interval)]
+
+
+def _replace_first_number(value: Any, new: Any) -> Any:
+    if isinstance(value, tuple):
+        if not value:
+            return [new]
+        return [_replace_first_number(value[0], new), *value[1:]]
+    return new
+
+
+def _nest(path: tuple[str, ...], value: Any) -> dict:
+    for key in reversed(path):
+        value = {key: value}
+    return value
+
+
+@pytest.mark.parametrize(("path", "tp", "f"), LEAVES, ids=[".".join(p) for p, _, _ in LEAVES])
+def test_every_scalar_bound_holds_as_its_message_states(path, tp, f):
+    """At a closed bound the value is accepted; at an open one it is refused, with a message
+    stating the bound; just beyond it is refused."""
+    for rule in (r for r in field_rules(f) if isinstance(r, Interval)):
+        for bound, is_open, outward in ((rule.lo, rule.lo_open, -1), (rule.hi, rule.hi_open, 1)):
+            if math.isinf(bound) or bound in rule.also:
+                continue
+            beyond = bound + outward * (1 if tp is int or int in typing.get_args(tp) else 1e-9)
+            for value, ok in ((bound, not is_open), (beyond, False)):
+                data = _nest(path, value)
+                if ok:
+                    config_from_dict(data)
+                    continue
+                with pytest.raises(ConfigError) as info:
+                    config_from_dict(data)
+                assert str(info.value).startswith(f"{'.'.join(path)} must be {rule.describe()}")
+
+
+# --------------------------------------------- property: every key refuses wrong values
+
+_tables = st.dictionaries(st.text(max_size=5), st.integers(), max_size=2)
+_text = st.text(max_size=12)
+
+
+def _wrong_type(tp: Any) -> st.SearchStrategy:
+    """Values that a field of type ``tp`` refuses whatever its range."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    nesting = _tables | st.lists(st.integers(), max_size=2)
+    if origin is Literal:
+        return _text.filter(lambda s: s not in args) | st.integers() | st.booleans() | _tables
+    if origin in (typing.Union, types.UnionType):
+        return _wrong_type(next(a for a in args if a is not type(None)))
+    if tp is bool:
+        return st.integers() | st.floats() | _text | nesting
+    if tp is int:
+        return st.floats() | st.booleans() | _text | nesting
+    if tp is float:
+        non_finite = st.sampled_from([math.nan, math.inf, -math.inf, 10**400, -(10**400)])
+        return non_finite | st.booleans() | _text | nesting
+    if tp is str:
+        return st.integers() | st.floats() | st.booleans() | nesting
+    if origin is tuple:
+        scalars = st.integers() | st.floats() | _text | st.booleans() | _tables
+        if args[-1] is Ellipsis:
+            return scalars | _wrong_type(args[0]).map(lambda v: [v])
+        entry = st.integers(0, len(args) - 1).flatmap(
+            lambda i: _wrong_type(args[i]).map(lambda v, i=i: (i, v))
+        )
+        wrong_length = st.lists(st.floats(0, 1), max_size=4).filter(lambda v: len(v) != len(args))
+        return scalars | wrong_length | entry.map(lambda iv: _with(_default_of(args), *iv))
+    raise AssertionError(f"no wrong values for {tp}")  # pragma: no cover
+
+
+def _default_of(args: tuple[Any, ...]) -> list:
+    return [[0.0] * len(typing.get_args(a)) if typing.get_origin(a) else 0.0 for a in args]
+
+
+def _with(values: Any, i: int, value: Any) -> list:
+    out = list(values)
+    out[i] = value
+    return out
+
+
+def _below(rule: Interval, integer: bool) -> st.SearchStrategy:
+    if integer:
+        lo = int(rule.lo) if not rule.lo_open else int(rule.lo) + 1
+        return st.integers(max_value=lo - 1).filter(lambda v: v not in rule.also)
+    below = st.floats(max_value=rule.lo, allow_nan=False, allow_infinity=False)
+    return below.filter(lambda v: v <= rule.lo if rule.lo_open else v < rule.lo)
+
+
+def _above(rule: Interval, integer: bool) -> st.SearchStrategy:
+    if integer:
+        hi = int(rule.hi) if not rule.hi_open else int(rule.hi) - 1
+        return st.integers(min_value=hi + 1)
+    above = st.floats(min_value=rule.hi, allow_nan=False, allow_infinity=False)
+    return above.filter(lambda v: v >= rule.hi if rule.hi_open else v > rule.hi)
+
+
+def _out_of_range(rule: Any, tp: Any, default: Any) -> st.SearchStrategy | None:
+    """Values of the right type that ``rule`` refuses (``None``: it refuses none)."""
+    integer = tp is int or int in typing.get_args(tp)
+    if isinstance(rule, Interval):
+        sides = [_below(rule, integer)] if math.isfinite(rule.lo) else []
+        sides += [_above(rule, integer)] if math.isfinite(rule.hi) else []
+        return st.one_of(sides) if sides else None
+    if isinstance(rule, NonEmpty):
+        return st.just([])
+    if isinstance(rule, Ordered):
+        return st.floats(-1e6, 1e6).map(lambda lo: [lo, lo - 1.0])
+    if isinstance(rule, Box):
+        return st.sampled_from([[[3, 1], [2, 4]], [[1, 4], [2, 3]], [[1, 1], [1, 2]]])
+    if isinstance(rule, Each):
+        entry_tp = typing.get_args(tp)[0]
+        inner = [_out_of_range(r, entry_tp, None) for r in rule.rules]
+        bad = st.one_of([s for s in inner if s is not None])
+        entries = list(default) or [None]
+        return st.tuples(st.integers(0, len(entries) - 1), bad).map(
+            lambda iv: _with(_thaw(entries), *iv)
+        )
+    raise AssertionError(f"no bad values for {rule}")  # pragma: no cover
+
+
+def _thaw(value: Any) -> Any:
+    return [_thaw(v) for v in value] if isinstance(value, tuple | list) else value
+
+
+def _wrong_values(tp: Any, f: dataclasses.Field) -> st.SearchStrategy:
+    ranges = [_out_of_range(r, tp, f.default) for r in field_rules(f)]
+    return st.one_of([_wrong_type(tp), *(s for s in ranges if s is not None)])
+
+
+@st.composite
+def wrong_configs(draw: Any) -> tuple[str, dict]:
+    """A config that sets one key of one section to a value that key refuses."""
+    path, tp, f = draw(st.sampled_from(LEAVES))
+    return ".".join(path), _nest(path, draw(_wrong_values(tp, f)))
+
+
+def _names_key(message: str, key: str) -> bool:
+    return re.match(rf"{re.escape(key)}[:\[ ]", message) is not None
+
+
+@settings(max_examples=400, deadline=None)
+@given(wrong_configs())
+def test_every_key_refuses_wrong_values_in_one_line_naming_it(case):
+    key, data = case
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data)
+    message = str(info.value)
+    assert _names_key(message, key), message
+    assert "\n" not in message and len(message) < 400
+
+
+@settings(
+    max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(wrong_configs())
+def test_cli_solve_refuses_a_wrong_value_in_one_line_and_writes_nothing(case):
+    key, data = case
+    with tempfile.TemporaryDirectory() as tmp:
+        config, out = Path(tmp) / "bad.toml", Path(tmp) / "run"
+        config.write_text(tomli_w.dumps(data), encoding="utf-8")
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            status = main(["solve", "--config", str(config), "--out", str(out)])
+        lines = err.getvalue().splitlines()
+        assert status == 2 and len(lines) == 1, lines
+        assert lines[0].startswith("stlsynth: error: ")
+        assert _names_key(lines[0].removeprefix("stlsynth: error: "), key), lines[0]
+        assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize(
+    "text",
+    [b"solve = 5\n", b'solve = "abc"\n', b"[solve]\nseed = -1\n", b"[x]\n\xff\xfe\n"],
+)
+def test_cli_solve_refuses_the_probes_config_files_in_one_line(tmp_path, capsys, text):
+    config = _write(tmp_path, text)
+    assert main(["solve", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("stlsynth: error: ")
+    assert not (tmp_path / "run").exists()

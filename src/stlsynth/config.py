@@ -1,9 +1,11 @@
 """Typed, validated configuration of an experiment; TOML in and out.
 
-A configuration file has one table per stage (so far ``[scenario]`` and ``[solve]``, with
-``[solve.ipopt]`` and ``[solve.batched]``). Every key is checked: an unknown key, a value of
-the wrong type or out of range raises :class:`~stlsynth.errors.ConfigError` naming the key,
-e.g. ``solve.ipopt.max_iter``.
+A configuration file has one table per stage (``[scenario]``, ``[solve]`` with
+``[solve.ipopt]`` and ``[solve.batched]``, ``[cluster]``, ``[classify]``, ``[train]``,
+``[refine]``, ``[evaluate]``). Every key is checked: an unknown key, a value of the wrong
+type, not finite or out of range raises :class:`~stlsynth.errors.ConfigError` of one line
+naming the key, e.g. ``solve.ipopt.max_iter must be >= 1, got 0``. The ranges are declared
+on the fields of the option classes (see :mod:`stlsynth.validation`).
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import tomllib
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,10 +22,22 @@ import tomli_w
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import Scenario, make_scenario
+from stlsynth.scenarios import SCENARIOS, Scenario, make_scenario
 from stlsynth.train import ClassifierOptions, ControllerOptions
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
+from stlsynth.validation import (
+    FieldError,
+    Interval,
+    at_least,
+    check_fields,
+    each,
+    option,
+    positive,
+    same_as,
+    seed_option,
+    show,
+)
 
 __all__ = [
     "ClusterConfig",
@@ -56,15 +69,29 @@ class ScenarioConfig:
     """Which scenario, and its options (any field of the scenario class).
 
     ``options`` is a sorted tuple of ``(key, value)`` pairs so the config stays hashable.
+    The scenario is built (so its options are checked) when the config is made.
     """
 
     name: str = "reach_via_transit"
     options: tuple[tuple[str, Any], ...] = ()
 
+    def __post_init__(self) -> None:
+        check_fields(self, "scenario")
+        self.build()
+
     def build(self) -> Scenario:
         """The scenario object; raises ConfigError naming a bad option."""
+        cls = SCENARIOS.get(self.name)
+        known = sorted(f.name for f in dataclasses.fields(cls)) if cls else []
+        unknown = sorted(k for k, _ in self.options if k not in known)
+        if cls and unknown:
+            raise ConfigError(
+                f"scenario.{_key(unknown[0])}: unknown key (known: {', '.join(known)})"
+            )
         try:
             return make_scenario(self.name, **dict(self.options))
+        except FieldError as exc:
+            raise exc.readdressed("scenario") from None
         except ConfigError as exc:
             raise ConfigError(
                 str(exc) if str(exc).startswith("scenario") else f"scenario: {exc}"
@@ -101,25 +128,19 @@ class SolveConfig:
         The solvers' options.
     """
 
-    n: int = 200
-    seed: int = 0
+    n: int = option(200, at_least(1))
+    seed: int = seed_option()
     solver: Literal["ipopt", "batched", "hybrid"] = "ipopt"
     executor: Literal["local", "ray"] = "local"
-    workers: int = 0
+    workers: int = option(0, at_least(0))
     ray_address: str = ""
-    shard_size: int = 0
-    polish: int = 2
+    shard_size: int = option(0, at_least(0))
+    polish: int = option(2, at_least(1))
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
     batched: BatchedOptions = field(default_factory=BatchedOptions)
 
     def __post_init__(self) -> None:
-        for name in ("n", "polish"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"solve.{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.shard_size < 0:
-            raise ConfigError(f"solve.shard_size must be >= 0, got {self.shard_size!r}")
-        if self.workers < 0:
-            raise ConfigError(f"solve.workers must be >= 0, got {self.workers!r}")
+        check_fields(self, "solve")
 
     @property
     def resolved_shard_size(self) -> int:
@@ -181,27 +202,21 @@ class ClusterConfig:
     features: Literal["landmark_mds", "distance_rows"] = "landmark_mds"
     criterion: Literal["bic", "aic", "mic", "pyclustering_bic"] = "pyclustering_bic"
     covariance: Literal["spherical", "diagonal"] = "spherical"
-    kmax: int = 20
-    k_init: int = 1
-    n_split_trials: int = 10
-    seed: int = 0
-    n_landmarks: int = 200
-    mds_dims: int = 20
-    weights: tuple[float, ...] = ()
-    max_samples: int = 1000
+    kmax: int = option(20, at_least(1))
+    k_init: int = option(1, at_least(1))
+    n_split_trials: int = option(10, at_least(1))
+    seed: int = seed_option()
+    n_landmarks: int = option(200, at_least(2))
+    mds_dims: int = option(20, at_least(1))
+    weights: tuple[float, ...] = option((), each(at_least(0)))
+    max_samples: int = option(1000, Interval(lo=2, also=(0,)))
 
     def __post_init__(self) -> None:
-        if self.max_samples < 0 or self.max_samples == 1:
-            raise ConfigError(f"cluster.max_samples must be 0 or >= 2, got {self.max_samples!r}")
-        for name in ("kmax", "k_init", "n_split_trials", "mds_dims"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"cluster.{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.n_landmarks < 2:
-            raise ConfigError(f"cluster.n_landmarks must be >= 2, got {self.n_landmarks!r}")
+        check_fields(self, "cluster")
         if self.k_init > self.kmax:
-            raise ConfigError(f"cluster.k_init ({self.k_init}) exceeds cluster.kmax ({self.kmax})")
-        if any(w < 0 for w in self.weights):
-            raise ConfigError(f"cluster.weights must be >= 0, got {self.weights!r}")
+            raise FieldError(
+                "k_init", f"must be <= kmax ({self.kmax}), got {self.k_init}", "cluster"
+            )
 
 
 @dataclass(frozen=True)
@@ -210,7 +225,8 @@ class TrainConfig:
 
     ``n_train`` new instances (seeded apart from the solve stage's) are split by the
     classifier's prediction; the other keys are :class:`~stlsynth.train.ControllerOptions`
-    fields (paper Table III: lr 0.01, 30 epochs, batch 8, one layer of 32), except:
+    fields, with its defaults and ranges (paper Table III: lr 0.01, 30 epochs, batch 8, one
+    layer of 32), except:
 
     init_from_single
         Beyond the paper: train the single controller first, then start every cluster's
@@ -222,36 +238,28 @@ class TrainConfig:
         core). It changes where they are trained, not what they learn.
     """
 
-    n_train: int = 2000
-    seed: int = 0
-    lr: float = 1e-2
-    epochs: int = 30
-    batch_size: int = 8
-    hidden: int = 32
+    n_train: int = option(2000, at_least(1))
+    seed: int = same_as(ControllerOptions, "seed")
+    lr: float = same_as(ControllerOptions, "lr")
+    epochs: int = same_as(ControllerOptions, "epochs")
+    batch_size: int = same_as(ControllerOptions, "batch_size")
+    hidden: int = same_as(ControllerOptions, "hidden")
     cell: Literal["lstm", "gru", "rnn"] = "lstm"
-    grad_clip: float = 1.0
-    temperature_start: float = 5.0
-    temperature_end: float = 20.0
-    control_eps: float = 1e-4
+    grad_clip: float = same_as(ControllerOptions, "grad_clip")
+    temperature_start: float = same_as(ControllerOptions, "temperature_start")
+    temperature_end: float = same_as(ControllerOptions, "temperature_end")
+    control_eps: float = same_as(ControllerOptions, "control_eps")
     lr_schedule: Literal["constant", "cosine"] = "constant"
-    warmup_epochs: float = 0.0
-    threads: int = 1
+    warmup_epochs: float = same_as(ControllerOptions, "warmup_epochs")
+    threads: int = same_as(ControllerOptions, "threads")
     init_from_single: bool = False
-    finetune_epochs: int = 10
-    finetune_lr: float = 1e-3
-    workers: int = 0
+    finetune_epochs: int = option(10, at_least(1))
+    finetune_lr: float = option(1e-3, positive())
+    workers: int = option(0, at_least(0))
 
     def __post_init__(self) -> None:
-        if self.workers < 0:
-            raise ConfigError(f"train.workers must be >= 0, got {self.workers!r}")
-        if self.n_train < 1:
-            raise ConfigError(f"train.n_train must be >= 1, got {self.n_train!r}")
-        if self.finetune_epochs < 1 or self.finetune_lr <= 0:
-            raise ConfigError(
-                f"train.finetune_epochs and finetune_lr must be positive, got "
-                f"{self.finetune_epochs!r}, {self.finetune_lr!r}"
-            )
-        self.controller_options()  # validates the rest
+        check_fields(self, "train")
+        self.controller_options()  # the checks across fields (warmup_epochs <= epochs)
 
     def controller_options(self) -> ControllerOptions:
         """The options of :func:`~stlsynth.train.fit_controller` (training from scratch)."""
@@ -303,25 +311,15 @@ class EvaluateConfig:
         cluster at most), since a later round can lose instances an earlier one served.
     """
 
-    n_test: int = 200
-    seed: int = 0
-    cases: int = 8
+    n_test: int = option(200, at_least(1))
+    seed: int = seed_option()
+    cases: int = option(8, at_least(0))
     simulate: bool = True
-    simulate_rule: str = "objective"
-    simulate_pool: str = "kept"
+    simulate_rule: Literal["objective", "robustness"] = "objective"
+    simulate_pool: Literal["kept", "rounds"] = "kept"
 
     def __post_init__(self) -> None:
-        if self.n_test < 1 or self.cases < 0:
-            raise ConfigError(f"evaluate: need n_test >= 1 and cases >= 0, got {self}")
-        if self.simulate_rule not in ("objective", "robustness"):
-            raise ConfigError(
-                "evaluate.simulate_rule must be objective or robustness, "
-                f"got {self.simulate_rule!r}"
-            )
-        if self.simulate_pool not in ("kept", "rounds"):
-            raise ConfigError(
-                f"evaluate.simulate_pool must be kept or rounds, got {self.simulate_pool!r}"
-            )
+        check_fields(self, "evaluate")
 
 
 @dataclass(frozen=True)
@@ -349,25 +347,17 @@ class RefineConfig:
     """
 
     enabled: bool = False
-    rounds: int = 2
-    epochs: int = 10
-    lr: float = 1e-3
-    batch_size: int = 64
-    classifier_epochs: int = 100
-    classifier_batch_size: int = 128
-    label: str = "objective"
-    keep: str = "best"
+    rounds: int = option(2, at_least(0))
+    epochs: int = option(10, at_least(1))
+    lr: float = option(1e-3, positive())
+    batch_size: int = option(64, at_least(1))
+    classifier_epochs: int = option(100, at_least(1))
+    classifier_batch_size: int = option(128, at_least(1))
+    label: Literal["objective", "robustness"] = "objective"
+    keep: Literal["best", "last"] = "best"
 
     def __post_init__(self) -> None:
-        if self.label not in ("objective", "robustness"):
-            raise ConfigError(f"refine.label must be objective or robustness, got {self.label!r}")
-        if self.keep not in ("best", "last"):
-            raise ConfigError(f"refine.keep must be best or last, got {self.keep!r}")
-        if self.rounds < 0:
-            raise ConfigError(f"refine.rounds must be >= 0, got {self.rounds!r}")
-        for name in ("epochs", "lr", "batch_size", "classifier_epochs", "classifier_batch_size"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"refine.{name} must be > 0, got {getattr(self, name)!r}")
+        check_fields(self, "refine")
 
 
 @dataclass(frozen=True)
@@ -382,106 +372,98 @@ class ExperimentConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
+    def __post_init__(self) -> None:
+        check_fields(self, None)
+        n_x = self.scenario.build().system.n_x
+        weights = self.cluster.weights
+        if len(weights) not in (0, n_x):
+            raise FieldError(
+                "weights",
+                f"must have 0 or {n_x} entries (one per state component of the scenario), "
+                f"got {len(weights)}",
+                "cluster",
+            )
+
 
 # ------------------------------------------------------------------------------ parsing
 
-
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices:
-            raise ConfigError(
-                f"{where}: must be one of {', '.join(map(str, choices))}, got {value!r}"
-            )
-        return value
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _coerce(value, args[0], where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: must be a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: must be a string, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: must be a list, got {value!r}")
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(args) != len(value):
-            raise ConfigError(f"{where}: must have {len(args)} entries, got {len(value)}")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(args, value)))
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: must be a table, got {value!r}")
-        return _build(tp, value, where)
-    raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")  # pragma: no cover
+#: Deepest nesting of tables and lists a configuration may have (the shipped ones use 5).
+MAX_DEPTH = 16
 
 
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+def _key(key: Any) -> str:
+    """A key as a message names it: short, on one line."""
+    text = show(key)
+    return text[1:-1] if isinstance(key, str) else text
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    """The options ``cls`` of table ``data`` read at ``where``: unknown keys refused,
+    nested tables built, every value checked by ``cls`` itself (naming ``where.key``)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a table, got {show(data)}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - fields, key=str)
     if unknown:
-        raise ConfigError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")
-    kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+        raise ConfigError(
+            f"{where}.{_key(unknown[0])}: unknown key (known: {', '.join(sorted(fields))})"
+        )
+    kwargs = {
+        k: _build(hints[k], v, f"{where}.{k}") if dataclasses.is_dataclass(hints[k]) else v
+        for k, v in data.items()
+    }
     try:
         return cls(**kwargs)
+    except FieldError as exc:
+        raise exc.readdressed(where) from None
     except ConfigError as exc:
         msg = str(exc)
-        for prefix in ("ipopt.", "batched.", "solve."):
-            if msg.startswith(prefix) and where.endswith(prefix.rstrip(".")):
-                raise ConfigError(f"{where}{msg[len(prefix) - 1 :]}") from None
         raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
 
 
-def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
-    """Build and validate a configuration from nested dicts (as read from TOML)."""
+def _check_layout(data: Any) -> None:
+    """Refuse what is not a table of known sections, each a table, nested at most
+    :data:`MAX_DEPTH` deep."""
     if not isinstance(data, dict):
         raise ConfigError(f"configuration must be a table, got {type(data).__name__}")
     known = {f.name for f in dataclasses.fields(ExperimentConfig)}
-    unknown = sorted(set(data) - known)
+    unknown = sorted(set(data) - known, key=str)
     if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(known))})")
+        known_list = ", ".join(sorted(known))
+        raise ConfigError(f"{_key(unknown[0])}: unknown section (known: {known_list})")
+    for name, section in data.items():
+        if not isinstance(section, dict):
+            raise ConfigError(f"{name} must be a table, got {show(section)}")
+    stack = [(v, 1) for v in data.values()]
+    while stack:
+        value, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(f"configuration is nested deeper than {MAX_DEPTH} levels")
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1) for v in value.values())
+        elif isinstance(value, list | tuple):
+            stack.extend((v, depth + 1) for v in value)
+
+
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """Build and validate a configuration from nested dicts (as read from TOML).
+
+    Raises
+    ------
+    ConfigError
+        Naming the first section or ``section.key`` that is unknown, of the wrong type,
+        not finite or out of range.
+    """
+    _check_layout(data)
     scen = dict(data.get("scenario", {}))
-    if not isinstance(scen, dict):
-        raise ConfigError("scenario: must be a table")
-    name = scen.pop("name", ScenarioConfig.name)
-    if not isinstance(name, str):
-        raise ConfigError(f"scenario.name: must be a string, got {name!r}")
-    scenario = ScenarioConfig(name, tuple(sorted((k, _freeze(v)) for k, v in scen.items())))
-    scenario.build()  # validate now, naming the key
-    solve = _build(SolveConfig, dict(data.get("solve", {})), "solve")
-    cluster = _build(ClusterConfig, dict(data.get("cluster", {})), "cluster")
-    classify = _build(ClassifierOptions, dict(data.get("classify", {})), "classify")
-    train = _build(TrainConfig, dict(data.get("train", {})), "train")
-    refine = _build(RefineConfig, dict(data.get("refine", {})), "refine")
-    evaluate = _build(EvaluateConfig, dict(data.get("evaluate", {})), "evaluate")
-    return ExperimentConfig(
-        scenario=scenario,
-        solve=solve,
-        cluster=cluster,
-        classify=classify,
-        train=train,
-        refine=refine,
-        evaluate=evaluate,
-    )
+    scenario_name = scen.pop("name", ScenarioConfig.name)
+    options = tuple(sorted(((k, _freeze(v)) for k, v in scen.items()), key=lambda kv: kv[0]))
+    hints = typing.get_type_hints(ExperimentConfig)
+    sections = {
+        name: _build(hints[name], data.get(name, {}), name) for name in hints if name != "scenario"
+    }
+    return ExperimentConfig(scenario=ScenarioConfig(scenario_name, options), **sections)
 
 
 def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
@@ -504,14 +486,26 @@ def _thaw(value: Any) -> Any:
 
 
 def read_config_dict(path: str | Path) -> dict[str, Any]:
-    """The raw nested dicts of a TOML configuration file (not yet validated)."""
+    """The raw nested dicts of a TOML configuration file.
+
+    Only the layout is checked (UTF-8 TOML, known sections, each a table); the values are
+    checked by :func:`config_from_dict`.
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
     try:
-        return tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (invalid byte at offset {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested deeper than {MAX_DEPTH} levels") from None
+    _check_layout(data)
+    return data
 
 
 def load_config(path: str | Path) -> ExperimentConfig:

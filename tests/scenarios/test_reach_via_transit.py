@@ -70,6 +70,53 @@ def test_impossible_configurations_name_the_field(options, field):
         ReachViaTransit(**options)
 
 
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"init_speed": (math.nan, 1.0)}, "init_speed[0] must be a finite number, got nan"),
+        ({"init_speed": (0.5, math.inf)}, "init_speed[1] must be a finite number, got inf"),
+        ({"R": (math.inf, 1.0)}, "R[0] must be a finite number, got inf"),
+        ({"clearance": math.nan}, "clearance must be a finite number, got nan"),
+        ({"gamma": -math.inf}, "gamma must be a finite number, got -inf"),
+        ({"goal": ((6.0, 14.0), (10.0, math.nan))}, "goal[1][1] must be a finite number"),
+        ({"mass": math.nan}, "mass must be a finite number, got nan"),
+        ({"u_max": (2.0, math.inf)}, "u_max[1] must be a finite number, got inf"),
+    ],
+)
+def test_non_finite_fields_are_refused_at_construction_not_in_the_solver(options, message):
+    with pytest.raises(ConfigError) as info:
+        ReachViaTransit(**options)
+    assert str(info.value).startswith(message)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"clearance": "x"}, "clearance must be a number, got 'x'"),
+        ({"n_obstacles": 2.5}, "n_obstacles must be an integer, got 2.5"),
+        ({"horizon": "25"}, "horizon must be an integer, got '25'"),
+        ({"R": (10.0, "one")}, "R[1] must be a number, got 'one'"),
+        ({"init_theta": 0.0}, "init_theta must be a list, got 0.0"),
+        ({"transits": ((0, 7), (3, 10))}, "transits[0][0] must be a list, got 0"),
+        ({"u_min": (-2.0, -10.0, 0.0)}, "u_min must be a list of 2 entries"),
+    ],
+)
+def test_a_field_of_the_wrong_type_is_named_before_any_comparison(options, message):
+    with pytest.raises(ConfigError) as info:
+        ReachViaTransit(**options)
+    assert str(info.value).startswith(message)
+
+
+def test_cross_field_constraints_name_the_field():
+    with pytest.raises(ConfigError, match=r"^u_min must be below u_max \[2.0, 10.0\]"):
+        ReachViaTransit(u_min=(-2.0, 10.0))
+    with pytest.raises(ConfigError, match=r"^obstacle_radius must fit in the workspace"):
+        ReachViaTransit(obstacle_radius=(8.5, 9.0))
+    # Equal ends of a range are a fixed value, allowed; a disc exactly the workspace's width fits.
+    sc = ReachViaTransit(init_speed=(0.7, 0.7), obstacle_radius=(8.0, 8.0), n_obstacles=0)
+    assert sc.sample(3, np.random.default_rng(0)).x0[:, 3].tolist() == [0.7, 0.7, 0.7]
+
+
 def test_unsatisfiable_sampler_gives_a_clear_error_in_bounded_time():
     sc = ReachViaTransit(n_obstacles=12, max_tries=200)
     with pytest.raises(ConfigError, match="could not place 12 obstacles"):
@@ -150,8 +197,8 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
     # inside the radius 1.5); the second one drives away from it.
     params = np.array([[[5.0, 3.5, 1.5], [12.0, 12.0, 1.5]]] * 2)
     np.testing.assert_array_equal(sc.unavoidable_collision(x0, params), [1, 0])
-    # On instances of SCENARIO.md's sampler: wherever a collision is proven, every control
-    # sequence tried (uniform and bang-bang) ends inside that disc at that step.
+    # On instances of the paper's sampler (docs/scenario.md): wherever a collision is proven,
+    # every control sequence tried (uniform and bang-bang) ends inside that disc at that step.
     inst = ReachViaTransit(reject_infeasible=False).instances(0, "test", range(400))
     steps = sc.unavoidable_collision(inst.x0, inst.params)
     assert (steps > 0).sum() >= 5 and (steps > 1).sum() >= 2

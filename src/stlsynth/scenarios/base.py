@@ -25,6 +25,10 @@ class Scenario(ABC):
     and the control bounds.
 
     Subclasses define ``name``, ``system``, ``horizon``, ``gamma`` and the abstract methods.
+    A subclass that is a dataclass declares the range of each field
+    (:func:`stlsynth.validation.option`) and calls
+    :func:`stlsynth.validation.check_fields` in ``__post_init__``, so that a configuration
+    names a bad option as ``scenario.key`` (see :class:`~stlsynth.scenarios.ReachViaTransit`).
     """
 
     name: ClassVar[str]

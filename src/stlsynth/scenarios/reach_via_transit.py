@@ -1,9 +1,9 @@
-"""The paper's experiment (section V, fixed where the paper is silent by SCENARIO.md): a
-vehicle reaches a goal box within T steps, passing one of two transit boxes, never touching
+"""The paper's experiment (section V, fixed where the paper is silent by docs/scenario.md):
+a vehicle reaches a goal box within T steps, passing one of two transit boxes, never touching
 two random disc obstacles.
 
-Every constant of SCENARIO.md is a field of :class:`ReachViaTransit`, so a configuration can
-change any of them.
+Every constant of docs/scenario.md is a field of :class:`ReachViaTransit`, so a configuration
+can change any of them; each field declares its range (see :mod:`stlsynth.validation`).
 """
 
 from __future__ import annotations
@@ -21,33 +21,24 @@ from stlsynth.errors import ConfigError
 from stlsynth.scenarios.base import Scenario
 from stlsynth.stl import Box, Circle, Formula, parse
 from stlsynth.systems import Vehicle
+from stlsynth.validation import (
+    FieldError,
+    at_least,
+    box,
+    check_fields,
+    each,
+    non_empty,
+    option,
+    ordered,
+    positive,
+    show,
+)
 
 __all__ = ["ReachViaTransit"]
 
+# A box [[x_min, y_min], [x_max, y_max]]: a tuple, so immutable (fields of this type are
+# safe dataclass defaults, which RUF009 cannot tell through the alias).
 _Rect = tuple[tuple[float, float], tuple[float, float]]
-
-
-def _rect(value: Any, field: str) -> _Rect:
-    try:
-        (a, b), (c, d) = value
-        lo, hi = (float(a), float(b)), (float(c), float(d))
-    except (TypeError, ValueError):
-        raise ConfigError(
-            f"{field} must be [[x_min, y_min], [x_max, y_max]], got {value!r}"
-        ) from None
-    if not (lo[0] < hi[0] and lo[1] < hi[1]):
-        raise ConfigError(f"{field}: min {lo} must be below max {hi}")
-    return lo, hi
-
-
-def _range(value: Any, field: str, allow_equal: bool = False) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{field} must be [min, max], got {value!r}") from None
-    if lo > hi or (lo == hi and not allow_equal):
-        raise ConfigError(f"{field}: min {lo} must be below max {hi}")
-    return lo, hi
 
 
 def _box_distance(points: np.ndarray, rect: _Rect) -> np.ndarray:
@@ -59,99 +50,82 @@ def _box_distance(points: np.ndarray, rect: _Rect) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ReachViaTransit(Scenario):
-    """Reach the goal via a transit region while avoiding disc obstacles (SCENARIO.md).
+    """Reach the goal via a transit region while avoiding disc obstacles (docs/scenario.md).
+
+    Every number is finite; lists are read as tuples.
 
     Parameters
     ----------
     horizon
-        ``T``, the number of control steps (25).
+        ``T``, the number of control steps (25; >= 1).
     gamma
-        Weight of the control cost in the objective (0.01; see SCENARIO.md for why not 0.3).
+        Weight of the control cost in the objective (0.01, >= 0; see docs/scenario.md for
+        why not 0.3).
     R
-        Diagonal of the control weight, ``g(u) = sqrt(u^T diag(R) u)``.
+        Diagonal of the control weight, ``g(u) = sqrt(u^T diag(R) u)``; both entries > 0.
     init_position, init_theta, init_speed
-        The initial set: position box ``[[2, 1], [12, 2]]``, heading and speed ranges.
+        The initial set: position box ``[[2, 1], [12, 2]]``, heading and speed ranges
+        ``[min, max]`` (``min <= max``).
     goal, transits
-        Goal box and transit boxes, each ``[[x_min, y_min], [x_max, y_max]]``.
+        Goal box and transit boxes (at least one), each ``[[x_min, y_min], [x_max, y_max]]``
+        with each min below its max.
     n_obstacles, obstacle_region, obstacle_radius
-        Number of discs, the box their centres are drawn from, the range of their radii.
+        Number of discs (>= 0), the box their centres are drawn from, the range of their
+        radii (``0 < min <= max``, a disc fits in the workspace).
     clearance
-        Minimum distance from the initial position to every disc (0.25).
+        Minimum distance from the initial position to every disc (0.25; >= 0).
     reject_infeasible
-        Beyond SCENARIO.md (default ``True``): also reject the draws that
+        Beyond the paper's sampler (default ``True``): also reject the draws that
         :meth:`unavoidable_collision` proves infeasible (about 3% of them: a disc covers
         every position the vehicle can reach within the first steps), for the reason
-        SCENARIO.md rejects a disc on the goal. ``False`` is SCENARIO.md's sampler exactly;
-        the other draws are the same either way.
+        docs/scenario.md rejects a disc on the goal. ``False`` is the paper's sampler as
+        docs/scenario.md fixes it; the other draws are the same either way.
     max_tries
-        Rejection-sampling draws allowed per instance before giving up with a ConfigError.
+        Rejection-sampling draws allowed per instance (>= 1) before giving up with a
+        ConfigError.
+    workspace
+        The box the plots show and the obstacle radius must fit in.
     mass, inertia, u_min, u_max
-        The vehicle (paper eq. (20), Table I; bounds from SCENARIO.md).
+        The vehicle (paper eq. (20), Table I, both > 0; bounds from docs/scenario.md, each
+        ``u_min`` entry below its ``u_max`` entry).
     """
 
-    horizon: int = 25
-    gamma: float = 0.01
-    R: tuple[float, float] = (10.0, 1.0)
-    init_position: _Rect = ((2.0, 1.0), (12.0, 2.0))
-    init_theta: tuple[float, float] = (-math.pi, math.pi)
-    init_speed: tuple[float, float] = (0.5, 1.0)
-    goal: _Rect = ((6.0, 14.0), (10.0, 16.0))
-    transits: tuple[_Rect, ...] = (((0.0, 7.0), (3.0, 10.0)), ((13.0, 7.0), (16.0, 10.0)))
-    n_obstacles: int = 2
-    obstacle_region: _Rect = ((2.0, 3.0), (14.0, 14.0))
-    obstacle_radius: tuple[float, float] = (1.5, 2.0)
-    clearance: float = 0.25
+    horizon: int = option(25, at_least(1))
+    gamma: float = option(0.01, at_least(0))
+    R: tuple[float, float] = option((10.0, 1.0), each(positive()))
+    init_position: _Rect = option(((2.0, 1.0), (12.0, 2.0)), box())  # noqa: RUF009
+    init_theta: tuple[float, float] = option((-math.pi, math.pi), ordered())
+    init_speed: tuple[float, float] = option((0.5, 1.0), ordered())
+    goal: _Rect = option(((6.0, 14.0), (10.0, 16.0)), box())  # noqa: RUF009
+    transits: tuple[_Rect, ...] = option(
+        (((0.0, 7.0), (3.0, 10.0)), ((13.0, 7.0), (16.0, 10.0))), non_empty(), each(box())
+    )
+    n_obstacles: int = option(2, at_least(0))
+    obstacle_region: _Rect = option(((2.0, 3.0), (14.0, 14.0)), box())  # noqa: RUF009
+    obstacle_radius: tuple[float, float] = option((1.5, 2.0), each(positive()), ordered())
+    clearance: float = option(0.25, at_least(0))
     reject_infeasible: bool = True
-    max_tries: int = 10_000
-    workspace: _Rect = ((0.0, 0.0), (16.0, 16.0))
-    mass: float = 10.0
-    inertia: float = 100.0
+    max_tries: int = option(10_000, at_least(1))
+    workspace: _Rect = option(((0.0, 0.0), (16.0, 16.0)), box())  # noqa: RUF009
+    mass: float = option(10.0, positive())
+    inertia: float = option(100.0, positive())
     u_min: tuple[float, float] = (-2.0, -10.0)
     u_max: tuple[float, float] = (2.0, 10.0)
 
     name: ClassVar[str] = "reach_via_transit"
 
     def __post_init__(self) -> None:
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ConfigError(f"horizon must be an integer >= 1, got {self.horizon!r}")
-        if not (isinstance(self.gamma, (int, float)) and self.gamma >= 0):
-            raise ConfigError(f"gamma must be a number >= 0, got {self.gamma!r}")
-        r = tuple(float(v) for v in self.R)
-        if len(r) != 2 or min(r) <= 0:
-            raise ConfigError(f"R must be two positive weights, got {self.R!r}")
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_("R", r)
-        set_("init_position", _rect(self.init_position, "init_position"))
-        set_("init_theta", _range(self.init_theta, "init_theta", allow_equal=True))
-        set_("init_speed", _range(self.init_speed, "init_speed", allow_equal=True))
-        set_("goal", _rect(self.goal, "goal"))
-        if len(self.transits) < 1:
-            raise ConfigError("transits must list at least one transit region")
-        set_("transits", tuple(_rect(t, f"transits[{i}]") for i, t in enumerate(self.transits)))
-        set_("obstacle_region", _rect(self.obstacle_region, "obstacle_region"))
-        set_("workspace", _rect(self.workspace, "workspace"))
-        rmin, rmax = _range(self.obstacle_radius, "obstacle_radius", allow_equal=True)
-        if rmin <= 0:
-            raise ConfigError(f"obstacle_radius must be > 0, got {self.obstacle_radius!r}")
-        set_("obstacle_radius", (rmin, rmax))
+        check_fields(self, None)
         (x0, y0), (x1, y1) = self.workspace
-        if 2 * rmin > min(x1 - x0, y1 - y0):
-            raise ConfigError(
-                f"obstacle_radius {rmin} is larger than the workspace {self.workspace} allows"
+        if 2 * self.obstacle_radius[0] > min(x1 - x0, y1 - y0):
+            raise FieldError(
+                "obstacle_radius",
+                f"must fit in the workspace {show(self.workspace)}, "
+                f"got {show(self.obstacle_radius)}",
             )
-        if not isinstance(self.n_obstacles, int) or self.n_obstacles < 0:
-            raise ConfigError(f"n_obstacles must be an integer >= 0, got {self.n_obstacles!r}")
-        if self.clearance < 0:
-            raise ConfigError(f"clearance must be >= 0, got {self.clearance!r}")
-        if not isinstance(self.reject_infeasible, bool):
-            raise ConfigError(
-                f"reject_infeasible must be true or false, got {self.reject_infeasible!r}"
-            )
-        if not isinstance(self.max_tries, int) or self.max_tries < 1:
-            raise ConfigError(f"max_tries must be an integer >= 1, got {self.max_tries!r}")
-        # Validates mass, inertia and bounds with messages that name them.
-        set_("u_min", tuple(float(v) for v in self.u_min))
-        set_("u_max", tuple(float(v) for v in self.u_max))
+        if any(lo >= hi for lo, hi in zip(self.u_min, self.u_max, strict=True)):
+            problem = f"must be below u_max {show(self.u_max)}, got {show(self.u_min)}"
+            raise FieldError("u_min", problem)
         object.__setattr__(
             self, "_vehicle", Vehicle(self.mass, self.inertia, self.u_min, self.u_max)
         )
@@ -169,7 +143,7 @@ class ReachViaTransit(Scenario):
     # ---------------------------------------------------------------------- sampling
 
     def sample(self, n: int, rng: np.random.Generator) -> Instances:
-        """Draw ``n`` instances by rejection sampling (SCENARIO.md).
+        """Draw ``n`` instances by rejection sampling (docs/scenario.md).
 
         Discs do not overlap each other, a transit region or the goal, and the initial
         position is at least ``clearance`` outside every disc.

@@ -1,25 +1,12 @@
-"""Pieces the solvers share: option checks and random initial controls."""
+"""Pieces the solvers share: random initial controls."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from stlsynth.errors import ConfigError
 from stlsynth.systems import System
 
-__all__ = ["check_ranges", "random_controls"]
-
-
-def check_ranges(section: str, options: Any, checks: dict[str, bool]) -> None:
-    """Raise a ConfigError naming ``section.field`` for the first failed check, and refuse
-    options that enable no start at all."""
-    for name, ok in checks.items():
-        if not ok:
-            raise ConfigError(f"{section}.{name} is out of range: {getattr(options, name)!r}")
-    if not (options.zero_start or options.heuristic_starts or options.random_starts):
-        raise ConfigError(f"{section}: no starts enabled (zero, heuristic and random are all off)")
+__all__ = ["random_controls"]
 
 
 def random_controls(

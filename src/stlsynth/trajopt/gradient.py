@@ -13,6 +13,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -21,9 +22,10 @@ from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.systems import rollout
-from stlsynth.trajopt.common import check_ranges, random_controls
+from stlsynth.trajopt.common import random_controls
 from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver, _best
 from stlsynth.trajopt.result import SolveResult, StartResult
+from stlsynth.validation import FieldError, at_least, between, check_fields, option, positive
 
 __all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver"]
 
@@ -52,33 +54,28 @@ class BatchedOptions:
         ``"float32"`` (fast) or ``"float64"``; results are always re-scored in float64.
     """
 
-    iterations: int = 1000
-    lr: float = 0.05
-    temperature_start: float = 3.0
-    temperature_end: float = 30.0
-    control_eps: float = 1e-4
+    iterations: int = option(1000, at_least(1))
+    lr: float = option(0.05, positive())
+    temperature_start: float = option(3.0, positive())
+    temperature_end: float = option(30.0, positive())
+    control_eps: float = option(1e-4, positive())
     heuristic_starts: bool = True
     zero_start: bool = True
-    random_starts: int = 2
-    random_scale: float = 0.3
-    check_every: int = 25
-    chunk: int = 256
-    dtype: str = "float32"
+    random_starts: int = option(2, at_least(0))
+    random_scale: float = option(0.3, between(0, 1, lo_open=True))
+    check_every: int = option(25, at_least(1))
+    chunk: int = option(256, at_least(1))
+    dtype: Literal["float32", "float64"] = "float32"
 
     def __post_init__(self) -> None:
-        Smooth(self.temperature_start)
-        Smooth(self.temperature_end)
-        checks = {
-            "iterations": isinstance(self.iterations, int) and self.iterations >= 1,
-            "lr": self.lr > 0,
-            "control_eps": self.control_eps > 0,
-            "random_starts": isinstance(self.random_starts, int) and self.random_starts >= 0,
-            "random_scale": 0 < self.random_scale <= 1,
-            "check_every": isinstance(self.check_every, int) and self.check_every >= 1,
-            "chunk": isinstance(self.chunk, int) and self.chunk >= 1,
-            "dtype": self.dtype in ("float32", "float64"),
-        }
-        check_ranges("batched", self, checks)
+        check_fields(self, "batched")
+        if not (self.zero_start or self.heuristic_starts or self.random_starts):
+            raise FieldError(
+                "",
+                "no starts enabled (zero, heuristic and random are all off)",
+                "batched",
+                colon=True,
+            )
 
 
 class BatchedSolver:

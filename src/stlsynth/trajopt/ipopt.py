@@ -16,20 +16,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import casadi
 import numpy as np
 import torch
 
-from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.stl.casadi import robustness_tree
 from stlsynth.systems import rollout
-from stlsynth.trajopt.common import check_ranges, random_controls
+from stlsynth.trajopt.common import random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
+from stlsynth.validation import FieldError, at_least, between, check_fields, option, positive
 
 __all__ = ["IpoptOptions", "IpoptSolver"]
 
@@ -61,34 +61,27 @@ class IpoptOptions:
         At most this many starts per instance (heuristic ones first, then zero, then random).
     """
 
-    formulation: str = "smooth"
-    temperature: float = 10.0
-    control_eps: float = 1e-4
-    max_iter: int = 500
-    tol: float = 1e-6
-    acceptable_tol: float = 1e-4
+    formulation: Literal["smooth", "epigraph"] = "smooth"
+    temperature: float = option(10.0, positive())
+    control_eps: float = option(1e-4, positive())
+    max_iter: int = option(500, at_least(1))
+    tol: float = option(1e-6, positive())
+    acceptable_tol: float = option(1e-4, positive())
     zero_start: bool = True
     heuristic_starts: bool = True
-    random_starts: int = 1
-    random_scale: float = 0.3
-    max_starts: int = 12
+    random_starts: int = option(1, at_least(0))
+    random_scale: float = option(0.3, between(0, 1, lo_open=True))
+    max_starts: int = option(12, at_least(1))
 
     def __post_init__(self) -> None:
-        Smooth(self.temperature)  # validates the temperature
-        if self.formulation not in ("smooth", "epigraph"):
-            raise ConfigError(
-                f"ipopt.formulation must be 'smooth' or 'epigraph', got {self.formulation!r}"
+        check_fields(self, "ipopt")
+        if not (self.zero_start or self.heuristic_starts or self.random_starts):
+            raise FieldError(
+                "",
+                "no starts enabled (zero, heuristic and random are all off)",
+                "ipopt",
+                colon=True,
             )
-        checks = {
-            "control_eps": self.control_eps > 0,
-            "max_iter": isinstance(self.max_iter, int) and self.max_iter >= 1,
-            "tol": self.tol > 0,
-            "acceptable_tol": self.acceptable_tol > 0,
-            "random_starts": isinstance(self.random_starts, int) and self.random_starts >= 0,
-            "random_scale": 0 < self.random_scale <= 1,
-            "max_starts": isinstance(self.max_starts, int) and self.max_starts >= 1,
-        }
-        check_ranges("ipopt", self, checks)
 
 
 class IpoptSolver:

@@ -1,0 +1,395 @@
+"""Declared ranges of option fields, and the one checker every options dataclass calls.
+
+A field states its constraints where it is declared::
+
+    @dataclass(frozen=True)
+    class Options:
+        seed: int = option(0, at_least(0))
+        lr: float = option(1e-3, positive())
+        hidden: tuple[int, ...] = option((64,), non_empty(), each(at_least(1)))
+
+        def __post_init__(self) -> None:
+            check_fields(self, "train")
+
+:func:`check_fields` checks every field against its type hint first (an ``int`` field takes
+an integer and not a bool; a ``float`` field takes any real number and stores it as a
+``float``, always finite; a ``tuple`` takes a list or tuple of the right length; a
+``Literal`` one of its choices), then against the declared rules, and stores the
+normalised value. The first failure raises a :class:`FieldError`, a
+:class:`~stlsynth.errors.ConfigError` (hence a ``ValueError``) of one line naming
+``section.key``, e.g. ``solve.seed must be >= 0, got -1``; a configuration reader names the
+key by where it read it (:meth:`FieldError.readdressed`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import numbers
+import reprlib
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from stlsynth.errors import ConfigError
+
+__all__ = [
+    "MAX_SEED",
+    "Box",
+    "Each",
+    "FieldError",
+    "Interval",
+    "NonEmpty",
+    "Ordered",
+    "Rule",
+    "at_least",
+    "at_most",
+    "between",
+    "box",
+    "check_fields",
+    "each",
+    "field_rules",
+    "non_empty",
+    "option",
+    "ordered",
+    "positive",
+    "same_as",
+    "seed_option",
+    "show",
+]
+
+#: The largest seed: every random generator the project seeds takes it.
+MAX_SEED = 2**32 - 1
+
+_RULES = "stlsynth.rules"
+
+
+class _Short(reprlib.Repr):
+    """``repr`` cut short, with tuples shown as the lists a configuration file writes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel, self.maxstring, self.maxother, self.maxlong = 3, 40, 40, 40
+
+    def repr_tuple(self, x: tuple, level: int) -> str:
+        return self.repr_list(list(x), level)
+
+
+_SHOW = _Short()
+
+
+def show(value: Any) -> str:
+    """A short one-line ``repr`` of a value for error messages (tuples as lists)."""
+    return _SHOW.repr(value)
+
+
+class FieldError(ConfigError):
+    """A value of one field that its type or declared rules refuse.
+
+    Parameters
+    ----------
+    key
+        The field, with indices into it where one entry is wrong (``hidden_a[0]``); ``""``
+        for the options as a whole.
+    problem
+        What is wrong, e.g. ``"must be >= 0, got -1"``.
+    section
+        Where the options belong (``"solve.ipopt"``), or ``None``.
+    colon
+        Whether a colon separates the key from the problem: ``ipopt: no starts enabled``
+        rather than ``solve.seed must be >= 0, got -1``.
+    """
+
+    def __init__(self, key: str, problem: str, section: str | None = None, colon: bool = False):
+        self.key, self.problem, self.section, self.colon = key, problem, section, colon
+        where = ".".join(part for part in (section, key) if part)
+        super().__init__(f"{where}{':' if colon else ''} {problem}")
+
+    def readdressed(self, section: str | None) -> FieldError:
+        """The same error, naming the key under ``section``."""
+        return FieldError(self.key, self.problem, section, self.colon)
+
+
+# ------------------------------------------------------------------------------ rules
+
+
+class Rule:
+    """A constraint on one value; subclasses say what they require."""
+
+    def problem(self, value: Any) -> str | None:
+        """What is wrong with ``value`` (``None``: nothing)."""
+        raise NotImplementedError
+
+    def check(self, value: Any, key: str) -> None:
+        """Raise a :class:`FieldError` naming ``key`` if ``value`` breaks the rule."""
+        problem = self.problem(value)
+        if problem is not None:
+            raise FieldError(key, f"{problem}, got {show(value)}")
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(x)
+
+
+@dataclass(frozen=True)
+class Interval(Rule):
+    """``lo <= value <= hi`` (strict where open); the values in ``also`` are allowed too."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    also: tuple[float, ...] = ()
+
+    def contains(self, value: float) -> bool:
+        """Whether the rule allows ``value``."""
+        if value in self.also:
+            return True
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below
+
+    def problem(self, value: Any) -> str | None:
+        return None if self.contains(value) else f"must be {self.describe()}"
+
+    def describe(self) -> str:
+        """The allowed values in words: ``>= 0``, ``in (0, 1]``, ``0 or >= 2``."""
+        if math.isinf(self.hi):
+            text = f"{'>' if self.lo_open else '>='} {_num(self.lo)}"
+        elif math.isinf(self.lo):
+            text = f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
+        else:
+            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+            text = f"in {left}{_num(self.lo)}, {_num(self.hi)}{right}"
+        return " or ".join([*(_num(v) for v in self.also), text])
+
+
+@dataclass(frozen=True)
+class NonEmpty(Rule):
+    """A list with at least one entry."""
+
+    def problem(self, value: Any) -> str | None:
+        return "must not be empty" if len(value) == 0 else None
+
+
+@dataclass(frozen=True)
+class Ordered(Rule):
+    """A range ``[min, max]`` with ``min <= max`` (``min < max`` if ``strict``)."""
+
+    strict: bool = False
+
+    def problem(self, value: Any) -> str | None:
+        lo, hi = value
+        if lo < hi or (lo == hi and not self.strict):
+            return None
+        return f"must be [min, max] with min {'<' if self.strict else '<='} max"
+
+
+@dataclass(frozen=True)
+class Box(Rule):
+    """A box ``[[x_min, y_min], [x_max, y_max]]`` with every min below its max."""
+
+    def problem(self, value: Any) -> str | None:
+        lo, hi = value
+        if all(a < b for a, b in zip(lo, hi, strict=True)):
+            return None
+        return "must be [[x_min, y_min], [x_max, y_max]] with each min below its max"
+
+
+@dataclass(frozen=True)
+class Each(Rule):
+    """Every entry of a list obeys ``rules`` (the error names the entry, ``key[i]``)."""
+
+    rules: tuple[Rule, ...]
+
+    def problem(self, value: Any) -> str | None:
+        """Nothing about the list as a whole (:meth:`check` names the wrong entry)."""
+        return None
+
+    def check(self, value: Any, key: str) -> None:
+        for i, entry in enumerate(value):
+            for rule in self.rules:
+                rule.check(entry, f"{key}[{i}]")
+
+
+def at_least(lo: float) -> Interval:
+    """``value >= lo``."""
+    return Interval(lo=lo)
+
+
+def at_most(hi: float) -> Interval:
+    """``value <= hi``."""
+    return Interval(hi=hi)
+
+
+def positive() -> Interval:
+    """``value > 0``."""
+    return Interval(lo=0, lo_open=True)
+
+
+def between(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> Interval:
+    """``lo <= value <= hi``, either end open on request."""
+    return Interval(lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
+
+
+def non_empty() -> NonEmpty:
+    """A list with at least one entry."""
+    return NonEmpty()
+
+
+def ordered(strict: bool = False) -> Ordered:
+    """A pair ``[min, max]`` with ``min <= max`` (``<`` if ``strict``)."""
+    return Ordered(strict)
+
+
+def box() -> Box:
+    """A box ``[[x_min, y_min], [x_max, y_max]]`` with every min below its max."""
+    return Box()
+
+
+def each(*rules: Rule) -> Each:
+    """Apply ``rules`` to every entry of a list."""
+    return Each(rules)
+
+
+# ---------------------------------------------------------------------- declarations
+
+
+def option(default: Any, *rules: Rule) -> Any:
+    """A dataclass field with ``default`` and the declared ``rules``."""
+    return dataclasses.field(default=default, metadata={_RULES: rules})
+
+
+def seed_option(default: int = 0) -> Any:
+    """A seed field: an integer in ``[0, MAX_SEED]``."""
+    return option(default, at_least(0), at_most(MAX_SEED))
+
+
+def same_as(cls: type, name: str) -> Any:
+    """A field with the default and the rules of field ``name`` of dataclass ``cls``."""
+    source = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return dataclasses.field(default=source.default, metadata=source.metadata)
+
+
+def field_rules(f: dataclasses.Field) -> tuple[Rule, ...]:
+    """The rules declared on a dataclass field (empty where none are)."""
+    return tuple(f.metadata.get(_RULES, ()))
+
+
+# --------------------------------------------------------------------------- checker
+
+
+def check_fields(options: Any, section: str | None) -> None:
+    """Check every field of a dataclass instance against its type and declared rules.
+
+    Stores the normalised values (``float`` for a number in a ``float`` field, tuples for
+    lists) on ``options``, which may be frozen.
+
+    Parameters
+    ----------
+    options
+        A dataclass instance (called from its ``__post_init__``).
+    section
+        Named in the error before the key (``"solve"`` gives ``solve.seed``), or ``None``.
+
+    Raises
+    ------
+    FieldError
+        For the first field whose value is of the wrong type or out of range.
+    """
+    hints = _hints(type(options))
+    for f in dataclasses.fields(options):
+        if not f.init:
+            continue
+        try:
+            value = _typed(getattr(options, f.name), hints[f.name], f.name)
+            if value is not None:
+                for rule in field_rules(f):
+                    rule.check(value, f.name)
+        except FieldError as exc:
+            raise exc.readdressed(section) from None
+        object.__setattr__(options, f.name, value)
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _typed(value: Any, tp: Any, key: str) -> Any:
+    """``value`` checked against type hint ``tp`` and normalised."""
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return _choice(value, typing.get_args(tp), key)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return None
+        return _typed(value, args[0], key)
+    if origin is tuple:
+        return _tuple(value, typing.get_args(tp), key)
+    check = _SCALARS.get(tp)
+    if check is not None:
+        return check(value, key)
+    if dataclasses.is_dataclass(tp) and not isinstance(value, tp):
+        raise FieldError(key, f"must be {tp.__name__} options, got {show(value)}")
+    return value
+
+
+def _choice(value: Any, choices: tuple[Any, ...], key: str) -> Any:
+    if isinstance(value, str) and value in choices:
+        return value
+    names = [str(c) for c in choices]
+    alternatives = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+    raise FieldError(key, f"must be {alternatives}, got {show(value)}")
+
+
+def _tuple(value: Any, args: tuple[Any, ...], key: str) -> tuple[Any, ...]:
+    if not isinstance(value, list | tuple):
+        raise FieldError(key, f"must be a list, got {show(value)}")
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_typed(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise FieldError(key, f"must be a list of {len(args)} entries, got {show(value)}")
+    return tuple(_typed(v, a, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+
+
+def _bool(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise FieldError(key, f"must be true or false, got {show(value)}")
+    return value
+
+
+def _int(value: Any, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise FieldError(key, f"must be an integer, got {show(value)}")
+    return int(value)
+
+
+def _float(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise FieldError(key, f"must be a number, got {show(value)}")
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise FieldError(key, f"must be a finite number, got {show(value)}")
+    return number
+
+
+def _str(value: Any, key: str) -> str:
+    if not isinstance(value, str):
+        raise FieldError(key, f"must be a string, got {show(value)}")
+    return value
+
+
+_SCALARS: dict[Any, Callable[[Any, str], Any]] = {
+    bool: _bool,
+    int: _int,
+    float: _float,
+    str: _str,
+}
