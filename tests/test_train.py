@@ -188,3 +188,41 @@ def test_warmup_changes_training_only_when_set():
     for pa, pb in zip(a.parameters(), b.parameters()):
         assert torch.equal(pa, pb)
     assert any(not torch.equal(pa, pc) for pa, pc in zip(a.parameters(), c.parameters()))
+
+
+def test_resume_refuses_a_checkpoint_of_another_architecture(tmp_path):
+    """Same configuration hash, other width: one line, not a size-mismatch traceback."""
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    ckpt = tmp_path / "c.safetensors"
+    opts = ControllerOptions(epochs=1, batch_size=8, hidden=4)
+    fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+    with pytest.raises(StlsynthError, match=r"another architecture .*hidden 4, not 8"):
+        fit_controller(sc, x0, params, replace(opts, hidden=8), checkpoint=ckpt, config_hash="h")
+
+
+def test_resume_refuses_a_classifier_checkpoint_in_place_of_a_controller(tmp_path):
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    ckpt = tmp_path / "c.safetensors"
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 2, 8)
+    fit_classifier(
+        x0, params, labels, ClassifierOptions(epochs=1), checkpoint=ckpt, config_hash="h"
+    )
+    opts = ControllerOptions(epochs=1, batch_size=8, hidden=4)
+    with pytest.raises(StlsynthError, match="holds a DeepSetsClassifier, not the RNNController"):
+        fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+
+
+def test_resume_refuses_a_checkpoint_with_changed_weights(tmp_path):
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    ckpt = tmp_path / "c.safetensors"
+    opts = ControllerOptions(epochs=2, batch_size=8, hidden=4)
+    fit_controller(sc, x0, params, replace(opts, epochs=1), checkpoint=ckpt, config_hash="h")
+    data = bytearray(ckpt.read_bytes())
+    data[-4:] = b"\xff\xff\x7f\x7f"  # the last value becomes float32's largest
+    ckpt.write_bytes(bytes(data))
+    with pytest.raises(StlsynthError, match="corrupt"):
+        fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")

@@ -6,21 +6,93 @@ the arguments), so the results are the same whichever executor runs them, in any
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
+import sys
+import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
+from pathlib import Path
 from typing import Any
 
 from stlsynth.errors import ConfigError
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "die_with_parent", "make_executor"]
+
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+_WATCH_INTERVAL_S = 0.25  # how often a worker checks that its parent lives
+_watching = False  # whether die_with_parent() ran in this process
+
+
+def _spawned_by_main_thread(ppid: int) -> bool:
+    """Whether this process was started by the main thread of its parent (Linux ``/proc``).
+
+    The parent-death signal is sent when the parent *thread* ends: armed in a process
+    that another thread started, it would kill the process while its parent lives on.
+    """
+    try:
+        children = Path(f"/proc/{ppid}/task/{ppid}/children").read_text().split()
+    except OSError:
+        return False
+    return str(os.getpid()) in children
+
+
+def _set_parent_death_signal() -> None:
+    """Ask Linux to SIGKILL this process when its parent ends (no-op elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):  # no prctl in this C library: the watchdog remains
+        return
+    args = (signal.SIGKILL, 0, 0, 0)
+    prctl(ctypes.c_int(_PR_SET_PDEATHSIG), *(ctypes.c_ulong(a) for a in args))
+
+
+def _watch_parent(ppid: int) -> None:
+    while os.getppid() == ppid:
+        time.sleep(_WATCH_INTERVAL_S)
+    os._exit(1)
+
+
+def die_with_parent() -> None:
+    """Make this process end when its parent process ends, however the parent ends.
+
+    Two mechanisms, so that a parent killed with SIGKILL (which runs no clean-up) leaves
+    no worker behind to go on computing and writing files:
+
+    - on Linux, where the parent's main thread started this process, the kernel's
+      parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGKILL)``), which also stops a
+      worker busy in C code that holds the GIL;
+    - a daemon thread that exits the process (``os._exit``, no clean-up) as soon as
+      ``os.getppid()`` changes, i.e. the process was handed to another parent (as POSIX
+      systems do with orphans; Windows does not, and there this mechanism never fires).
+
+    Idempotent: later calls in the same process do nothing.
+    """
+    global _watching
+    if _watching:
+        return
+    _watching = True
+    ppid = os.getppid()
+    if _spawned_by_main_thread(ppid):
+        _set_parent_death_signal()
+    threading.Thread(
+        target=_watch_parent, args=(ppid,), name="die-with-parent", daemon=True
+    ).start()
+    if os.getppid() != ppid:  # the parent ended before the signal was armed
+        os._exit(1)
 
 
 def _init_worker() -> None:
-    """Worker set-up: OpenMP must not spin, and torch uses one thread per process (small
-    per-step tensors are slower on two threads than on one)."""
+    """Worker set-up: the worker dies with its parent (:func:`die_with_parent`), OpenMP
+    must not spin, and torch uses one thread per process (small per-step tensors are slower
+    on two threads than on one)."""
+    die_with_parent()
     os.environ.setdefault("OMP_WAIT_POLICY", "passive")
     import torch
 
@@ -51,6 +123,8 @@ class Executor(ABC):
 
 class LocalExecutor(Executor):
     """A pool of ``workers`` processes (``spawn``); with one worker, tasks run in-process.
+
+    The workers end with this process, even when it is killed (:func:`die_with_parent`).
 
     Parameters
     ----------

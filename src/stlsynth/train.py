@@ -16,17 +16,28 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
 
+from stlsynth.checkpoints import checkpoint_meta, load_module, restore_optimizer, save_module
 from stlsynth.data import instance_rng
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import DeepSetsClassifier, RNNController, SinglePolicy, SwitchingPolicy
 from stlsynth.models.policy import _rollout_controller
 from stlsynth.stl import Exact, Smooth, robustness
+from stlsynth.validation import (
+    FieldError,
+    at_least,
+    between,
+    check_fields,
+    each,
+    non_empty,
+    option,
+    positive,
+    seed_option,
+)
 
 __all__ = [
     "ClassifierOptions",
@@ -92,21 +103,17 @@ class TrainLog:
 class ClassifierOptions:
     """Algorithm 2 (paper Table II): Adam, cross-entropy, a held-out split."""
 
-    lr: float = 1e-3
-    epochs: int = 500
-    batch_size: int = 32
-    val_fraction: float = 0.2
-    hidden_a: tuple[int, ...] = (128, 128)
-    hidden_b: tuple[int, ...] = (64, 64)
-    seed: int = 0
-    threads: int | None = 1
+    lr: float = option(1e-3, positive())
+    epochs: int = option(500, at_least(1))
+    batch_size: int = option(32, at_least(1))
+    val_fraction: float = option(0.2, between(0, 1, hi_open=True))
+    hidden_a: tuple[int, ...] = option((128, 128), non_empty(), each(at_least(1)))
+    hidden_b: tuple[int, ...] = option((64, 64), each(at_least(1)))
+    seed: int = seed_option()
+    threads: int | None = option(1, at_least(1))
 
     def __post_init__(self) -> None:
-        for name in ("lr", "epochs", "batch_size"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"classify.{name} must be > 0, got {getattr(self, name)!r}")
-        if not 0 <= self.val_fraction < 1:
-            raise ConfigError(f"classify.val_fraction must be in [0, 1), got {self.val_fraction}")
+        check_fields(self, "classify")
 
 
 @dataclass(frozen=True)
@@ -122,143 +129,64 @@ class ControllerOptions:
     ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
     """
 
-    lr: float = 1e-2
-    epochs: int = 30
-    batch_size: int = 8
-    hidden: int = 32
-    cell: str = "lstm"
-    grad_clip: float = 1.0
-    temperature_start: float = 5.0
-    temperature_end: float = 20.0
-    control_eps: float = 1e-4
-    seed: int = 0
-    lr_schedule: str = "constant"
-    threads: int | None = 1
-    warmup_epochs: float = 0.0
+    lr: float = option(1e-2, positive())
+    epochs: int = option(30, at_least(1))
+    batch_size: int = option(8, at_least(1))
+    hidden: int = option(32, at_least(1))
+    cell: Literal["lstm", "gru", "rnn"] = "lstm"
+    grad_clip: float = option(1.0, positive())
+    temperature_start: float = option(5.0, positive())
+    temperature_end: float = option(20.0, positive())
+    control_eps: float = option(1e-4, positive())
+    seed: int = seed_option()
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    threads: int | None = option(1, at_least(1))
+    warmup_epochs: float = option(0.0, at_least(0))
 
     def __post_init__(self) -> None:
-        if not 0 <= self.warmup_epochs <= self.epochs:
-            raise ConfigError(
-                f"train.warmup_epochs must be in [0, epochs], got {self.warmup_epochs!r}"
+        check_fields(self, "train")
+        if self.warmup_epochs > self.epochs:
+            raise FieldError(
+                "warmup_epochs",
+                f"must be in [0, epochs] (epochs = {self.epochs}), got {self.warmup_epochs!r}",
+                "train",
             )
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ConfigError(
-                f"train.lr_schedule must be constant or cosine, got {self.lr_schedule!r}"
-            )
-        for name in ("lr", "epochs", "batch_size", "hidden", "grad_clip"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"train.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.cell not in ("lstm", "gru", "rnn"):
-            raise ConfigError(f"train.cell must be lstm, gru or rnn, got {self.cell!r}")
-        Smooth(self.temperature_start)
-        Smooth(self.temperature_end)
-
-
-def _state_tensors(module: torch.nn.Module, optimizer: torch.optim.Optimizer | None) -> dict:
-    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
-    if optimizer is not None:
-        state = optimizer.state_dict()
-        for pid, st in state["state"].items():
-            for key, value in st.items():
-                t = value if isinstance(value, torch.Tensor) else torch.tensor(value)
-                tensors[f"optim.{pid}.{key}"] = t.detach().cpu().contiguous()
-    return tensors
-
-
-def save_module(
-    path: str | Path,
-    module: torch.nn.Module,
-    meta: dict,
-    optimizer: torch.optim.Optimizer | None = None,
-) -> None:
-    """Write weights (and optimiser state) as safetensors, ``meta`` as its JSON header."""
-    import os
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    header = {"meta": json.dumps(meta), "architecture": json.dumps(module.architecture())}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(_state_tensors(module, optimizer), tmp, metadata=header)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-
-
-def _read_header(path: Path) -> dict:
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        return f.metadata() or {}
-
-
-def checkpoint_meta(path: str | Path) -> dict:
-    """The metadata of a file written by :func:`save_module` (``{}`` if there is none yet),
-    read from its header alone (cheap: for progress while another process trains)."""
-    path = Path(path)
-    if not path.is_file():
-        return {}
-    from safetensors import SafetensorError
-
-    try:
-        return json.loads(_read_header(path).get("meta", "{}"))
-    except (OSError, ValueError, SafetensorError):  # unreadable or being replaced: no news
-        return {}
-
-
-def load_module(path: str | Path) -> tuple[torch.nn.Module, dict, dict]:
-    """Rebuild a module saved by :func:`save_module` (no pickle anywhere).
-
-    Returns
-    -------
-    tuple
-        The module, its metadata, and the optimiser tensors (``{"pid.key": tensor}``).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise StlsynthError(f"model file {str(path)!r} does not exist")
-    from safetensors import SafetensorError
-
-    try:
-        header = _read_header(path)
-        arch = json.loads(header["architecture"])
-    except (SafetensorError, KeyError, ValueError) as err:
-        raise StlsynthError(
-            f"{str(path)!r} is not a model file written by stlsynth: {err}"
-        ) from None
-    kind = arch.pop("kind")
-    cls = {"DeepSetsClassifier": DeepSetsClassifier, "RNNController": RNNController}[kind]
-    module = cls(**arch)
-    tensors = load_file(str(path))
-    module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-    optim = {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}
-    return module, json.loads(header["meta"]), optim
-
-
-def _restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict) -> None:
-    state = optimizer.state_dict()
-    new_state: dict = {}
-    for name, value in tensors.items():
-        pid, key = name.split(".", 1)
-        new_state.setdefault(int(pid), {})[key] = value
-    state["state"] = new_state
-    optimizer.load_state_dict(state)
 
 
 def _resume(
     path: Path | None, module: torch.nn.Module, optimizer: torch.optim.Optimizer, key: str
 ) -> tuple[int, list[EpochLog]]:
-    """Load a matching checkpoint into ``module`` and ``optimizer``: (next epoch, log)."""
+    """Load a matching checkpoint into ``module`` and ``optimizer``: (next epoch, log).
+
+    The checkpoint is verified (:func:`load_module`) and must hold the same kind and
+    architecture as ``module`` and the configuration hash ``key``.
+    """
     if path is None or not path.is_file():
         return 0, []
-    saved, meta, optim = load_module(path)
+    saved, meta, optim = load_module(path, kind=type(module))
     if meta.get("config_hash") != key:
-        raise ConfigError(f"{path} was trained with another configuration; use --force")
+        raise ConfigError(
+            f"{path} was trained with another configuration; delete it to train afresh"
+        )
+    have, want = saved.architecture(), module.architecture()
+    if have != want:
+        diff = ", ".join(
+            f"{k} {have.get(k)!r}, not {want.get(k)!r}"
+            for k in sorted(have)
+            if have[k] != want.get(k)
+        )
+        raise StlsynthError(
+            f"model file {str(path)!r} holds another architecture than the one being trained: "
+            f"{diff}"
+        )
     module.load_state_dict(saved.state_dict())
-    _restore_optimizer(optimizer, optim)
-    return int(meta["epoch"]), [EpochLog(**e) for e in meta.get("log", [])]
+    restore_optimizer(optimizer, optim, path)
+    try:
+        return int(meta["epoch"]), [EpochLog(**e) for e in meta.get("log", [])]
+    except (KeyError, TypeError, ValueError) as err:
+        raise StlsynthError(
+            f"model file {str(path)!r}: its epoch or log is malformed ({err})"
+        ) from None
 
 
 def fit_classifier(
@@ -557,7 +485,7 @@ def load_policy(
             raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
         if rounds is None or rounds < 0:
             raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
-        n_c = load_module(models / "classifier.safetensors")[0].n_classes
+        n_c = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)[0].n_classes
         paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
         paths += [
             p
@@ -565,17 +493,17 @@ def load_policy(
             for c in range(n_c)
             if (p := models / "refined" / f"round{r}-cluster-{c + 1}.safetensors").is_file()
         ]
-        controllers = [load_module(p)[0] for p in paths]
+        controllers = [load_module(p, kind=RNNController)[0] for p in paths]
         return SwitchingPolicy(None, controllers, select=select, **switching)
     if name == "refined":
         models, name = models / "refined", "switching"
     if name == "single":
-        controller, _, _ = load_module(models / "single.safetensors")
+        controller, _, _ = load_module(models / "single.safetensors", kind=RNNController)
         return SinglePolicy(controller)
     if name == "switching":
-        classifier, _, _ = load_module(models / "classifier.safetensors")
+        classifier, _, _ = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)
         controllers = [
-            load_module(models / f"cluster-{c + 1}.safetensors")[0]
+            load_module(models / f"cluster-{c + 1}.safetensors", kind=RNNController)[0]
             for c in range(classifier.n_classes)
         ]
         return SwitchingPolicy(classifier, controllers, select=select, **switching)

@@ -208,3 +208,36 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
     xr[:, 2] = x[:, 2] + a[:, 0]
     pr[..., :2] = (rot[:, None] @ p[..., :2, None])[..., 0]
     torch.testing.assert_close(ctl._relative(xr, pr)[..., 3:], ctl._relative(x, p)[..., 3:])
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        DeepSetsClassifier(4, 3, n_param=5, hidden_a=(7, 6), hidden_b=(5,)),
+        RNNController(
+            5,
+            2,
+            (-2.5, -10.0),
+            (2.0, 10.0),
+            hidden=6,
+            cell="gru",
+            n_param=3,
+            position_dims=(0, 1),
+            obstacle_features=4,
+            angle_dims=(2,),
+            heading_dim=2,
+        ),
+    ],
+)
+def test_architecture_survives_json_and_rebuilds_the_same_shapes(module):
+    """Model files store ``architecture()`` as JSON and rebuild from it: every argument
+    must come back, and the rebuilt module must have the same tensors."""
+    import json
+
+    arch = json.loads(json.dumps(module.architecture()))
+    kind = arch.pop("kind")
+    assert kind == type(module).__name__
+    rebuilt = type(module)(**arch)
+    assert rebuilt.architecture() == module.architecture()
+    want = {k: (v.shape, v.dtype) for k, v in module.state_dict().items()}
+    assert {k: (v.shape, v.dtype) for k, v in rebuilt.state_dict().items()} == want

@@ -1,0 +1,243 @@
+"""Executors: pool workers die with their parent, however it ends (SIGKILL included).
+
+Each test runs a parent script in a subprocess, SIGKILLs it while its workers are busy, and
+checks through ``/proc`` that no child of it (workers, resource tracker) lives on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from stlsynth.errors import ConfigError
+from stlsynth.parallel import LocalExecutor
+
+pytestmark = pytest.mark.skipif(
+    not Path(f"/proc/{os.getpid()}/task").is_dir(), reason="reads processes from Linux /proc"
+)
+
+# Written by every child: its pid and its parent-death signal (0: none armed).
+_REPORT = """
+import ctypes, os
+from pathlib import Path
+
+
+def report(folder, name):
+    sig = ctypes.c_int(-1)
+    ctypes.CDLL(None).prctl(2, ctypes.byref(sig), 0, 0, 0)  # PR_GET_PDEATHSIG
+    tmp = Path(folder, name + ".tmp")
+    tmp.write_text(f"{os.getpid()} {sig.value}")
+    tmp.rename(Path(folder, name + ".pid"))
+"""
+
+_POOL = """
+import sys, time
+from stlsynth.parallel import LocalExecutor
+
+
+def task(folder, i, busy):
+    report(folder, str(i))
+    if busy:
+        sum(range(10**13))  # one C call that never releases the GIL
+    time.sleep(600)
+
+
+if __name__ == "__main__":
+    folder, busy = sys.argv[1], sys.argv[2] == "busy"
+    with LocalExecutor(2) as ex:
+        list(ex.map_unordered(task, [(folder, i, busy and i == 0) for i in range(4)]))
+"""
+
+_THREAD = """
+import multiprocessing, sys, threading, time
+from pathlib import Path
+from stlsynth.parallel import die_with_parent
+
+
+def child(folder):
+    die_with_parent()
+    report(folder, "child")
+    time.sleep(600)
+
+
+def start(folder):
+    multiprocessing.get_context("spawn").Process(target=child, args=(folder,)).start()
+    while not Path(folder, "child.pid").exists():  # this thread outlives the set-up
+        time.sleep(0.05)
+
+
+if __name__ == "__main__":
+    folder = sys.argv[1]
+    t = threading.Thread(target=start, args=(folder,))
+    t.start()
+    t.join()
+    Path(folder, "thread-ended").write_text("")
+    time.sleep(600)
+"""
+
+_TRAIN = """
+import sys, time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+from stlsynth.parallel import _init_worker
+from stlsynth.stl import Box, parse
+from stlsynth.systems import DoubleIntegrator
+from stlsynth.train import ControllerOptions, fit_controller
+
+
+@dataclass(frozen=True)
+class ReachBox:
+    system: DoubleIntegrator = field(default_factory=lambda: DoubleIntegrator(2, bound=0.5))
+    horizon: int = 5
+    gamma: float = 0.01
+
+    def spec(self, params):
+        return parse("F[0,5] goal", predicates={"goal": Box((3.0, 3.0), (4.0, 4.0))})
+
+    def control_cost(self, u, eps=0.0):
+        return torch.sqrt((u * u).sum(-1) + eps).sum(-1)
+
+
+def train(folder, i):
+    report(folder, str(i))
+    x0 = np.random.default_rng(i).uniform(-1, 1, (4, 4))
+    opts = ControllerOptions(epochs=10**6, batch_size=4, hidden=4)
+    path = Path(folder, f"ckpt-{i}.safetensors")
+    fit_controller(ReachBox(), x0, np.zeros((4, 1, 3)), opts, checkpoint=path, config_hash="h")
+
+
+if __name__ == "__main__":
+    folder = sys.argv[1]
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(2, mp_context=ctx, initializer=_init_worker) as pool:
+        list(pool.map(train, [folder, folder], [0, 1]))
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def _children(pid: int) -> set[int]:
+    """The pids of the children of every thread of ``pid``."""
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out.update(int(c) for c in (task / "children").read_text().split())
+        except OSError:  # a thread that just ended
+            pass
+    return out
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _reports(folder: Path, names: list[str]) -> dict[str, tuple[int, int]]:
+    """``name -> (pid, parent-death signal)`` written by each child."""
+    out = {}
+    for name in names:
+        pid, sig = (folder / f"{name}.pid").read_text().split()
+        out[name] = int(pid), int(sig)
+    return out
+
+
+@contextlib.contextmanager
+def _parent(tmp_path: Path, body: str, *args: str) -> Iterator[tuple[subprocess.Popen, set]]:
+    """Run ``body`` as a parent script; yield it and a set for the pids it starts, all of
+    which are killed on the way out (so that a failing test leaves no orphan behind)."""
+    script = tmp_path / "parent.py"
+    script.write_text(_REPORT + textwrap.dedent(body))
+    env = {**os.environ, "OMP_WAIT_POLICY": "passive", "OMP_NUM_THREADS": "1"}
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path), *args], env=env)
+    pids: set[int] = set()
+    try:
+        yield parent, pids
+    finally:
+        parent.kill()
+        parent.wait()
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _kill_and_expect_orphans_gone(parent: subprocess.Popen, pids: set[int]) -> None:
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=10)
+    _wait_for(lambda: not any(_alive(p) for p in pids), 10.0, f"the end of {sorted(pids)}")
+
+
+def _resource_tracker(pids: set[int]) -> int:
+    for pid in pids:
+        if b"resource_tracker" in Path(f"/proc/{pid}/cmdline").read_bytes():
+            return pid
+    raise AssertionError(f"no resource tracker among the children {sorted(pids)}")
+
+
+@pytest.mark.parametrize("mode", ["sleep", "busy"])
+def test_pool_workers_and_resource_tracker_die_when_the_parent_is_sigkilled(tmp_path, mode):
+    """Both mechanisms: the kernel's signal stops even a worker stuck in C with the GIL held
+    (where no watchdog thread can run); a sleeping one the watchdog stops as well."""
+    with _parent(tmp_path, _POOL, mode) as (parent, pids):
+        _wait_for(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 180, "two busy workers")
+        workers = _reports(tmp_path, [p.stem for p in tmp_path.glob("*.pid")])
+        pids |= _children(parent.pid)
+        assert {pid for pid, _ in workers.values()} <= pids
+        assert all(sig == signal.SIGKILL for _, sig in workers.values()), workers
+        _resource_tracker(pids)
+        _kill_and_expect_orphans_gone(parent, pids)
+
+
+def test_worker_started_by_a_thread_outlives_the_thread_and_dies_with_the_process(tmp_path):
+    """The parent-death signal follows the thread that started a process, so it is not armed
+    there: the worker survives that thread's end, and the watchdog ends it with the parent."""
+    with _parent(tmp_path, _THREAD) as (parent, pids):
+        _wait_for(lambda: (tmp_path / "thread-ended").exists(), 180, "the starting thread")
+        (pid, sig) = _reports(tmp_path, ["child"])["child"]
+        pids |= _children(parent.pid) | {pid}
+        assert sig == 0  # not armed: the watchdog alone must end it
+        time.sleep(1.0)
+        assert _alive(pid), "the worker died with the thread that started it"
+        _kill_and_expect_orphans_gone(parent, pids)
+
+
+def test_training_workers_stop_writing_checkpoints_when_the_parent_is_sigkilled(tmp_path):
+    """The train stage's pool (spawn, ``initializer=_init_worker``): after the kill, no
+    worker lives on and no checkpoint changes any more."""
+    with _parent(tmp_path, _TRAIN) as (parent, pids):
+        ckpts = [tmp_path / "ckpt-0.safetensors", tmp_path / "ckpt-1.safetensors"]
+        _wait_for(lambda: all(p.exists() for p in ckpts), 180, "two checkpoints")
+        pids |= _children(parent.pid)
+        _kill_and_expect_orphans_gone(parent, pids)
+        before = [p.read_bytes() for p in ckpts]
+        time.sleep(1.5)
+        assert [p.read_bytes() for p in ckpts] == before
+
+
+def test_local_executor_refuses_a_worker_count_below_one():
+    for bad in (0, -1, 1.5, "2"):
+        with pytest.raises(ConfigError, match="workers must be an integer >= 1"):
+            LocalExecutor(bad)
