@@ -1,12 +1,33 @@
-"""Containers and the shard store: round trips, atomic writes, refusal to mix configs."""
+"""Containers and the shard store: round trips, atomic writes, refusal to mix configs,
+refusal of shards and manifests that are not what was written, files that honour the umask."""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
+import json
+import os
+import shutil
+import stat
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from stlsynth.data import OptimalSet, ShardStore, atomic_write_text, instance_rng, stable_hash
-from stlsynth.errors import ConfigError
+from stlsynth.data import (
+    OptimalSet,
+    ShardStore,
+    atomic_write_text,
+    instance_rng,
+    load_npz_bytes,
+    save_npz,
+    stable_hash,
+)
+from stlsynth.errors import ConfigError, StlsynthError
 
 
 def _optimal_set(n=4, offset=0):
@@ -70,3 +91,232 @@ def test_seeds_and_hashes_are_stable():
     assert a == instance_rng(1, "solve", 3).uniform()
     assert a != instance_rng(1, "solve", 4).uniform() != instance_rng(1, "test", 3).uniform()
     assert stable_hash({"b": 1, "a": [1, 2]}) == stable_hash({"a": [1, 2], "b": 1})
+
+
+# ----------------------------------------------------------------- umask, shard integrity
+
+
+@contextlib.contextmanager
+def _umask(mask):
+    old = os.umask(mask)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+@pytest.mark.parametrize(("mask", "mode"), [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_atomic_write_honours_the_umask(tmp_path, mask, mode):
+    with _umask(mask):
+        atomic_write_text(tmp_path / "f.txt", "text")
+        save_npz(tmp_path / "a.npz", {"x": np.arange(3)})
+    assert stat.S_IMODE((tmp_path / "f.txt").stat().st_mode) == mode
+    assert stat.S_IMODE((tmp_path / "a.npz").stat().st_mode) == mode
+
+
+def _filled_store(folder, n=20, shard_size=5):
+    store = ShardStore(folder, "abc", n_items=n, shard_size=shard_size)
+    for s in range(store.n_shards):
+        items = store.shard_items(s)
+        store.write(s, _optimal_set(len(items), items.start).to_arrays())
+    return store
+
+
+def _manifest(folder):
+    return json.loads((folder / "manifest.json").read_text())
+
+
+def test_manifest_records_each_shards_sha256_and_items(tmp_path):
+    _filled_store(tmp_path, n=12, shard_size=5)
+    shards = _manifest(tmp_path)["shards"]
+    assert sorted(shards) == ["0", "1", "2"]
+    for key, entry in shards.items():
+        data = (tmp_path / f"shard-{int(key):05d}.npz").read_bytes()
+        assert entry["sha256"] == hashlib.sha256(data).hexdigest()
+    assert [shards[k]["index"] for k in "012"] == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [10, 11]]
+
+
+def test_shard_store_refuses_a_shard_copied_over_another(tmp_path):
+    _filled_store(tmp_path)
+    shutil.copyfile(tmp_path / "shard-00002.npz", tmp_path / "shard-00003.npz")
+    store = ShardStore(tmp_path, "abc", n_items=20, shard_size=5)
+    assert store.read(2)["index"].tolist() == list(range(10, 15))
+    with pytest.raises(StlsynthError, match=r"shard-00003\.npz does not match the SHA-256"):
+        store.read(3)
+    # Deleting the refused file recovers: the shard is pending again.
+    (tmp_path / "shard-00003.npz").unlink()
+    assert ShardStore(tmp_path, "abc", n_items=20, shard_size=5).pending() == [3]
+
+
+def test_shard_store_refuses_a_manifest_entry_that_points_at_another_shard(tmp_path):
+    _filled_store(tmp_path)
+    manifest = _manifest(tmp_path)
+    manifest["shards"]["3"] = manifest["shards"]["2"]  # shard 3 "is" shard 2's file
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(StlsynthError, match=r"manifest\.json is not a shard manifest.*'3'"):
+        ShardStore(tmp_path, "abc", n_items=20, shard_size=5)
+
+
+def test_shard_store_refuses_a_shard_whose_items_differ_from_the_manifest(tmp_path):
+    # Shard 2's content under shard 3's name, with the manifest's hash rewritten to match:
+    # the instance numbers inside the file still give it away.
+    _filled_store(tmp_path)
+    shutil.copyfile(tmp_path / "shard-00002.npz", tmp_path / "shard-00003.npz")
+    manifest = _manifest(tmp_path)
+    manifest["shards"]["3"]["sha256"] = manifest["shards"]["2"]["sha256"]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    store = ShardStore(tmp_path, "abc", n_items=20, shard_size=5)
+    with pytest.raises(StlsynthError, match=r"shard-00003\.npz holds items 10-14, not .* 15-19"):
+        store.read(3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cut=st.integers(0, 10_000),
+    offset=st.integers(0, 10_000),
+    junk=st.binary(min_size=1, max_size=64),
+)
+def test_shard_store_refuses_truncated_or_scribbled_shards(cut, offset, junk):
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        _filled_store(folder, n=10)
+        path = folder / "shard-00001.npz"
+        data = path.read_bytes()
+        damaged = data[: cut % len(data)]
+        scribbled = bytearray(data)
+        at = offset % len(data)
+        scribbled[at : at + len(junk)] = junk
+        store = ShardStore(folder, "abc", n_items=10, shard_size=5)
+        for content in (damaged, bytes(scribbled)):
+            if content == data:
+                continue
+            path.write_bytes(content)
+            with pytest.raises(StlsynthError, match=r"shard-00001\.npz") as err:
+                store.read(1)
+            assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (bytes(range(256)), "not valid JSON"),
+        (b"\xef\xbb\xbf{", "not valid JSON"),
+        (b"[1, 2]", "a JSON list, not an object"),
+        (b'"shards"', "a JSON str"),
+        (b'{"config_hash": 5, "shard_size": 5}', "config_hash is not a string"),
+        (b'{"config_hash": "abc", "shard_size": "5"}', "shard_size is not a positive"),
+        (b'{"config_hash": "abc", "shard_size": 5, "shards": []}', "shards is not an object"),
+        (b'{"config_hash": "abc", "shard_size": 5, "shards": {"x": 1}}', "not a shard number"),
+        (b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": 7}}', "not an object"),
+        (
+            b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": "../../etc/passwd"}}',
+            "is not shard-00000.npz",
+        ),
+        (
+            b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": {"file": '
+            b'"shard-00000.npz", "sha256": "00", "index": [0]}}}',
+            "sha256 is not 64",
+        ),
+        (
+            b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": {"file": '
+            b'"shard-00000.npz", "sha256": "' + b"0" * 64 + b'", "index": ["0"]}}}',
+            "index is not a run",
+        ),
+    ],
+)
+def test_shard_store_refuses_a_damaged_manifest_naming_it(tmp_path, content, problem):
+    (tmp_path / "manifest.json").write_bytes(content)
+    with pytest.raises(StlsynthError) as err:
+        ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+    message = str(err.value)
+    assert "manifest.json is not a shard manifest" in message and problem in message
+    assert "\n" not in message and "delete the file" in message
+
+
+def test_another_configuration_message_names_no_command_line_flag(tmp_path):
+    ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+    with pytest.raises(ConfigError) as err:
+        ShardStore(tmp_path, "xyz", n_items=10, shard_size=5)
+    assert "--" not in str(err.value) and "recompute the stage" in str(err.value)
+
+
+def test_shard_store_reverifies_the_shards_of_an_older_manifest(tmp_path):
+    _filled_store(tmp_path, n=10)
+    old = {"config_hash": "abc", "n_items": 10, "shard_size": 5}
+    old["shards"] = {"0": "shard-00000.npz", "1": "shard-00001.npz"}
+    (tmp_path / "manifest.json").write_text(json.dumps(old))
+    store = ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+    assert store.pending() == [] and store.read(1)["index"].tolist() == [5, 6, 7, 8, 9]
+    entry = _manifest(tmp_path)["shards"]["1"]
+    assert (
+        entry["sha256"] == hashlib.sha256((tmp_path / "shard-00001.npz").read_bytes()).hexdigest()
+    )
+    # An older manifest whose file holds another shard's items is refused.
+    shutil.copyfile(tmp_path / "shard-00000.npz", tmp_path / "shard-00001.npz")
+    (tmp_path / "manifest.json").write_text(json.dumps(old))
+    with pytest.raises(StlsynthError, match=r"shard-00001\.npz holds items 0-4, not those"):
+        ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+
+
+def test_shard_store_recomputes_a_last_shard_written_for_fewer_items(tmp_path):
+    store = ShardStore(tmp_path, "abc", n_items=10, shard_size=4)
+    store.write(2, _optimal_set(2, 8).to_arrays())  # items 8 and 9
+    assert ShardStore(tmp_path, "abc", n_items=10, shard_size=4).pending() == [0, 1]
+    # With n = 12, shard 2 must hold 8-11: the stored one is short and recomputed.
+    assert ShardStore(tmp_path, "abc", n_items=12, shard_size=4).pending() == [0, 1, 2]
+
+
+def test_shard_store_write_refuses_the_items_of_another_shard(tmp_path):
+    store = ShardStore(tmp_path, "abc", n_items=10, shard_size=4)
+    with pytest.raises(StlsynthError, match="shard 1 must hold items 4-7, got 0-3"):
+        store.write(1, _optimal_set(4, 0).to_arrays())
+    assert store.pending() == [0, 1, 2] and not (tmp_path / "shard-00001.npz").exists()
+
+
+# ------------------------------------------------------------------- reading .npz safely
+
+
+def _npz(arrays):
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_load_npz_bytes_gives_arrays_or_one_line_naming_the_source(data):
+    good = _npz({"a": np.arange(6.0).reshape(2, 3), "s": np.array(["x", "yz"])})
+    kind = data.draw(st.sampled_from(["truncate", "scribble", "random"]))
+    if kind == "truncate":
+        content = good[: data.draw(st.integers(0, len(good) - 1))]
+    elif kind == "scribble":
+        at = data.draw(st.integers(0, len(good) - 1))
+        junk = data.draw(st.binary(min_size=1, max_size=32))
+        content = good[:at] + junk + good[at + len(junk) :]
+    else:
+        content = data.draw(st.binary(max_size=600))
+    try:
+        arrays = load_npz_bytes(content, "some/file.npz")
+    except StlsynthError as err:
+        assert str(err).startswith("some/file.npz is not a readable .npz archive")
+        assert "\n" not in str(err)
+    else:
+        assert isinstance(arrays, dict)
+        assert all(isinstance(v, np.ndarray) for v in arrays.values())
+
+
+def test_load_npz_bytes_refuses_a_single_array_and_pickled_objects():
+    buf = io.BytesIO()
+    np.save(buf, np.arange(3))
+    with pytest.raises(StlsynthError, match="single array"):
+        load_npz_bytes(buf.getvalue(), "x.npz")
+    with pytest.raises(StlsynthError, match=r"x\.npz is not a readable \.npz archive: Object"):
+        load_npz_bytes(_npz({"o": np.array([{"a": 1}], dtype=object)}), "x.npz")
+
+
+def test_optimal_set_load_of_a_truncated_file_is_one_line_naming_it(tmp_path):
+    _optimal_set().save(tmp_path / "o.npz")
+    data = (tmp_path / "o.npz").read_bytes()
+    (tmp_path / "o.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(StlsynthError, match=r"o\.npz is not a readable \.npz archive"):
+        OptimalSet.load(tmp_path / "o.npz")

@@ -1,17 +1,29 @@
-"""The cluster, classify and train stages: artifacts, skipping when up to date, the CLI."""
+"""The cluster, classify and train stages: artifacts, skipping when up to date, the CLI;
+refusing artifacts that changed or belong to another configuration, and recovering."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from stlsynth.config import config_from_dict
+from stlsynth.config import config_from_dict, dump_config
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.pipeline import best_controllers, cluster_stage, solve_stage
+from stlsynth.pipeline import (
+    best_controllers,
+    classify_stage,
+    cluster_stage,
+    evaluate_stage,
+    refine_stage,
+    report_stage,
+    solve_stage,
+    train_stage,
+)
+from stlsynth.pipeline import run as run_all
 
 TINY = {
     "solve": {"n": 12, "solver": "batched", "workers": 1, "batched": {"iterations": 30}},
@@ -298,3 +310,132 @@ def test_best_controllers_by_hand():
     assert best_controllers(rho, cost, 0.01, "robustness").tolist() == [0, 1, 1, 2]
     with pytest.raises(ConfigError, match="unknown selection rule 'cheap'"):
         best_controllers(rho, cost, 0.01, "cheap")
+
+
+# ------------------------------------------------------- integrity of the run folder's files
+
+REFINE = {"enabled": True, "rounds": 1, "epochs": 1, "classifier_epochs": 3, "keep": "last"}
+FULL = {**TINY, "refine": REFINE, "evaluate": {"n_test": 16, "cases": 2}}
+OTHER_SOLVE = {**TINY, "solve": {**TINY["solve"], "batched": {"iterations": 31}}}
+STLSYNTH = [sys.executable, "-m", "stlsynth"]
+
+
+@pytest.fixture(scope="module")
+def full(run, tmp_path_factory):
+    """A copy of ``run`` with every stage done under FULL (copy it before changing it)."""
+    path = tmp_path_factory.mktemp("full") / "run"
+    shutil.copytree(run, path, ignore=shutil.ignore_patterns("models", "logs", "train.json"))
+    cfg = config_from_dict(FULL)
+    for stage in (cluster_stage, classify_stage, train_stage, refine_stage, evaluate_stage):
+        stage(cfg, path)
+    return path
+
+
+def _copy(folder, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    return copy
+
+
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+# The artifact, the stage that reads it first (with its options), and whether the report
+# reads it.
+READERS = [
+    ("optimal.npz", cluster_stage, {"force": True}, True),
+    ("clusters.npz", classify_stage, {"force": True}, False),
+    ("clusters.json", cluster_stage, {}, True),
+    ("classify.json", classify_stage, {}, True),
+    ("train.json", train_stage, {}, True),
+    ("refine.json", refine_stage, {}, True),
+    ("evaluate.json", evaluate_stage, {}, True),
+    ("evaluate.npz", evaluate_stage, {}, True),
+    ("logs/single.jsonl", report_stage, {}, True),
+]
+
+
+@pytest.mark.parametrize(("name", "reader", "options", "reported"), READERS)
+def test_a_truncated_artifact_is_refused_naming_it_and_deleting_it_recovers(
+    full, tmp_path, name, reader, options, reported
+):
+    copy = _copy(full, tmp_path)
+    cfg = config_from_dict(FULL)
+    path = copy / name
+    _truncate(path)
+    with pytest.raises(StlsynthError) as err:
+        reader(cfg, copy, **options)
+    message = str(err.value)
+    assert message.startswith(f"{path} does not match the SHA-256") and "\n" not in message
+    assert "delete the file" in message and "--" not in message
+    if reported:
+        with pytest.raises(StlsynthError, match=f"^{path} does not match"):
+            report_stage(cfg, copy)
+    path.unlink()
+    assert run_all(cfg, copy).is_file()  # the stages redo what is missing, then report
+
+
+def test_recomputing_the_stage_recovers_a_damaged_summary(full, tmp_path):
+    copy = _copy(full, tmp_path)
+    cfg = config_from_dict(FULL)
+    for name in ("clusters.json", "classify.json", "train.json", "evaluate.json"):
+        _truncate(copy / name)
+    assert cluster_stage(cfg, copy, force=True)["config_hash"]
+    assert classify_stage(cfg, copy, force=True)["epochs"] == 5
+    assert set(train_stage(cfg, copy, force=True)["controllers"]) >= {"single", "cluster-1"}
+    assert "clustered_refined" in evaluate_stage(cfg, copy, force=True)["metrics"]
+    assert report_stage(cfg, copy).is_file()
+
+
+def test_cli_refuses_a_truncated_summary_in_one_line(full, tmp_path):
+    copy = _copy(full, tmp_path)
+    _truncate(copy / "clusters.json")
+    config = tmp_path / "full.toml"
+    config.write_text(dump_config(config_from_dict(FULL)))
+    for command in ("cluster", "report"):
+        proc = subprocess.run(
+            [*STLSYNTH, command, "--run", str(copy), "--config", str(config)],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 2, command
+        [line] = proc.stderr.strip().splitlines()
+        assert line.startswith(f"stlsynth: error: {copy / 'clusters.json'} does not match")
+
+
+def test_refused_solve_keeps_config_toml_and_cluster_still_uses_it(run, tmp_path):
+    copy = _copy(run, tmp_path)
+    cluster_stage(config_from_dict(TINY), copy)
+    before = (copy / "config.toml").read_bytes()
+    other = tmp_path / "other.toml"
+    other.write_text(dump_config(config_from_dict(OTHER_SOLVE)))
+    proc = subprocess.run(
+        [*STLSYNTH, "solve", "--config", str(other), "--out", str(copy)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "holds shards for another configuration" in proc.stderr
+    assert (copy / "config.toml").read_bytes() == before
+    # Up to date under the run's own configuration: the CLI recomputes nothing.
+    stamp = (copy / "clusters.npz").stat().st_mtime_ns
+    proc = subprocess.run([*STLSYNTH, "cluster", "--run", str(copy)], capture_output=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (copy / "clusters.npz").stat().st_mtime_ns == stamp
+
+
+def test_cluster_refuses_an_optimal_set_of_another_configuration(run):
+    with pytest.raises(StlsynthError, match=r"optimal\.npz was computed for another config"):
+        cluster_stage(config_from_dict(OTHER_SOLVE), run, force=True)
+
+
+def test_classify_refuses_clusters_of_another_clustering(run, tmp_path):
+    copy = _copy(run, tmp_path)
+    cluster_stage(config_from_dict(TINY), copy)
+    classify_stage(config_from_dict(TINY), copy)
+    before = {p: p.read_bytes() for p in sorted(copy.rglob("*")) if p.is_file()}
+    other = config_from_dict({**TINY, "cluster": {**TINY["cluster"], "criterion": "mic"}})
+    with pytest.raises(StlsynthError, match=r"clusters\.npz was computed for another config"):
+        classify_stage(other, copy)
+    # Refused, it changed nothing (the classifier of the other configuration included).
+    assert {p: p.read_bytes() for p in sorted(copy.rglob("*")) if p.is_file()} == before

@@ -1,7 +1,12 @@
-"""The solve stage: resumable after a fault, identical across executors, and the CLI."""
+"""The solve stage: resumable after a fault, identical across executors, refusing shards
+and folders it cannot trust (and recovering), leaving a refused folder as it was, the CLI."""
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import stat
 import subprocess
 import sys
 import time
@@ -9,8 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from stlsynth.config import config_from_dict
+from stlsynth.config import config_from_dict, dump_config
 from stlsynth.data import OptimalSet
+from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.parallel import LocalExecutor
 from stlsynth.pipeline import solve_stage
 
@@ -46,9 +52,16 @@ class _KillAfter:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    cfg = config_from_dict(TINY)
-    return solve_stage(cfg, tmp_path_factory.mktemp("ref"))
+def ref_dir(tmp_path_factory):
+    """A finished solve folder of TINY (copy it before changing anything)."""
+    path = tmp_path_factory.mktemp("ref")
+    solve_stage(config_from_dict(TINY), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(ref_dir):
+    return OptimalSet.load(ref_dir / "optimal.npz")
 
 
 def test_resume_after_a_fault_gives_identical_arrays(reference, tmp_path):
@@ -102,3 +115,121 @@ def test_cli_solve_and_errors(tmp_path):
     bad = subprocess.run([*run, str(tmp_path / "r2"), "--n", "0"], capture_output=True, text=True)
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == ["stlsynth: error: solve.n must be >= 1, got 0"]
+
+
+def _copy(ref_dir, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(ref_dir, copy)
+    return copy
+
+
+def _snapshot(folder):
+    """Every file under ``folder``: relative path -> (bytes, mode)."""
+    return {
+        p.relative_to(folder).as_posix(): (p.read_bytes(), p.stat().st_mode)
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def _cli_solve(config_path, out):
+    cmd = [sys.executable, "-m", "stlsynth", "solve", "--config", str(config_path)]
+    return subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True)
+
+
+def test_solve_refuses_a_shard_copied_over_another_and_recovers(ref_dir, reference, tmp_path):
+    run = _copy(ref_dir, tmp_path)
+    cfg = config_from_dict(TINY)
+    shutil.copyfile(run / "solve" / "shard-00001.npz", run / "solve" / "shard-00002.npz")
+    before = _snapshot(run)
+    with pytest.raises(StlsynthError, match=r"shard-00002\.npz does not match the SHA-256"):
+        solve_stage(cfg, run)
+    assert _snapshot(run) == before  # refused: nothing written, config.toml included
+    # Deleting the refused file recomputes that shard alone.
+    (run / "solve" / "shard-00002.npz").unlink()
+    kept = (run / "solve" / "shard-00000.npz").stat().st_mtime_ns
+    _assert_same(reference, solve_stage(cfg, run))
+    assert (run / "solve" / "shard-00000.npz").stat().st_mtime_ns == kept
+    # Recomputing the stage (force) recovers too.
+    shutil.copyfile(run / "solve" / "shard-00001.npz", run / "solve" / "shard-00002.npz")
+    _assert_same(reference, solve_stage(cfg, run, force=True))
+
+
+def test_refused_solve_leaves_the_folder_and_config_toml_unchanged(ref_dir, tmp_path):
+    run = _copy(ref_dir, tmp_path)
+    before = _snapshot(run)
+    other = config_from_dict({"solve": {**TINY["solve"], "ipopt": {"max_iter": 61}}})
+    with pytest.raises(ConfigError, match="holds shards for another configuration"):
+        solve_stage(other, run)
+    assert _snapshot(run) == before
+    assert (run / "config.toml").read_text() == dump_config(config_from_dict(TINY))
+
+
+@pytest.mark.parametrize("content", [bytes(range(255, 0, -4)), b"[]", b'{"config_hash": []}'])
+def test_cli_solve_refuses_a_damaged_manifest_in_one_line(ref_dir, tmp_path, content):
+    run = _copy(ref_dir, tmp_path)
+    (run / "solve" / "manifest.json").write_bytes(content)
+    before = _snapshot(run)
+    config = tmp_path / "c.toml"
+    config.write_text(dump_config(config_from_dict(TINY)))
+    proc = _cli_solve(config, run)
+    assert proc.returncode == 2
+    [line] = proc.stderr.strip().splitlines()
+    assert line.startswith(f"stlsynth: error: {run / 'solve' / 'manifest.json'} is not a shard")
+    assert _snapshot(run) == before
+
+
+# A second process that takes the lock of the folder argv[1] and holds it.
+HOLD = """
+import sys, time
+from stlsynth.rundir import run_lock
+with run_lock(sys.argv[1]):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_cli_solve_refuses_a_folder_in_use_by_another_process(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    config = tmp_path / "c.toml"
+    config.write_text(dump_config(config_from_dict(TINY)))
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(run)], stdout=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline().strip() == b"held"
+        refused = _cli_solve(config, run)
+        assert sorted(p.name for p in run.iterdir()) == [".lock"]  # nothing computed
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines() == [
+        f"stlsynth: error: run folder {run} is in use by pid {proc.pid} (lock file .lock); "
+        "wait for it to finish"
+    ]
+
+
+def test_solve_files_honour_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        solve_stage(config_from_dict({"solve": {**TINY["solve"], "n": 2}}), tmp_path)
+    finally:
+        os.umask(old)
+    files = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert {p.name for p in files} >= {"optimal.npz", "config.toml", "manifest.json"}
+    assert {stat.S_IMODE(p.stat().st_mode) for p in files} == {0o640}
+
+
+def test_solve_reverifies_the_shards_of_an_older_folder(ref_dir, reference, tmp_path):
+    # A folder written before hashes were recorded: file names only, no artifacts.json.
+    run = _copy(ref_dir, tmp_path)
+    manifest = json.loads((run / "solve" / "manifest.json").read_text())
+    manifest["shards"] = {k: v["file"] for k, v in manifest["shards"].items()}
+    (run / "solve" / "manifest.json").write_text(json.dumps(manifest))
+    (run / "artifacts.json").unlink()
+    stamps = [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))]
+    _assert_same(reference, solve_stage(config_from_dict(TINY), run))
+    assert [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))] == stamps
+    upgraded = json.loads((run / "solve" / "manifest.json").read_text())["shards"]
+    assert all(len(entry["sha256"]) == 64 for entry in upgraded.values())

@@ -1,18 +1,24 @@
 """Data containers and their storage: :class:`Instances`, :class:`OptimalSet`, and a sharded
-store with a manifest that makes long stages resumable.
+store with a manifest that makes long stages resumable and records each shard's SHA-256
+and instance numbers.
 
 Arrays are batch-first: ``x0`` (N, n_x), ``params`` (N, N_obs, 3), ``X`` (N, T+1, n_x),
 ``U`` (N, T, n_u). Files are ``.npz`` written atomically (a temporary file, then
-``os.replace``) and read with ``allow_pickle=False``.
+``os.replace``) with the permissions the umask allows, and read with ``allow_pickle=False``;
+content that is not a readable archive raises a one-line error naming the file.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import os
-import tempfile
+import secrets
+import struct
+import tokenize
+import zipfile
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
@@ -29,7 +35,11 @@ __all__ = [
     "ShardStore",
     "atomic_write_bytes",
     "atomic_write_text",
+    "content_hash",
     "instance_rng",
+    "load_npz",
+    "load_npz_bytes",
+    "npz_bytes",
     "save_npz",
     "stable_hash",
 ]
@@ -50,11 +60,19 @@ def stable_hash(obj: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def content_hash(data: bytes) -> str:
+    """The SHA-256 of ``data``, as 64 hexadecimal digits (what run folders record)."""
+    return hashlib.sha256(data).hexdigest()
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file or the new one, whole."""
+    """Write ``data`` to ``path`` so that readers see the old file or the new one, whole.
+
+    The file is created with mode ``0o666`` less the process's umask, as ``open`` would.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _new_temporary(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -62,8 +80,19 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def _new_temporary(path: Path) -> tuple[int, Path]:
+    """A new, empty, hidden file next to ``path`` (unlike ``mkstemp``, the umask applies)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:  # pragma: no cover - 64 random bits collide
+            continue
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -71,18 +100,60 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write arrays to an ``.npz`` file atomically (readable without pickle)."""
-    import io
-
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """The content of an ``.npz`` file holding ``arrays`` (readable without pickle)."""
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    atomic_write_bytes(Path(path), buf.getvalue())
+    return buf.getvalue()
 
 
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write arrays to an ``.npz`` file atomically (readable without pickle)."""
+    atomic_write_bytes(Path(path), npz_bytes(arrays))
+
+
+# What numpy and zipfile raise on damaged archives (found by fuzzing truncated, scribbled and
+# random content; see tests/test_data.py).
+_UNREADABLE = (
+    ValueError,
+    OSError,
+    EOFError,
+    KeyError,
+    IndexError,
+    TypeError,
+    OverflowError,
+    MemoryError,
+    RuntimeError,  # zipfile: "encrypted, password required"; NotImplementedError is one
+    SyntaxError,
+    struct.error,
+    tokenize.TokenError,
+    zipfile.BadZipFile,
+    zlib.error,
+)
+
+
+def load_npz_bytes(data: bytes, source: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` file's content, read without pickle.
+
+    Raises
+    ------
+    StlsynthError
+        One line naming ``source`` when ``data`` is not a readable ``.npz`` archive.
+    """
+    try:
+        loaded = np.load(io.BytesIO(data), allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise ValueError("it holds a single array, not named arrays")
+        with loaded as npz:
+            return {k: npz[k] for k in npz.files}
+    except _UNREADABLE as exc:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+    raise StlsynthError(f"{source} is not a readable .npz archive: {reason}")
+
+
+def load_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` file (see :func:`load_npz_bytes`)."""
+    return load_npz_bytes(Path(path).read_bytes(), path)
 
 
 @dataclass(frozen=True)
@@ -232,15 +303,20 @@ class OptimalSet:
         path = Path(path)
         if not path.is_file():
             raise StlsynthError(f"optimal set file {str(path)!r} does not exist")
-        return cls.from_arrays(_load_npz(path))
+        return cls.from_arrays(load_npz(path))
 
 
 class ShardStore:
     """A folder of result shards with a JSON manifest, for resumable stages.
 
     Shard ``i`` holds items ``i * shard_size`` to ``(i + 1) * shard_size - 1``. The manifest
-    records the configuration hash the shards were computed for; opening the folder with
-    another hash raises :class:`~stlsynth.errors.ConfigError` rather than mixing results.
+    records the configuration hash the shards were computed for and, for every shard, its
+    file, the SHA-256 of its content and its item numbers. Opening the folder with another
+    hash raises :class:`~stlsynth.errors.ConfigError` rather than mixing results; a shard
+    whose content or items differ from the manifest is refused when read.
+
+    A manifest of an older version, which lists file names only, is accepted once each of
+    its files is checked to hold the items of its shard; their hashes are then recorded.
 
     Parameters
     ----------
@@ -250,6 +326,12 @@ class ShardStore:
         Hash of everything that determines the results (see :func:`stable_hash`).
     n_items, shard_size
         How many items the stage produces and how many go in one shard.
+
+    Raises
+    ------
+    StlsynthError
+        When the manifest is unreadable or malformed, or a shard of an older manifest
+        holds the wrong items; the message names the file.
     """
 
     def __init__(self, folder: str | Path, config_hash: str, n_items: int, shard_size: int):
@@ -263,17 +345,25 @@ class ShardStore:
         self.shard_size = shard_size
         self.folder.mkdir(parents=True, exist_ok=True)
         manifest = self._read_manifest()
-        if manifest is not None:
-            old = (manifest.get("config_hash"), manifest.get("shard_size"))
-            if old != (config_hash, shard_size):
-                raise ConfigError(
-                    f"{self.folder} holds shards for another configuration "
-                    f"(hash {old[0]}, shard size {old[1]}); use a new folder or --force"
-                )
-            self._done = {int(k): v for k, v in manifest.get("shards", {}).items()}
-        else:
-            self._done = {}
+        if manifest is None:
+            self._done: dict[int, dict] = {}
             self._write_manifest()
+            return
+        old = (manifest["config_hash"], manifest["shard_size"])
+        if old != (config_hash, shard_size):
+            raise ConfigError(
+                f"{self.folder} holds shards for another configuration "
+                f"(hash {old[0]}, shard size {old[1]}): use another folder, or recompute "
+                "the stage, which deletes them"
+            )
+        self._done = manifest["shards"]
+        if self._adopt_legacy():
+            self._write_manifest()
+
+    @property
+    def manifest_path(self) -> Path:
+        """The manifest file."""
+        return self.folder / "manifest.json"
 
     @property
     def n_shards(self) -> int:
@@ -286,8 +376,17 @@ class ShardStore:
         return range(lo, min(lo + self.shard_size, self.n_items))
 
     def done(self) -> set[int]:
-        """Shards whose files exist and are listed in the manifest."""
-        return {s for s, name in self._done.items() if (self.folder / name).is_file()}
+        """Shards listed in the manifest whose files exist and hold every item of the shard.
+
+        A shard written when ``n_items`` was smaller lacks items and counts as pending.
+        """
+        return {
+            s
+            for s, entry in self._done.items()
+            if s < self.n_shards
+            and len(entry["index"]) >= len(self.shard_items(s))
+            and (self.folder / entry["file"]).is_file()
+        }
 
     def pending(self) -> list[int]:
         """Shards still to compute, in order."""
@@ -299,34 +398,158 @@ class ShardStore:
         return not self.pending()
 
     def write(self, shard: int, arrays: dict[str, np.ndarray]) -> None:
-        """Store one shard atomically, then record it in the manifest."""
-        name = f"shard-{shard:05d}.npz"
-        save_npz(self.folder / name, arrays)
-        self._done[shard] = name
+        """Store one shard atomically, then record its file, hash and items in the manifest.
+
+        ``arrays["index"]`` must be the item numbers of ``shard``, in order.
+        """
+        items = list(self.shard_items(shard))
+        if _index_list(arrays) != items:
+            raise StlsynthError(
+                f"shard {shard} must hold items {_describe(items)}, "
+                f"got {_describe(_index_list(arrays))}"
+            )
+        name = _shard_name(shard)
+        data = npz_bytes(arrays)
+        atomic_write_bytes(self.folder / name, data)
+        self._done[shard] = {"file": name, "sha256": content_hash(data), "index": items}
         self._write_manifest()
 
     def read(self, shard: int) -> dict[str, np.ndarray]:
-        """The arrays of one finished shard."""
-        return _load_npz(self.folder / self._done[shard])
+        """The arrays of one finished shard, checked against the manifest.
+
+        Raises
+        ------
+        StlsynthError
+            Naming the file, when its SHA-256 or its item numbers differ from the manifest's.
+        """
+        entry = self._done[shard]
+        path = self.folder / entry["file"]
+        data = path.read_bytes()
+        if content_hash(data) != entry["sha256"]:
+            raise StlsynthError(
+                f"{path} does not match the SHA-256 that {self.manifest_path.name} records "
+                "for it (changed or damaged): recompute the stage or delete the file"
+            )
+        arrays = load_npz_bytes(data, path)
+        if _index_list(arrays) != entry["index"]:
+            raise StlsynthError(
+                f"{path} holds items {_describe(_index_list(arrays))}, not the items "
+                f"{_describe(entry['index'])} of shard {shard}: recompute the stage or "
+                "delete the file"
+            )
+        return arrays
 
     def read_all(self, shards: Iterable[int] | None = None) -> list[dict[str, np.ndarray]]:
         """The arrays of the given (default: all done) shards, in shard order."""
         return [self.read(s) for s in sorted(self.done() if shards is None else shards)]
 
     def _read_manifest(self) -> dict | None:
-        path = self.folder / "manifest.json"
+        path = self.manifest_path
         if not path.is_file():
             return None
         try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise StlsynthError(f"{path} is not valid JSON: {exc}") from None
+            raw = json.loads(path.read_bytes().decode())
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            problem = f"not valid JSON: {' '.join(str(exc).split())}"
+        else:
+            problem = _manifest_problem(raw)
+        if problem is not None:
+            raise StlsynthError(
+                f"{path} is not a shard manifest ({problem}): recompute the stage or delete "
+                "the file"
+            )
+        raw["shards"] = {int(k): v for k, v in raw.get("shards", {}).items()}
+        return raw
+
+    def _adopt_legacy(self) -> bool:
+        """Check and record the shards an older manifest lists by file name only."""
+        legacy = [s for s, entry in self._done.items() if isinstance(entry, str)]
+        for s in legacy:
+            path = self.folder / self._done.pop(s)
+            if not path.is_file():
+                continue
+            data = path.read_bytes()
+            index = _index_list(load_npz_bytes(data, path))
+            if _index_problem(index, s, self.shard_size):
+                raise StlsynthError(
+                    f"{path} holds items {_describe(index)}, not those of shard {s}: "
+                    "recompute the stage or delete the file"
+                )
+            self._done[s] = {"file": path.name, "sha256": content_hash(data), "index": index}
+        return bool(legacy)
 
     def _write_manifest(self) -> None:
-        manifest = {
-            "config_hash": self.config_hash,
-            "n_items": self.n_items,
-            "shard_size": self.shard_size,
-            "shards": {str(k): v for k, v in sorted(self._done.items())},
-        }
-        atomic_write_text(self.folder / "manifest.json", json.dumps(manifest, indent=1))
+        head = {"config_hash": self.config_hash, "n_items": self.n_items}
+        head["shard_size"] = self.shard_size
+        rows = ",\n".join(
+            f" {json.dumps(str(k))}: {json.dumps(v)}" for k, v in sorted(self._done.items())
+        )
+        text = json.dumps(head)[:-1] + ', "shards": {\n' + rows + "\n}}\n"
+        atomic_write_text(self.manifest_path, text)
+
+
+def _shard_name(shard: int) -> str:
+    return f"shard-{shard:05d}.npz"
+
+
+def _index_list(arrays: dict[str, np.ndarray]) -> list:
+    """The ``index`` array of a shard as a list (empty when absent or not 1-D)."""
+    index = arrays.get("index")
+    if isinstance(index, np.ndarray) and index.ndim == 1:
+        return index.tolist()
+    return []
+
+
+def _describe(items: Sequence) -> str:
+    """Item numbers for a message: ``4-7`` for a run, else the first few."""
+    if not items:
+        return "none"
+    if list(items) == list(range(items[0], items[0] + len(items))):
+        return f"{items[0]}-{items[-1]}" if len(items) > 1 else str(items[0])
+    return "[" + ", ".join(map(str, items[:6])) + (", ...]" if len(items) > 6 else "]")
+
+
+def _index_problem(index: Any, shard: int, shard_size: int) -> str | None:
+    """Why ``index`` is not a run of the items of ``shard`` (None when it is)."""
+    lo = shard * shard_size
+    if not isinstance(index, list) or not 1 <= len(index) <= shard_size:
+        return f"index is not a list of 1 to {shard_size} item numbers"
+    if any(type(i) is not int for i in index) or index != list(range(lo, lo + len(index))):
+        return f"index is not a run of the items of shard {shard} from {lo}"
+    return None
+
+
+def _entry_problem(key: str, entry: Any, shard_size: int) -> str | None:
+    """Why a manifest's entry for shard ``key`` is malformed (None when it is not)."""
+    if not (key.isascii() and key.isdigit() and len(key) < 10):
+        return "not a shard number"
+    name = _shard_name(int(key))
+    if isinstance(entry, str):  # an older manifest: the file name alone
+        return None if entry == name else f"file {entry!r} is not {name}"
+    if not isinstance(entry, dict):
+        return "not an object"
+    if entry.get("file") != name:
+        return f"file is not {name}"
+    sha = entry.get("sha256")
+    if not (isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)):
+        return "sha256 is not 64 hexadecimal digits"
+    return _index_problem(entry.get("index"), int(key), shard_size)
+
+
+def _manifest_problem(raw: Any) -> str | None:
+    """Why a parsed manifest is malformed (None when it is not)."""
+    if not isinstance(raw, dict):
+        return f"a JSON {type(raw).__name__}, not an object"
+    if not isinstance(raw.get("config_hash"), str):
+        return "config_hash is not a string"
+    size = raw.get("shard_size")
+    if type(size) is not int or size <= 0:
+        return "shard_size is not a positive integer"
+    shards = raw.get("shards", {})
+    if not isinstance(shards, dict):
+        return "shards is not an object"
+    for key, entry in shards.items():
+        problem = _entry_problem(key, entry, size)
+        if problem is not None:
+            return f"shard {key!r}: {problem}"
+    return None

@@ -5,6 +5,8 @@ Stages: solve (Algorithm 1, lines 1-4), cluster (Algorithm 1, X-means), classify
 folder::
 
     runs/NAME/config.toml         the resolved configuration
+    runs/NAME/artifacts.json      the SHA-256 of every artifact below (see stlsynth.rundir)
+    runs/NAME/.lock               while a stage runs: the pid of the process that holds it
     runs/NAME/solve/              shards and manifest.json of the solve stage
     runs/NAME/optimal.npz         the OptimalSet, once every shard is done
     runs/NAME/clusters.npz        labels, features and the clustering summary
@@ -24,7 +26,6 @@ folder::
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import shutil
 import time
@@ -35,20 +36,23 @@ import numpy as np
 
 from stlsynth.cluster import XMeans, criterion_from_name, distance_features, landmark_mds
 from stlsynth.config import ExperimentConfig, dump_config
-from stlsynth.data import (
-    OptimalSet,
-    ShardStore,
-    atomic_write_text,
-    instance_rng,
-    save_npz,
-    stable_hash,
-)
+from stlsynth.data import OptimalSet, ShardStore, atomic_write_text, instance_rng, stable_hash
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.evaluate import compare, roll_out
+from stlsynth.models import DeepSetsClassifier, RNNController
 from stlsynth.models.policy import SwitchingPolicy, best_controllers
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.report import plot_clusters, write_report
+from stlsynth.rundir import (
+    locked,
+    read_json_artifact,
+    read_npz_artifact,
+    verify_artifact,
+    write_artifact,
+    write_json_artifact,
+    write_npz_artifact,
+)
 from stlsynth.train import (
     checkpoint_meta,
     fit_classifier,
@@ -74,6 +78,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+@locked(create=True)
 def solve_stage(
     config: ExperimentConfig,
     run_dir: str | Path,
@@ -86,7 +91,10 @@ def solve_stage(
 
     Finished shards are kept: a run interrupted at any point continues where it stopped and
     gives the same arrays (up to the wall times) as one that was never interrupted. With
-    ``force`` the stage's previous results are deleted first.
+    ``force`` the stage's previous results are deleted first. Shards are checked against
+    the hashes and instance numbers their manifest records; ``config.toml`` is written
+    once the shards on disk are known to belong to ``config`` and to be intact, so a
+    refused call leaves the folder as it was.
 
     Parameters
     ----------
@@ -112,12 +120,11 @@ def solve_stage(
     shard_dir = run_dir / "solve"
     if force and shard_dir.exists():
         shutil.rmtree(shard_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.toml", dump_config(config))
     store = ShardStore(shard_dir, cfg.results_hash(config.scenario), cfg.n, cfg.resolved_shard_size)
     done = sorted(store.done())
     solved = sum(len(store.shard_items(s)) for s in done)
-    satisfied = sum(_n_satisfied(store.read(s)) for s in done)
+    satisfied = sum(_n_satisfied(store.read(s)) for s in done)  # each shard is verified
+    atomic_write_text(run_dir / "config.toml", dump_config(config))
     progress.update(solved, cfg.n, satisfied=f"{satisfied / max(solved, 1):.1%}")
     pending = store.pending()
     if pending:
@@ -140,7 +147,7 @@ def solve_stage(
     result = dataclasses.replace(
         result, **{f.name: getattr(result, f.name)[keep] for f in dataclasses.fields(result)}
     )
-    result.save(run_dir / "optimal.npz")
+    write_npz_artifact(run_dir, "optimal.npz", result.to_arrays(), _stage_hash(config))
     return result
 
 
@@ -148,6 +155,7 @@ def _n_satisfied(arrays: dict[str, np.ndarray]) -> int:
     return int(np.sum((arrays["robustness"] > 0) & ~arrays["failed"]))
 
 
+@locked()
 def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool = False) -> dict:
     """Cluster the optimal trajectories of ``run_dir`` (Algorithm 1 features, X-means).
 
@@ -162,17 +170,11 @@ def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool 
         The summary: number of clusters, sizes, criterion, features, configuration hash.
     """
     run_dir = Path(run_dir)
-    optimal_path = run_dir / "optimal.npz"
-    if not optimal_path.is_file():
-        raise StlsynthError(f"{optimal_path} does not exist: run the solve stage first")
     cfg = config.cluster
     key = _stage_hash(config, "cluster")
-    summary_path = run_dir / "clusters.json"
-    if not force and summary_path.is_file():
-        summary = json.loads(summary_path.read_text())
-        if summary.get("config_hash") == key and (run_dir / "clusters.npz").is_file():
-            return summary
-    optimal = OptimalSet.load(optimal_path)
+    if not force and (summary := _current_summary(run_dir, "clusters.json", key, "clusters.npz")):
+        return summary
+    optimal = _read_optimal(config, run_dir)
     scenario = config.scenario.build()
     usable = ~optimal.failed
     X = optimal.X[usable]
@@ -218,12 +220,14 @@ def cluster_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool 
         "n_failed_left_out": int((~usable).sum()),
         "history": xm.history_,
     }
-    save_npz(
-        run_dir / "clusters.npz", {"labels": labels, "index": optimal.index, "features": features}
-    )
+    arrays = {"labels": labels, "index": optimal.index, "features": features}
+    write_npz_artifact(run_dir, "clusters.npz", arrays, key)
     plot_clusters(scenario, optimal, labels, run_dir / "fig_clusters.png")
-    atomic_write_text(summary_path, json.dumps(summary, indent=1))
+    write_json_artifact(run_dir, "clusters.json", summary)
     return summary
+
+
+_ALL_SECTIONS = ("cluster", "classify", "train", "refine", "evaluate")
 
 
 def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
@@ -237,15 +241,38 @@ def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
     return stable_hash(parts)
 
 
+def _read_optimal(config: ExperimentConfig, run_dir: Path) -> OptimalSet:
+    """The verified ``optimal.npz`` of ``run_dir``, solved for ``config``."""
+    return OptimalSet.from_arrays(read_npz_artifact(run_dir, "optimal.npz", _stage_hash(config)))
+
+
+def _current_summary(run_dir: Path, name: str, key: str, *artifacts: str) -> dict | None:
+    """The verified summary ``name`` if it and ``artifacts`` exist and match ``key``.
+
+    None when any is missing or is for another configuration (as a stage interrupted
+    between its files leaves them); a file whose content is not the one recorded is
+    refused (see :func:`~stlsynth.rundir.read_artifact`).
+    """
+    if not all((run_dir / n).is_file() for n in (name, *artifacts)):
+        return None
+    summary = read_json_artifact(run_dir, name)
+    if summary.get("config_hash") != key:
+        return None
+    if any(verify_artifact(run_dir, other) != key for other in artifacts):
+        return None
+    return summary
+
+
+def _is_current(path: Path, key: str) -> bool:
+    """Whether the checkpoint ``path`` exists and was written for ``key``."""
+    return path.is_file() and load_module(path)[1].get("config_hash") == key
+
+
 def _drop_stale(path: Path, key: str) -> None:
     """Delete a checkpoint written for another configuration (it cannot be resumed)."""
-    if path.is_file() and load_module(path)[1].get("config_hash") != key:
+    if path.is_file() and not _is_current(path, key):
         log.warning("%s was trained with another configuration; retraining", path)
         path.unlink()
-
-
-def _write_json(path: Path, obj: dict) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=1))
 
 
 def _epoch_callback(bar: object) -> object:
@@ -274,13 +301,13 @@ def _job(
         "key": key,
         "name": name,
         "init": init,
-        "log_path": run_dir / "logs" / f"{name}.jsonl",
+        "run_dir": run_dir,
     }
 
 
-def _train_job(job: dict, progress: object = None) -> dict:
-    """Train one controller (in this process or a worker) and write its log; its summary."""
-    init = load_module(job["init"])[0] if job["init"] is not None else None
+def _train_job(job: dict, progress: object = None) -> tuple[dict, str]:
+    """Train one controller (in this process or a worker); its summary and epoch log."""
+    init = load_module(job["init"], kind=RNNController)[0] if job["init"] is not None else None
     _, tlog = fit_controller(
         job["scenario"].build(),
         job["x0"],
@@ -292,7 +319,6 @@ def _train_job(job: dict, progress: object = None) -> dict:
         progress=progress,
         init=init,
     )
-    atomic_write_text(job["log_path"], tlog.to_json_lines())
     return {
         "n_instances": len(job["x0"]),
         "epochs": len(tlog.epochs),
@@ -300,7 +326,14 @@ def _train_job(job: dict, progress: object = None) -> dict:
         "final_satisfied": tlog.epochs[-1].satisfied,
         "final_robustness": tlog.epochs[-1].robustness,
         "fine_tuned_from_single": job["init"] is not None,
-    }
+    }, tlog.to_json_lines()
+
+
+def _finish_job(job: dict, result: tuple[dict, str]) -> dict:
+    """Record a trained controller's epoch log in the run folder; its summary."""
+    entry, lines = result
+    write_artifact(job["run_dir"], f"logs/{job['name']}.jsonl", lines.encode())
+    return entry
 
 
 def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Iterator:
@@ -315,7 +348,8 @@ def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Ite
     try:
         if workers <= 1 or len(jobs) <= 1:
             for job in jobs:
-                yield job["name"], _train_job(job, _epoch_callback(bars[job["name"]]))
+                result = _train_job(job, _epoch_callback(bars[job["name"]]))
+                yield job["name"], _finish_job(job, result)
             return
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from multiprocessing import get_context
@@ -334,7 +368,7 @@ def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Ite
                     done, _ = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
                     for fut in done:
                         job = pending.pop(fut)
-                        entry = fut.result()
+                        entry = _finish_job(job, fut.result())
                         if bars[job["name"]] is not None:
                             bars[job["name"]].update(entry["epochs"], job["options"].epochs)
                         yield job["name"], entry
@@ -351,6 +385,7 @@ def _train_wave(jobs: list[dict], workers: int, progress_factory: object) -> Ite
                 bar.close()
 
 
+@locked()
 def classify_stage(
     config: ExperimentConfig,
     run_dir: str | Path,
@@ -366,23 +401,14 @@ def classify_stage(
     run_dir = Path(run_dir)
     progress = progress or NullProgress()
     key = _stage_hash(config, "cluster", "classify")
-    summary_path = run_dir / "classify.json"
     model_path = run_dir / "models" / "classifier.safetensors"
+    summary = None if force else _current_summary(run_dir, "classify.json", key)
+    if summary and _is_current(model_path, key):
+        return summary
+    optimal, labels = _labelled_optimal(config, run_dir)  # refused before anything changes
     if force:
         model_path.unlink(missing_ok=True)
     _drop_stale(model_path, key)
-    if summary_path.is_file() and model_path.is_file():
-        summary = json.loads(summary_path.read_text())
-        if summary.get("config_hash") == key:
-            return summary
-    clusters = run_dir / "clusters.npz"
-    if not clusters.is_file():
-        raise StlsynthError(f"{clusters} does not exist: run the cluster stage first")
-    optimal = OptimalSet.load(run_dir / "optimal.npz")
-    with np.load(clusters) as data:
-        labels, index = data["labels"], data["index"]
-    if not np.array_equal(index, optimal.index):
-        raise StlsynthError(f"{clusters} does not match optimal.npz: rerun the cluster stage")
     keep = labels >= 0
     model, log = fit_classifier(
         optimal.x0[keep],
@@ -393,8 +419,7 @@ def classify_stage(
         config_hash=key,
         progress=lambda e, n, info: progress.update(e, n, **info),
     )
-    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "logs" / "classifier.jsonl", log.to_json_lines())
+    write_artifact(run_dir, "logs/classifier.jsonl", log.to_json_lines().encode())
     last = log.epochs[-1]
     summary = {
         "config_hash": key,
@@ -406,10 +431,37 @@ def classify_stage(
         "epochs": len(log.epochs),
         "wall_time_s": sum(e.wall_time for e in log.epochs),
     }
-    _write_json(summary_path, summary)
+    write_json_artifact(run_dir, "classify.json", summary)
     return summary
 
 
+def _labelled_optimal(config: ExperimentConfig, run_dir: Path) -> tuple[OptimalSet, np.ndarray]:
+    """The verified optimal set of ``run_dir`` and its cluster labels (-1: left out)."""
+    clusters = read_npz_artifact(run_dir, "clusters.npz", _stage_hash(config, "cluster"))
+    optimal = _read_optimal(config, run_dir)
+    if not np.array_equal(clusters["index"], optimal.index):
+        raise StlsynthError(
+            f"{run_dir / 'clusters.npz'} does not match optimal.npz: recompute the cluster stage"
+        )
+    return optimal, clusters["labels"]
+
+
+def _previous_summary(run_dir: Path, name: str, force: bool) -> dict:
+    """The verified summary ``name`` of an earlier run of a stage, or ``{}`` if none.
+
+    With ``force`` a summary that fails verification is ignored rather than refused.
+    """
+    if not (run_dir / name).is_file():
+        return {}
+    try:
+        return read_json_artifact(run_dir, name)
+    except StlsynthError:
+        if force:
+            return {}
+        raise
+
+
+@locked()
 def train_stage(
     config: ExperimentConfig,
     run_dir: str | Path,
@@ -445,14 +497,13 @@ def train_stage(
     clf_path = models / "classifier.safetensors"
     if not clf_path.is_file():
         raise StlsynthError(f"{clf_path} does not exist: run the classify stage first")
-    classifier, _, _ = load_module(clf_path)
+    classifier, _, _ = load_module(clf_path, kind=DeepSetsClassifier)
     scenario = config.scenario.build()
     cfg = config.train
     inst = scenario.instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
     key = _stage_hash(config, "cluster", "classify", "train")
-    summary_path = run_dir / "train.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    summary = _previous_summary(run_dir, "train.json", force)
     if summary.get("config_hash") != key:
         summary = {"config_hash": key, "controllers": {}}
     summary["cluster_sizes"] = [len(p) for p in parts]
@@ -489,8 +540,8 @@ def train_stage(
     for wave in waves:
         for name, entry in _train_wave(wave, cfg.n_workers, progress_factory):
             summary["controllers"][name] = entry
-            _write_json(summary_path, summary)
-    _write_json(summary_path, summary)
+            write_json_artifact(run_dir, "train.json", summary)
+    write_json_artifact(run_dir, "train.json", summary)
     return summary
 
 
@@ -521,6 +572,7 @@ def _robustness_matrix(
     return rho, cost
 
 
+@locked()
 def refine_stage(
     config: ExperimentConfig,
     run_dir: str | Path,
@@ -550,16 +602,13 @@ def refine_stage(
             "refine": [cfg.epochs, cfg.lr, cfg.batch_size],
         }
     )
-    out_path = run_dir / "refine.json"
     final = refined / "classifier.safetensors"
-    if not force and out_path.is_file() and final.is_file():
-        summary = json.loads(out_path.read_text())
-        if summary.get("config_hash") == key:
-            return summary
+    if not force and final.is_file() and (summary := _current_summary(run_dir, "refine.json", key)):
+        return summary
     clf_path = models / "classifier.safetensors"
     if not clf_path.is_file():
         raise StlsynthError(f"{clf_path} does not exist: run the classify and train stages first")
-    n_c = load_module(clf_path)[0].n_classes
+    n_c = load_module(clf_path, kind=DeepSetsClassifier)[0].n_classes
     paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
     for path in paths:
         if checkpoint_meta(path).get("epoch") is None:
@@ -575,7 +624,7 @@ def refine_stage(
     snapshots = []  # every round's controllers and their results on the training instances
     t0 = time.perf_counter()
     for r in range(1, cfg.rounds + 2):
-        controllers = [load_module(p)[0] for p in paths]
+        controllers = [load_module(p, kind=RNNController)[0] for p in paths]
         rho, cost = _robustness_matrix(scenario, controllers, inst.x0, inst.params)
         labels = best_controllers(rho, cost, scenario.gamma, "robustness")
         rounds.append(
@@ -630,7 +679,7 @@ def refine_stage(
     finally:
         if bar is not None and hasattr(bar, "close"):
             bar.close()
-    atomic_write_text(run_dir / "logs" / "refined-classifier.jsonl", clf_log.to_json_lines())
+    write_artifact(run_dir, "logs/refined-classifier.jsonl", clf_log.to_json_lines().encode())
     for c, path in enumerate(paths):
         target = refined / f"cluster-{c + 1}.safetensors"
         tmp = target.with_suffix(".tmp")
@@ -660,10 +709,11 @@ def refine_stage(
         "wall_time_s": time.perf_counter() - t0,
     }
     ckpt.replace(final)
-    _write_json(out_path, summary)
+    write_json_artifact(run_dir, "refine.json", summary)
     return summary
 
 
+@locked()
 def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool = False) -> dict:
     """The paper's evaluation on ``evaluate.n_test`` fresh test instances.
 
@@ -674,12 +724,9 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
     ``evaluate.npz`` (every test rollout).
     """
     run_dir = Path(run_dir)
-    key = _stage_hash(config, "cluster", "classify", "train", "refine", "evaluate")
-    out_path = run_dir / "evaluate.json"
-    if not force and out_path.is_file():
-        summary = json.loads(out_path.read_text())
-        if summary.get("config_hash") == key and (run_dir / "evaluate.npz").is_file():
-            return summary
+    key = _stage_hash(config, *_ALL_SECTIONS)
+    if not force and (summary := _current_summary(run_dir, "evaluate.json", key, "evaluate.npz")):
+        return summary
     scenario = config.scenario.build()
     cfg = config.evaluate
     test = scenario.instances(cfg.seed, "test", range(cfg.n_test))
@@ -776,16 +823,42 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
                 f"{name}.cluster": r.cluster,
             }
         )
-    save_npz(run_dir / "evaluate.npz", arrays)
-    _write_json(out_path, summary)
+    write_npz_artifact(run_dir, "evaluate.npz", arrays, key)
+    write_json_artifact(run_dir, "evaluate.json", summary)
     return summary
 
 
+@locked()
 def report_stage(config: ExperimentConfig, run_dir: str | Path) -> Path:
-    """Write ``report.md`` and its figures from the run's artifacts (nothing typed by hand)."""
-    return write_report(config, Path(run_dir))
+    """Write ``report.md`` and its figures from the run's artifacts (nothing typed by hand).
+
+    Every artifact the report reads is verified first; the evaluation must be the one of
+    ``config``.
+    """
+    run_dir = Path(run_dir)
+    _verify_report_inputs(config, run_dir)
+    return write_report(config, run_dir)
 
 
+def _verify_report_inputs(config: ExperimentConfig, run_dir: Path) -> None:
+    """Refuse any artifact the report reads that is not as recorded (missing ones are left
+    to the report to name), and an evaluation of another configuration."""
+    logs = sorted(p.relative_to(run_dir).as_posix() for p in (run_dir / "logs").glob("*.jsonl"))
+    names = ["optimal.npz", "clusters.json", "classify.json", "train.json", "evaluate.npz"]
+    names += ["refine.json"] if config.refine.enabled else []
+    for name in names + [n for n in logs if not n.startswith("logs/refine")]:
+        if (run_dir / name).is_file():
+            verify_artifact(run_dir, name)
+    if (run_dir / "evaluate.json").is_file():
+        evaluation = read_json_artifact(run_dir, "evaluate.json")
+        if evaluation.get("config_hash") != _stage_hash(config, *_ALL_SECTIONS):
+            raise StlsynthError(
+                f"{run_dir / 'evaluate.json'} was computed for another configuration: "
+                "recompute the evaluate stage for this one"
+            )
+
+
+@locked(create=True)
 def run(
     config: ExperimentConfig,
     run_dir: str | Path,
