@@ -125,6 +125,24 @@ def random_predicate(rng: np.random.Generator, n: int, geometric: bool):
 OPERATORS = ("not", "and", "or", "implies", "eventually", "always", "until")
 
 
+def path_start_sums(phi: Formula) -> list[int]:
+    """For every root-to-predicate path, the first step at which the predicate is evaluated
+    when ``phi`` is evaluated at step 0: the interval starts along the path added up, except
+    on the edge to Until's left operand, which is needed from Until's own step on."""
+    sums = []
+    stack = [(phi, 0)]
+    while stack:
+        node, first = stack.pop()
+        if not node.children:
+            sums.append(first)
+        elif isinstance(node, Until):
+            stack += [(node.left, first), (node.right, first + node.interval.start)]
+        else:
+            start = node.interval.start if isinstance(node, (Eventually, Always)) else 0
+            stack += [(c, first + start) for c in node.children]
+    return sums
+
+
 def random_formula(
     rng: np.random.Generator,
     depth: int,
@@ -134,18 +152,32 @@ def random_formula(
     geometric: bool = True,
     rtamt_until: bool = False,
 ) -> Formula:
-    """A random formula of depth at most ``depth`` using every operator.
+    """A random formula of depth at most ``depth`` using every operator, that can be
+    evaluated on ``horizon + 1`` steps (no window is empty at step 0; windows at later steps
+    can be, and windows are often cut at the last step).
 
     With ``rtamt_until`` every Until has the form ``(l | r) U r``, where the paper's semantics
     and RTAMT's (which leaves ``t1`` out of the left operand's window) coincide.
     """
+    while True:
+        phi = _random_formula(rng, depth, n, horizon, geometric, rtamt_until)
+        if max(path_start_sums(phi)) <= horizon:
+            return phi
+
+
+def _random_formula(
+    rng: np.random.Generator,
+    depth: int,
+    n: int,
+    horizon: int,
+    geometric: bool,
+    rtamt_until: bool,
+) -> Formula:
     if depth <= 1 or rng.random() < 0.15:
         return random_predicate(rng, n, geometric)
 
     def sub():
-        return random_formula(
-            rng, depth - 1, n, horizon, geometric=geometric, rtamt_until=rtamt_until
-        )
+        return _random_formula(rng, depth - 1, n, horizon, geometric, rtamt_until)
 
     op = OPERATORS[int(rng.integers(0, len(OPERATORS)))]
     if op == "not":

@@ -156,3 +156,8 @@ def test_garbage_raises_only_spec_error(text):
     except SpecError:
         return
     assert isinstance(result, Formula)
+
+
+def test_parse_refuses_predicates_that_are_not_a_mapping():
+    with pytest.raises(SpecError, match="predicates must be a mapping"):
+        parse("goal", predicates=[("goal", NAMED["goal"])])

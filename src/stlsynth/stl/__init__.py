@@ -12,6 +12,8 @@ tensor([0.4000])
 
 from stlsynth.stl.casadi import to_casadi, to_casadi_trace
 from stlsynth.stl.formula import (
+    MAX_DEPTH,
+    MAX_NODES,
     Always,
     And,
     Eventually,
@@ -22,13 +24,17 @@ from stlsynth.stl.formula import (
     Or,
     Predicate,
     Until,
+    check_length,
 )
-from stlsynth.stl.parse import parse
+from stlsynth.stl.parse import MAX_LENGTH, parse
 from stlsynth.stl.predicates import Box, Circle, FunctionPredicate, Halfspace, comparison
 from stlsynth.stl.robustness import check_signal, robustness, robustness_trace, satisfied
 from stlsynth.stl.semantics import Exact, Semantics, Smooth
 
 __all__ = [
+    "MAX_DEPTH",
+    "MAX_LENGTH",
+    "MAX_NODES",
     "Always",
     "And",
     "Box",
@@ -46,6 +52,7 @@ __all__ = [
     "Semantics",
     "Smooth",
     "Until",
+    "check_length",
     "check_signal",
     "comparison",
     "parse",

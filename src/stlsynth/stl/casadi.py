@@ -4,6 +4,11 @@ The same formulas, predicates and semantics as :mod:`stlsynth.stl.robustness`, o
 trajectory: a symbolic (or numeric) matrix of shape ``(T+1, n)``. Predicate parameters may be
 CasADi symbols, so a single NLP can be built once and solved for many instances. Values equal
 the torch ones (to rounding; the torch log-sum-exp drops terms below ``exp(-60)``).
+
+The same inputs are refused, with :class:`~stlsynth.errors.SignalError`: a numeric trajectory
+with a NaN or infinite entry, one too short for the formula (a window at step 0 would be
+empty; :func:`~stlsynth.stl.formula.check_length`), and, for a numeric trajectory, a NaN or
+infinite predicate value (CasADi's ``fmin`` and ``fmax`` would drop a NaN silently).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from stlsynth.stl.formula import (
     Or,
     Predicate,
     Until,
+    check_length,
 )
 from stlsynth.stl.semantics import Exact, Semantics, Smooth
 
@@ -60,16 +66,21 @@ def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
         traj = trajectory
     else:
         try:
-            arr = np.asarray(trajectory, dtype=np.float64)
+            arr = np.asarray(trajectory)
+            real = arr.dtype.kind != "c"
+            if real:
+                arr = arr.astype(np.float64)
         except (TypeError, ValueError) as exc:
             raise SignalError(
                 f"trajectory must be a CasADi matrix or numeric array, got {type(trajectory)}"
             ) from exc
+        if not real:
+            raise SignalError(f"trajectory must be real, got complex values ({arr.dtype})")
         if arr.ndim != 2:
             raise SignalError(f"trajectory must have shape (T+1, n), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise SignalError("trajectory has non-finite values")
         traj = casadi.DM(arr)
+    if isinstance(traj, casadi.DM) and not np.all(np.isfinite(np.array(traj))):
+        raise SignalError("trajectory has non-finite values")
     rows, cols = traj.shape
     if rows == 0 or cols == 0:
         raise SignalError(f"trajectory has an empty axis: shape {traj.shape}")
@@ -79,6 +90,7 @@ def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
                 f"trajectory has {cols} columns but predicate {node} reads component "
                 f"{node.required_width - 1}"
             )
+    check_length(formula, rows)
     return traj
 
 
@@ -106,7 +118,13 @@ def to_casadi(formula: Formula, trajectory: Any, semantics: Semantics = Exact())
     Returns
     -------
     casadi.SX or casadi.MX or casadi.DM
-        A 1x1 expression (``DM`` when the trajectory is numeric). An empty window gives +-inf.
+        A 1x1 expression (``DM`` when the trajectory is numeric). A window that lies wholly
+        past the end at a later step gives +-inf, as in :func:`stlsynth.stl.robustness`.
+
+    Raises
+    ------
+    SignalError
+        A bad or too short trajectory, or a non-finite numeric parameter or predicate value.
     """
     _check(formula, semantics)
     traj = _as_casadi_matrix(trajectory, formula)
@@ -156,10 +174,7 @@ def _reduce_max(items: list[_Entry], sem: Semantics) -> _Entry:
     if len(items) == 1:
         return items[0]
     if isinstance(sem, _Tree):
-        flat: list = []
-        for x in items:
-            flat.extend(x.children if isinstance(x, MinMaxNode) and x.op == "max" else [x])
-        return MinMaxNode("max", tuple(flat))
+        return MinMaxNode("max", _merged_children(items, "max"))
     v = casadi.vertcat(*items)
     m = casadi.mmax(v)
     if isinstance(sem, Smooth):
@@ -168,15 +183,43 @@ def _reduce_max(items: list[_Entry], sem: Semantics) -> _Entry:
     return m
 
 
+def _merged_children(items: list[_Entry], op: str) -> tuple:
+    """The children of ``op`` over ``items``: nested nodes of the same ``op`` merged into it,
+    each entry once (min and max ignore repeats), so shared sub-trees stay shared."""
+    flat: dict[int, _Entry] = {}
+    for x in items:
+        for child in x.children if isinstance(x, MinMaxNode) and x.op == op else (x,):
+            flat.setdefault(id(child), child)
+    return tuple(flat.values())
+
+
 def _neg(entry: _Entry) -> _Entry:
     if isinstance(entry, MinMaxNode):
-        op = "min" if entry.op == "max" else "max"
-        return MinMaxNode(op, tuple(_neg(c) for c in entry.children))
+        # Negate each node once and remember it, so a sub-tree shared by many parents (windows
+        # overlap) is not copied once per parent, which grows exponentially with nesting.
+        negation = entry.__dict__.get("_negation")
+        if negation is None:
+            op = "min" if entry.op == "max" else "max"
+            negation = MinMaxNode(op, tuple(_neg(c) for c in entry.children))
+            object.__setattr__(entry, "_negation", negation)
+            object.__setattr__(negation, "_negation", entry)
+        return negation
     return -entry
 
 
 def _reduce_min(items: list[_Entry], sem: Semantics) -> _Entry:
-    return _neg(_reduce_max([_neg(x) for x in items], sem))
+    if not isinstance(sem, _Tree):
+        return _neg(_reduce_max([_neg(x) for x in items], sem))
+    # Built directly rather than as -max(-items), so entries keep their identity and repeats
+    # are merged.
+    items = [x for x in items if not _is(x, math.inf)]
+    if any(_is(x, -math.inf) for x in items):
+        return -math.inf
+    if not items:
+        return math.inf
+    if len(items) == 1:
+        return items[0]
+    return MinMaxNode("min", _merged_children(items, "min"))
 
 
 def _columns_min(cols: list[Any], sem: Semantics) -> Any:
@@ -194,11 +237,26 @@ def _columns_min(cols: list[Any], sem: Semantics) -> Any:
     return reduce(casadi.fmin, cols)
 
 
+def _check_numeric(pred: Predicate, col: Any, lo: int) -> None:
+    """Refuse a NaN or infinite numeric predicate value (symbolic values cannot be checked)."""
+    cols = col.cols if isinstance(col, _Columns) else (col,)
+    for c in cols:
+        if isinstance(c, casadi.DM):
+            values = np.array(c).ravel()
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                raise SignalError(
+                    f"predicate {pred} has the non-finite value {values[bad[0]]} at step "
+                    f"{lo + int(bad[0])}; predicate values must be finite"
+                )
+
+
 def _evaluate(phi: Formula, traj: Any, lo: int, hi: int, sem: Semantics) -> list[_Entry]:
     """Robustness entries of ``phi`` at steps ``lo..hi``."""
     last = traj.shape[0] - 1
     if isinstance(phi, Predicate):
         col = phi.evaluate_casadi(traj[lo : hi + 1, :], lambda cols: _columns_min(cols, sem))
+        _check_numeric(phi, col, lo)
         if isinstance(col, _Columns):
             return [_reduce_min([c[i] for c in col.cols], sem) for i in range(hi - lo + 1)]
         return [col[i] for i in range(hi - lo + 1)]

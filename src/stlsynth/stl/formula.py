@@ -6,6 +6,11 @@ may be ``None`` (unbounded: to the end of the signal). Build formulas with the c
 the operators ``&`` (and), ``|`` (or), ``~`` (not) and :meth:`Formula.implies`, or parse them
 from text with :func:`stlsynth.stl.parse`. ``str(phi)`` is text that parses back to ``phi``.
 
+Every operation on a formula (printing, comparing, hashing, evaluating) recurses once per level
+of nesting, so a formula may nest at most :data:`MAX_DEPTH` levels and have at most
+:data:`MAX_NODES` nodes; building a deeper or larger one raises :class:`SpecError`. Each node
+records its depth, size and horizons when it is built, so these checks cost nothing later.
+
 The semantics (paper section II, with predicates true when ``h(x) > 0``) live in
 :mod:`stlsynth.stl.robustness` and :mod:`stlsynth.stl.casadi`.
 """
@@ -18,9 +23,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from stlsynth.errors import SpecError
+from stlsynth.errors import SignalError, SpecError
 
 __all__ = [
+    "MAX_DEPTH",
+    "MAX_NODES",
     "RESERVED_NAMES",
     "Always",
     "And",
@@ -33,7 +40,19 @@ __all__ = [
     "Predicate",
     "Until",
     "as_interval",
+    "check_length",
 ]
+
+#: The deepest a formula may nest: nodes on its longest root-to-leaf path, the predicate
+#: included (a predicate alone has depth 1). Printing, comparing and evaluating a formula each
+#: recurse once or a few times per level; at this depth they stay well inside Python's default
+#: recursion limit of 1000 frames, even when called from deep inside other code.
+MAX_DEPTH = 100
+
+#: The most nodes a formula may have, a sub-formula shared by several parents counted once per
+#: parent (as printing and evaluating visit it). Guards against formulas built by repeated
+#: sharing (``phi = phi & ~phi`` in a loop), whose text and evaluation grow exponentially.
+MAX_NODES = 100_000
 
 #: Words of the text syntax that cannot name a predicate.
 RESERVED_NAMES = frozenset({"F", "G", "U", "x", "inf"})
@@ -149,14 +168,49 @@ class Formula(ABC):
 
     def walk(self) -> Iterator[Formula]:
         """Every node of the formula, parents before children (pre-order)."""
-        yield self
-        for child in self.children:
-            yield from child.walk()
+        stack: list[Formula] = [self]
+        while stack:
+            node = stack.pop()
+            yield node
+            stack.extend(reversed(node.children))
 
     @property
     def depth(self) -> int:
         """Number of nodes on the longest root-to-leaf path (a predicate has depth 1)."""
-        return 1 + max((c.depth for c in self.children), default=0)
+        return self._measures()[0]
+
+    @property
+    def size(self) -> int:
+        """Number of nodes, a sub-formula shared by several parents counted once per parent."""
+        return self._measures()[1]
+
+    @property
+    def min_horizon(self) -> int:
+        """The smallest last step index ``T`` at which no window is empty at step 0.
+
+        An operator evaluated at step ``s`` with interval ``[a, b]`` looks at steps from
+        ``s + a`` on, and its operand is needed from step ``s + a`` (the left operand of Until
+        from ``s``). ``min_horizon`` is the largest sum of interval starts along a path from the
+        root to a predicate: a signal of ``T + 1`` steps with ``T >= min_horizon`` gives every
+        operator at least one step at the first step it is evaluated.
+        """
+        return self._measures()[2]
+
+    @property
+    def horizon(self) -> int | None:
+        """How many steps after step ``t`` the robustness at ``t`` reads, ``None`` if unbounded.
+
+        The usual STL horizon: ``0`` for a predicate, ``b + horizon(arg)`` for ``F[a,b]`` and
+        ``G[a,b]``, ``b + max(horizon(left), horizon(right))`` for ``U[a,b]``, the largest
+        horizon of the operands otherwise. On a signal with ``T >= horizon`` the robustness at
+        step 0 involves no window cut at the last step.
+        """
+        return self._measures()[3]
+
+    def _measures(self) -> tuple[int, int, int, int | None]:
+        """``(depth, size, min_horizon, horizon)``, recorded when the node was built."""
+        cached = self.__dict__.get("_measured")
+        return cached if cached is not None else _measure(self)
 
     def __str__(self) -> str:
         return _format(self)
@@ -165,6 +219,67 @@ class Formula(ABC):
 def _check_formula(value: Any, what: str) -> None:
     if not isinstance(value, Formula):
         raise SpecError(f"{what} must be an STL Formula, got {type(value).__name__}")
+
+
+def _measure(node: Formula) -> tuple[int, int, int, int | None]:
+    """``(depth, size, min_horizon, horizon)`` of ``node`` from its children's records."""
+    kids = [c._measures() for c in node.children]
+    depth = 1 + max((k[0] for k in kids), default=0)
+    size = 1 + sum(k[1] for k in kids)
+    interval = getattr(node, "interval", None)
+    start = interval.start if isinstance(interval, Interval) else 0
+    end = interval.end if isinstance(interval, Interval) else 0
+    # The left operand of Until is needed from step s, every other operand from s + start.
+    offsets = [0, start] if isinstance(node, Until) else [start] * len(kids)
+    min_horizon = max((off + k[2] for off, k in zip(offsets, kids)), default=0)
+    horizons = [k[3] for k in kids]
+    horizon = None if end is None or None in horizons else end + max(horizons, default=0)
+    return depth, size, min_horizon, horizon
+
+
+def _record_measures(node: Formula) -> None:
+    """Store the node's measures; refuse a node deeper than MAX_DEPTH or larger than
+    MAX_NODES."""
+    measures = _measure(node)
+    depth, size = measures[0], measures[1]
+    if depth > MAX_DEPTH:
+        raise SpecError(
+            f"formula is nested too deeply: {depth} levels, and the limit is MAX_DEPTH = "
+            f"{MAX_DEPTH} (nodes on the longest root-to-leaf path)"
+        )
+    if size > MAX_NODES:
+        raise SpecError(f"formula has {size} nodes; the limit is MAX_NODES = {MAX_NODES}")
+    object.__setattr__(node, "_measured", measures)
+
+
+def check_length(formula: Formula, steps: int) -> None:
+    """Refuse a signal too short for ``formula``: one on which a window at step 0 is empty.
+
+    Windows that reach past the last step are cut there; a window that holds no step of the
+    signal at all, at the first step its operator is evaluated, would make the robustness at
+    step 0 ``+inf`` or ``-inf`` only because the signal ended, so it is an error.
+
+    Parameters
+    ----------
+    formula
+        The formula to evaluate.
+    steps
+        The number of steps ``T + 1`` of the signal.
+
+    Raises
+    ------
+    SignalError
+        When ``steps - 1 < formula.min_horizon``, naming both and the formula's horizon.
+    """
+    need = formula.min_horizon
+    if steps - 1 >= need:
+        return
+    horizon = "unbounded" if formula.horizon is None else f"{formula.horizon} steps"
+    raise SignalError(
+        f"signal has {steps} steps (T = {steps - 1}) but the formula needs at least "
+        f"{need + 1}: its operators' windows start up to {need} steps after step 0 (its "
+        f"horizon is {horizon}), so a window would hold no step of the signal"
+    )
 
 
 class Predicate(Formula):
@@ -250,6 +365,7 @@ class Not(Formula):
 
     def __post_init__(self) -> None:
         _check_formula(self.arg, "argument of Not")
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -266,6 +382,7 @@ class And(Formula):
     def __init__(self, *args: Formula) -> None:
         _check_nary(args, "And")
         object.__setattr__(self, "args", tuple(args))
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -282,6 +399,7 @@ class Or(Formula):
     def __init__(self, *args: Formula) -> None:
         _check_nary(args, "Or")
         object.__setattr__(self, "args", tuple(args))
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -306,6 +424,7 @@ class Implies(Formula):
     def __post_init__(self) -> None:
         _check_formula(self.left, "left side of Implies")
         _check_formula(self.right, "right side of Implies")
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -323,6 +442,7 @@ class Eventually(Formula):
     def __post_init__(self) -> None:
         _check_formula(self.arg, "argument of Eventually")
         object.__setattr__(self, "interval", as_interval(self.interval))
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -340,6 +460,7 @@ class Always(Formula):
     def __post_init__(self) -> None:
         _check_formula(self.arg, "argument of Always")
         object.__setattr__(self, "interval", as_interval(self.interval))
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:
@@ -364,6 +485,7 @@ class Until(Formula):
         _check_formula(self.left, "left side of Until")
         _check_formula(self.right, "right side of Until")
         object.__setattr__(self, "interval", as_interval(self.interval))
+        _record_measures(self)
 
     @property
     def children(self) -> tuple[Formula, ...]:

@@ -13,18 +13,29 @@ Intervals are ``[a,b]`` or ``[a:b]`` in integer steps; ``b`` may be ``inf``; an 
 interval (``F phi``) means ``[0,inf]``. ``>=`` and ``<=`` are read as ``>`` and ``<`` (they have
 the same robustness). Names refer to the ``predicates`` mapping; ``F``, ``G``, ``U``, ``x`` and
 ``inf`` are reserved.
+
+Limits: a text of at most :data:`MAX_LENGTH` characters whose formula also prints (``str``,
+which writes numbers and intervals in full) in at most that many, and a formula nested at most
+:data:`~stlsynth.stl.formula.MAX_DEPTH` levels deep (nodes on the longest root-to-leaf path,
+the predicate included; parentheses do not count). Longer or deeper input raises
+:class:`~stlsynth.errors.SpecError`, the depth error with the position of the operator that
+goes past the limit. The text is parsed (LALR) and turned into a formula without recursion, so
+any text within the length limit gives a formula or a ``SpecError``; a formula that parses
+prints, parses back to itself and evaluates without exhausting the stack.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from functools import lru_cache
+from typing import Any
 
 import lark
 
 from stlsynth.errors import SpecError
 from stlsynth.stl.formula import (
+    MAX_DEPTH,
     Always,
     And,
     Eventually,
@@ -38,7 +49,12 @@ from stlsynth.stl.formula import (
 )
 from stlsynth.stl.predicates import comparison
 
-__all__ = ["parse"]
+__all__ = ["MAX_DEPTH", "MAX_LENGTH", "parse"]
+
+#: The longest formula text :func:`parse` accepts, in characters, and the longest ``str`` of a
+#: formula it returns (so that the text parses back). Parsing takes time linear in the length;
+#: the limit bounds it, far above the length of any scenario's specification.
+MAX_LENGTH = 20_000
 
 _GRAMMAR = r"""
 start: formula
@@ -110,13 +126,49 @@ _TERMINAL_TEXT = {
 
 @lru_cache(maxsize=1)
 def _parser() -> lark.Lark:
-    return lark.Lark(_GRAMMAR, parser="lalr", maybe_placeholders=False)
+    return lark.Lark(_GRAMMAR, parser="lalr", maybe_placeholders=False, propagate_positions=True)
 
 
-class _ToFormula(lark.Transformer):
+def _int(token: lark.Token, what: str) -> int:
+    try:
+        return int(token)
+    except ValueError:  # more digits than Python converts
+        raise SpecError(f"{what} has too many digits", token.line, token.column) from None
+
+
+class _ToFormula:
+    """Builds a formula from the parse tree bottom-up with an explicit stack (no recursion,
+    so the depth of the tree is limited only by :data:`MAX_DEPTH`)."""
+
     def __init__(self, predicates: Mapping[str, Predicate]):
-        super().__init__()
         self._predicates = predicates
+
+    def transform(self, tree: lark.Tree) -> Formula:
+        """The formula of ``tree``, children before parents."""
+        todo: list[tuple[Any, bool]] = [(tree, False)]
+        done: list[Any] = []
+        while todo:
+            node, ready = todo.pop()
+            if not isinstance(node, lark.Tree):
+                done.append(node)
+            elif not ready:
+                todo.append((node, True))
+                todo.extend((child, False) for child in reversed(node.children))
+            else:
+                count = len(node.children)
+                items = done[len(done) - count :]
+                del done[len(done) - count :]
+                done.append(self._build(node, items))
+        return done[0]
+
+    def _build(self, node: lark.Tree, items: list[Any]) -> Any:
+        rule: Callable[[list[Any]], Any] = getattr(self, str(node.data))
+        try:
+            return rule(items)
+        except SpecError as exc:
+            if exc.line is not None or node.meta.empty:
+                raise
+            raise SpecError(str(exc), node.meta.line, node.meta.column) from None
 
     def start(self, items):
         return items[0]
@@ -157,7 +209,7 @@ class _ToFormula(lark.Transformer):
             ) from None
 
     def component(self, items):
-        return items[0]
+        return _int(items[0], "component index")
 
     def compare(self, items):
         index, op, value = items
@@ -170,19 +222,19 @@ class _ToFormula(lark.Transformer):
 
     def _comparison(self, index, op, value):
         try:
-            return comparison(int(index), op, float(value))
+            return comparison(index, op, float(value))
         except SpecError as exc:
             raise SpecError(str(exc), value.line, value.column) from None
 
     def interval(self, items):
         start, end = items[0], items[-1]
         try:
-            return Interval(int(start), end)
+            return Interval(_int(start, "interval start"), end)
         except SpecError as exc:
             raise SpecError(str(exc), start.line, start.column) from None
 
     def bound(self, items):
-        return int(items[0]) if items else None
+        return _int(items[0], "interval end") if items else None
 
 
 def _expected(exc: lark.exceptions.UnexpectedInput) -> str:
@@ -197,7 +249,8 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
     Parameters
     ----------
     text
-        The formula, e.g. ``"F[0,25] goal & G[0,25] !obs1 & (F[0,25] t1 | F[0,25] t2)"``.
+        The formula, e.g. ``"F[0,25] goal & G[0,25] !obs1 & (F[0,25] t1 | F[0,25] t2)"``, at
+        most :data:`MAX_LENGTH` characters, nested at most :data:`MAX_DEPTH` levels deep.
     predicates
         The predicates that names in ``text`` refer to. A predicate whose ``name`` differs
         from its key is renamed to the key, so ``str`` of the result round-trips.
@@ -205,12 +258,15 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
     Returns
     -------
     Formula
+        ``parse(str(phi), predicates) == phi``.
 
     Raises
     ------
     SpecError
         A syntax error (with line, column and what was expected there), an unknown predicate
-        name, or an invalid interval or threshold.
+        name, an invalid interval or threshold, a text longer than :data:`MAX_LENGTH` or a
+        formula whose ``str`` is, or a formula nested deeper than :data:`MAX_DEPTH` (with the
+        position where it goes past).
 
     Examples
     --------
@@ -220,13 +276,42 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
     """
     if not isinstance(text, str):
         raise SpecError(f"formula text must be a string, got {type(text).__name__}")
+    if len(text) > MAX_LENGTH:
+        raise SpecError(
+            f"formula text has {len(text)} characters; the limit is MAX_LENGTH = {MAX_LENGTH}"
+        )
+    named = _named_predicates(predicates)
+    formula = _ToFormula(named).transform(_syntax_tree(text))
+    printed = len(str(formula))
+    if printed > MAX_LENGTH:  # str(formula) must parse back, and it can be longer than text
+        raise SpecError(
+            f"formula prints to {printed} characters (numbers in full, intervals and spaces "
+            f"written out); the limit is MAX_LENGTH = {MAX_LENGTH}"
+        )
+    return formula
+
+
+def _named_predicates(predicates: Mapping[str, Predicate] | None) -> dict[str, Predicate]:
+    if predicates is not None and not isinstance(predicates, Mapping):
+        raise SpecError(
+            f"predicates must be a mapping of names to predicates, got {type(predicates).__name__}"
+        )
     named: dict[str, Predicate] = {}
     for key, pred in (predicates or {}).items():
         if not isinstance(pred, Predicate):
             raise SpecError(f"predicates[{key!r}] must be a Predicate, got {type(pred).__name__}")
-        named[key] = pred if pred.name == key else dataclasses.replace(pred, name=key)
+        if pred.name == key:
+            named[key] = pred
+        elif not dataclasses.is_dataclass(pred):
+            raise SpecError(f"predicates[{key!r}] is named {pred.name!r} and cannot be renamed")
+        else:
+            named[key] = dataclasses.replace(pred, name=key)
+    return named
+
+
+def _syntax_tree(text: str) -> lark.Tree:
     try:
-        tree = _parser().parse(text)
+        return _parser().parse(text)
     except lark.exceptions.UnexpectedCharacters as exc:
         raise SpecError(
             f"unexpected character {text[exc.pos_in_stream]!r}; expected {_expected(exc)}",
@@ -247,16 +332,6 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
             _last_line(text),
             _last_column(text),
         ) from None
-    except RecursionError:
-        raise SpecError("formula is nested too deeply") from None
-    try:
-        return _ToFormula(named).transform(tree)
-    except lark.exceptions.VisitError as exc:
-        if isinstance(exc.orig_exc, SpecError):
-            raise exc.orig_exc from None
-        raise
-    except RecursionError:
-        raise SpecError("formula is nested too deeply") from None
 
 
 def _last_line(text: str) -> int:

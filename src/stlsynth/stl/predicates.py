@@ -5,10 +5,17 @@ A predicate is true at a step when ``h(x_k) > 0``; its robustness is ``h(x_k)``.
 (shape ``tail``) or given per batch element (shape ``(B, *tail)``), because every instance of a
 scenario has its own obstacles. For CasADi the parameters may be numbers or CasADi symbols
 (one instance at a time), so one NLP serves every instance.
+
+Numeric parameters must be finite, radii ``>= 0`` and box corners ordered. Numbers, arrays and
+tensors are checked when the predicate is built (:class:`SpecError`); tensors and arrays are
+checked again each time the predicate is evaluated, after conversion to the signal's dtype
+(:class:`SignalError` naming the parameter), since they may have changed in place or overflow
+in float32. CasADi symbols cannot be checked.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -26,26 +33,69 @@ _CASADI_TYPES = (casadi.SX, casadi.MX, casadi.DM)
 
 
 def _static_param(value: Any, what: str) -> Any:
-    """Normalise a parameter: numbers and sequences become float64 arrays; others stay."""
-    if isinstance(value, (torch.Tensor, *_CASADI_TYPES)):
+    """Normalise a parameter: numbers and sequences become float64 arrays; tensors are checked
+    for finiteness; CasADi values stay as they are."""
+    if isinstance(value, _CASADI_TYPES):
+        return value
+    if isinstance(value, torch.Tensor):
+        if value.is_complex() or not bool(torch.isfinite(value.detach()).all()):
+            raise SpecError(f"{what} must be real and finite, got {_brief(value)} that is not")
         return value
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        arr = np.asarray(value)
+        real = arr.dtype.kind != "c"
+        if real:
+            arr = arr.astype(np.float64)
     except (TypeError, ValueError) as exc:
-        raise SpecError(f"{what} must be numeric, got {value!r}") from exc
+        raise SpecError(f"{what} must be numeric, got {_brief(value)}") from exc
+    if not real:
+        raise SpecError(f"{what} must be real, got {_brief(value)}")
     if not np.all(np.isfinite(arr)):
-        raise SpecError(f"{what} must be finite, got {value!r}")
+        raise SpecError(f"{what} must be finite, got {_brief(value)}")
     return arr
 
 
-def _dims(dims: Any, what: str) -> tuple[int, ...]:
+def _brief(value: Any) -> str:
+    """``value`` for a one-line message: small values in full, large arrays by their shape."""
+    shape = tuple(value.shape) if isinstance(value, (torch.Tensor, np.ndarray)) else None
+    if shape is not None and int(np.prod(shape)) > 6:
+        kind = "a tensor" if isinstance(value, torch.Tensor) else "an array"
+        return f"{kind} of shape {shape}"
+    text = repr(value.tolist()) if shape is not None else repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _ordered(lower: Any, upper: Any) -> bool:
+    """Whether no entry of ``lower`` exceeds ``upper`` (True unless both are numeric)."""
+    numeric = (torch.Tensor, np.ndarray)
+    if not (isinstance(lower, numeric) and isinstance(upper, numeric)):
+        return True
+    if isinstance(lower, np.ndarray) and isinstance(upper, np.ndarray):
+        return not bool(np.any(lower > upper))
+    lo, up = torch.as_tensor(lower).detach(), torch.as_tensor(upper).detach()
     try:
-        out = tuple(int(d) for d in dims)
-    except TypeError:
-        out = (int(dims),)
-    if any(d < 0 for d in out) or len(out) == 0:
+        return not bool((lo > up.to(lo.device)).any())
+    except RuntimeError:  # shapes that do not broadcast are refused when evaluated
+        return True
+
+
+def _non_negative(value: Any) -> bool:
+    """Whether a tensor or array has no negative entry (True for other values)."""
+    if isinstance(value, torch.Tensor):
+        return not bool((value.detach() < 0).any())
+    if isinstance(value, np.ndarray):
+        return not bool(np.any(value < 0))
+    return True
+
+
+def _dims(dims: Any, what: str) -> tuple[int, ...]:
+    items = tuple(dims) if isinstance(dims, (tuple, list, range, np.ndarray)) else (dims,)
+    ok = len(items) > 0 and all(
+        isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 0 for d in items
+    )
+    if not ok:
         raise SpecError(f"{what} must be non-negative component indices, got {dims!r}")
-    return out
+    return tuple(int(d) for d in items)
 
 
 def _torch_param(
@@ -55,6 +105,12 @@ def _torch_param(
     if isinstance(value, _CASADI_TYPES):
         raise SignalError(f"{what} is a CasADi value and cannot be evaluated with torch")
     t = torch.as_tensor(value, dtype=signal.dtype, device=signal.device)
+    idx = _non_finite_index(t)
+    if idx is not None:
+        raise SignalError(
+            f"{what} has the non-finite value {t.detach()[idx].item()} at index {idx} "
+            f"(in {signal.dtype}); predicate parameters must be finite"
+        )
     batch = signal.shape[0]
     if tuple(t.shape) == tail:
         return t.reshape(1, 1, *tail)
@@ -64,6 +120,16 @@ def _torch_param(
         f"{what} has shape {tuple(t.shape)}; expected {tail} or ({batch}, *{tail}) "
         f"for a batch of {batch} signals"
     )
+
+
+def _non_finite_index(t: torch.Tensor) -> tuple[int, ...] | None:
+    """Index of the first NaN or infinite entry of ``t``, or None. A finite sum (one
+    synchronisation) proves every entry finite; only a non-finite sum is looked into."""
+    t = t.detach()
+    if math.isfinite(float(t.sum())):
+        return None
+    bad = torch.nonzero(~torch.isfinite(t))
+    return tuple(int(i) for i in bad[0]) if len(bad) else None
 
 
 def _select(signal: torch.Tensor, dims: tuple[int, ...]) -> torch.Tensor:
@@ -78,7 +144,11 @@ def _casadi_param(value: Any, size: int, what: str) -> Any:
     """``value`` as a CasADi column of ``size`` entries (a single instance)."""
     if isinstance(value, torch.Tensor):
         value = value.detach().cpu().numpy()
+    if isinstance(value, casadi.DM):
+        value = np.array(value)
     if isinstance(value, np.ndarray):
+        if not np.all(np.isfinite(value)):
+            raise SignalError(f"{what} has a non-finite value; predicate parameters must be finite")
         if value.size != size:
             raise SignalError(
                 f"{what} has shape {value.shape}; CasADi evaluates one instance, "
@@ -209,8 +279,8 @@ class Box(Predicate):
                     f"Box.lower {lower.shape} and Box.upper {upper.shape} must both have "
                     f"last axis of length len(dims) = {len(self.dims)}"
                 )
-            if np.any(lower > upper):
-                raise SpecError(f"Box.lower {lower} exceeds Box.upper {upper}")
+        if not _ordered(lower, upper):
+            raise SpecError(f"Box.lower {_brief(lower)} exceeds Box.upper {_brief(upper)}")
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
         self._check_name()
@@ -224,6 +294,8 @@ class Box(Predicate):
         d = len(self.dims)
         lower = _torch_param(self.lower, signal, (d,), "Box.lower")
         upper = _torch_param(self.upper, signal, (d,), "Box.upper")
+        if not _ordered(lower, upper):
+            raise SignalError("Box.lower exceeds Box.upper in some entry")
         x = _select(signal, self.dims)
         margins = torch.cat([x - lower, upper - x], dim=-1)
         return minimum(margins, -1)
@@ -274,8 +346,8 @@ class Circle(Predicate):
         object.__setattr__(self, "dims", _dims(self.dims, "Circle.dims"))
         object.__setattr__(self, "center", _static_param(self.center, "Circle.center"))
         radius = _static_param(self.radius, "Circle.radius")
-        if isinstance(radius, np.ndarray) and np.any(radius < 0):
-            raise SpecError(f"Circle.radius must be >= 0, got {radius}")
+        if not _non_negative(radius):
+            raise SpecError(f"Circle.radius must be >= 0, got {_brief(radius)}")
         object.__setattr__(self, "radius", radius)
         self._check_name()
 
@@ -288,6 +360,8 @@ class Circle(Predicate):
         d = len(self.dims)
         center = _torch_param(self.center, signal, (d,), "Circle.center")
         radius = _torch_param(self.radius, signal, (), "Circle.radius")
+        if not _non_negative(radius):
+            raise SignalError("Circle.radius has a negative entry; it must be >= 0")
         dist = torch.linalg.vector_norm(_select(signal, self.dims) - center, dim=-1)
         return radius - dist if self.inside else dist - radius
 
@@ -315,7 +389,9 @@ class FunctionPredicate(Predicate):
     ----------
     fn
         Maps a signal of shape (B, L, n) to ``h`` of shape (B, L). It must be differentiable
-        in torch where gradients are wanted.
+        in torch where gradients are wanted. Its values must be finite: robustness refuses a
+        NaN or infinite value with :class:`SignalError` (in exact and smooth semantics
+        alike), rather than let it vanish in a min, max or log-sum-exp.
     name
         Name used when printing and parsing.
     casadi_fn
@@ -347,6 +423,11 @@ class FunctionPredicate(Predicate):
             raise SignalError(
                 f"predicate {self} returned {got}; expected a tensor of shape "
                 f"{tuple(signal.shape[:2])} (batch, steps)"
+            )
+        if not torch.is_floating_point(out):
+            raise SignalError(
+                f"predicate {self} returned a tensor of dtype {out.dtype}; expected a "
+                "floating-point one"
             )
         return out
 

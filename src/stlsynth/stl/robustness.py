@@ -3,12 +3,32 @@
 Signals have shape ``(B, T+1, n)``: ``B`` trajectories of ``T+1`` steps with ``n`` components.
 Every node of a formula is evaluated on only the range of steps its parents need, with window
 operators built from ``unfold`` (no Python loop over time for F and G); Until costs
-``O(T x window)`` tensor work. Windows are cut at the last step ``T`` (no padding): an empty
-window gives ``-inf`` for F (nothing can happen) and ``+inf`` for G, as in RTAMT.
+``O(T x window)`` tensor work.
+
+What is refused, with :class:`~stlsynth.errors.SignalError`, rather than given a number:
+
+* a signal with a NaN or infinite entry;
+* a signal too short for the formula, on which some operator's window at the first step it is
+  evaluated (for the formula's root, step 0) would hold no step of the signal
+  (:func:`~stlsynth.stl.formula.check_length`; ``T`` must be at least
+  :attr:`Formula.min_horizon <stlsynth.stl.Formula.min_horizon>`);
+* a predicate value that is NaN or infinite (a :class:`FunctionPredicate` that returns NaN, or
+  a value that overflows), in both semantics, naming the predicate, signal and step;
+* a predicate parameter (tensor or array) with a NaN or infinite entry, a negative radius, or
+  a box lower corner above its upper corner.
+
+Otherwise windows are cut at the last step ``T`` (no padding): a window that reaches past the
+end holds the steps up to ``T``, and one that lies wholly past it, which happens only at later
+steps (in :func:`robustness_trace`, or under an outer operator), gives ``-inf`` for F (nothing
+can happen) and ``+inf`` for G, as in RTAMT. These are the only source of infinite values:
+``F[0,3] G[2,2] p`` on ``T = 3`` is ``+inf`` because ``G[2,2] p`` at steps 2 and 3 looks past
+the end. Signals in float16 or bfloat16 are evaluated in float32, so the result is float32: in
+half precision a threshold of 999.9 would round to 1000, and 70000 would overflow to ``inf``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -25,8 +45,8 @@ from stlsynth.stl.formula import (
     Or,
     Predicate,
     Until,
+    check_length,
 )
-from stlsynth.stl.predicates import FunctionPredicate
 from stlsynth.stl.semantics import Exact, Semantics, Smooth
 
 __all__ = ["check_signal", "robustness", "robustness_trace", "satisfied"]
@@ -49,23 +69,21 @@ def check_signal(signal: Any, formula: Formula | None = None) -> torch.Tensor:
     Returns
     -------
     torch.Tensor
-        The signal (the same tensor when it already was one), shape (B, T+1, n).
+        The signal, shape (B, T+1, n): the same tensor when it already was a float32 or
+        float64 one, a float32 copy of a float16 or bfloat16 one, a float64 tensor of an array.
 
     Raises
     ------
     SignalError
-        Wrong rank, empty axes, a non-float dtype, NaN or infinite entries, or too few
-        components.
+        Wrong rank, empty axes, a non-float dtype (complex included), NaN or infinite entries,
+        or too few components.
     """
     if not isinstance(signal, torch.Tensor):
-        try:
-            signal = torch.as_tensor(np.asarray(signal, dtype=np.float64))
-        except (TypeError, ValueError) as exc:
-            raise SignalError(
-                f"signal must be a numeric array, got {type(signal).__name__}"
-            ) from exc
+        signal = torch.as_tensor(_float_array(signal))
     if not torch.is_floating_point(signal):
         raise SignalError(f"signal must have a floating-point dtype, got {signal.dtype}")
+    if signal.dtype in (torch.float16, torch.bfloat16):
+        signal = signal.float()
     if signal.ndim != 3:
         raise SignalError(
             f"signal must have shape (B, T+1, n) (batch, steps, components), "
@@ -88,6 +106,20 @@ def check_signal(signal: Any, formula: Formula | None = None) -> torch.Tensor:
     return signal
 
 
+def _float_array(signal: Any) -> np.ndarray:
+    """``signal`` as a float64 array; complex values are refused, not cut to their real part."""
+    try:
+        arr = np.asarray(signal)
+        real = arr.dtype.kind != "c"
+        if real:
+            arr = arr.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SignalError(f"signal must be a numeric array, got {type(signal).__name__}") from exc
+    if not real:
+        raise SignalError(f"signal must be real, got complex values ({arr.dtype})")
+    return arr
+
+
 def _check_inputs(formula: Any, semantics: Any) -> None:
     if not isinstance(formula, Formula):
         raise SpecError(f"formula must be an STL Formula, got {type(formula).__name__}")
@@ -105,7 +137,8 @@ def robustness(formula: Formula, signal: Any, semantics: Semantics = Exact()) ->
     formula
         The STL formula.
     signal
-        Shape (B, T+1, n), float32 or float64, any device.
+        Shape (B, T+1, n), any floating dtype (float16 and bfloat16 are evaluated in float32),
+        any device, finite, with ``T >= formula.min_horizon``.
     semantics
         :class:`Exact` (default) or :class:`Smooth`.
 
@@ -113,10 +146,21 @@ def robustness(formula: Formula, signal: Any, semantics: Semantics = Exact()) ->
     -------
     torch.Tensor
         Shape (B,), differentiable with respect to the signal and any tensor parameters.
+        Infinite only where a window at a later step lies past the end of the signal (see the
+        module notes).
+
+    Raises
+    ------
+    SignalError
+        A bad or too short signal, a non-finite predicate value or a bad predicate parameter
+        (see the module notes).
+    SpecError
+        ``formula`` or ``semantics`` of the wrong type.
     """
     _check_inputs(formula, semantics)
     signal = check_signal(signal, formula)
-    return _evaluate(formula, signal, 0, 0, semantics)[:, 0]
+    check_length(formula, signal.shape[1])
+    return _Evaluator(signal, semantics).run(formula, 0, 0)[:, 0]
 
 
 def robustness_trace(formula: Formula, signal: Any, semantics: Semantics = Exact()) -> torch.Tensor:
@@ -130,11 +174,18 @@ def robustness_trace(formula: Formula, signal: Any, semantics: Semantics = Exact
     Returns
     -------
     torch.Tensor
-        Shape (B, T+1).
+        Shape (B, T+1). At later steps windows may lie wholly past the end of the signal,
+        giving ``-inf`` for F and ``+inf`` for G.
+
+    Raises
+    ------
+    SignalError, SpecError
+        As :func:`robustness`.
     """
     _check_inputs(formula, semantics)
     signal = check_signal(signal, formula)
-    return _evaluate(formula, signal, 0, signal.shape[1] - 1, semantics)
+    check_length(formula, signal.shape[1])
+    return _Evaluator(signal, semantics).run(formula, 0, signal.shape[1] - 1)
 
 
 def satisfied(formula: Formula, signal: Any) -> torch.Tensor:
@@ -204,85 +255,108 @@ def _windows(values: torch.Tensor, length: int, width: int, fill: float) -> torc
     return values.unfold(1, width, 1)
 
 
-def _evaluate(phi: Formula, signal: torch.Tensor, lo: int, hi: int, sem: Semantics) -> torch.Tensor:
-    """Robustness of ``phi`` at steps ``lo..hi``: returns (B, hi - lo + 1)."""
-    return _eval(phi, signal, lo, hi, sem)[0]
+class _Evaluator:
+    """Evaluates a formula on one signal, recording every predicate value so that all of them
+    are checked for NaN and infinity at the end, with a single device synchronisation."""
 
+    def __init__(self, signal: torch.Tensor, sem: Semantics):
+        self.signal = signal
+        self.sem = sem
+        self.last = signal.shape[1] - 1
+        self.leaves: list[tuple[Predicate, int, torch.Tensor]] = []
 
-def _eval(
-    phi: Formula, signal: torch.Tensor, lo: int, hi: int, sem: Semantics
-) -> tuple[torch.Tensor, bool]:
-    """``(values (B, hi - lo + 1), finite)``: ``finite`` is True when every value is known
-    to be finite (no window reached past the end of the signal), which lets the smooth
-    reductions skip their infinity handling."""
-    last = signal.shape[1] - 1
-    if isinstance(phi, Predicate):
-        values = phi.evaluate(signal[:, lo : hi + 1], lambda v, d: _min(v, d, sem, True))
-        return values, not isinstance(phi, FunctionPredicate)
-    if isinstance(phi, Not):
-        values, finite = _eval(phi.arg, signal, lo, hi, sem)
-        return -values, finite
-    if isinstance(phi, (And, Or)):
-        parts = [_eval(a, signal, lo, hi, sem) for a in phi.args]
-        vals = torch.stack([p[0] for p in parts], dim=-1)
-        finite = all(p[1] for p in parts)
-        op = _min if isinstance(phi, And) else _max
-        return op(vals, -1, sem, finite), finite
-    if isinstance(phi, Implies):
-        left, f1 = _eval(phi.left, signal, lo, hi, sem)
-        right, f2 = _eval(phi.right, signal, lo, hi, sem)
-        return _max(torch.stack([-left, right], dim=-1), -1, sem, f1 and f2), f1 and f2
-    if isinstance(phi, (Eventually, Always)):
-        return _temporal(phi, signal, lo, hi, sem, last)
-    if isinstance(phi, Until):
-        return _until(phi, signal, lo, hi, sem, last)
-    raise SpecError(f"unknown formula node {type(phi).__name__}")
+    def run(self, phi: Formula, lo: int, hi: int) -> torch.Tensor:
+        """Robustness of ``phi`` at steps ``lo..hi``: returns (B, hi - lo + 1)."""
+        values = self.eval(phi, lo, hi)[0]
+        self.check_leaves()
+        return values
 
+    def check_leaves(self) -> None:
+        """Refuse a NaN or infinite predicate value, naming the predicate, signal and step."""
+        if not self.leaves:
+            return
+        # One synchronisation: a NaN or infinite entry makes the total non-finite (a total that
+        # overflows only sends the check down the slow path below, which finds nothing).
+        total = torch.stack([v.detach().sum() for _, _, v in self.leaves]).sum()
+        if math.isfinite(float(total)):
+            return
+        for pred, lo, values in self.leaves:
+            bad = ~torch.isfinite(values.detach())
+            if bool(bad.any()):
+                b, t = (int(i) for i in torch.nonzero(bad)[0])
+                raise SignalError(
+                    f"predicate {pred} has the non-finite value {values[b, t].item()} at "
+                    f"signal {b}, step {lo + t}; predicate values must be finite"
+                )
 
-def _temporal(
-    phi: Eventually | Always, signal: torch.Tensor, lo: int, hi: int, sem: Semantics, last: int
-) -> tuple[torch.Tensor, bool]:
-    is_f = isinstance(phi, Eventually)
-    empty = -torch.inf if is_f else torch.inf
-    a, b = phi.interval.window(last - lo)
-    length = hi - lo + 1
-    if a > b:  # every window lies past the end of the signal
-        full = torch.full(
-            (signal.shape[0], length), empty, dtype=signal.dtype, device=signal.device
-        )
-        return full, False
-    clo, chi = lo + a, min(hi + b, last)
-    child, finite = _eval(phi.arg, signal, clo, chi, sem)
-    finite = finite and hi + b <= last  # otherwise some windows are padded with +-inf
-    win = _windows(child, length, b - a + 1, empty)  # (B, length, width)
-    op = _max if is_f else _min
-    return op(win, -1, sem, finite), finite
+    def eval(self, phi: Formula, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
+        """``(values (B, hi - lo + 1), finite)``: ``finite`` is True when every value is
+        known to be finite (no window reached past the end of the signal), which lets the
+        smooth reductions skip their infinity handling."""
+        sem = self.sem
+        if isinstance(phi, Predicate):
+            values = phi.evaluate(self.signal[:, lo : hi + 1], lambda v, d: _min(v, d, sem, True))
+            self.leaves.append((phi, lo, values))
+            return values, True  # non-finite values are refused by check_leaves
+        if isinstance(phi, Not):
+            values, finite = self.eval(phi.arg, lo, hi)
+            return -values, finite
+        if isinstance(phi, (And, Or)):
+            parts = [self.eval(a, lo, hi) for a in phi.args]
+            vals = torch.stack([p[0] for p in parts], dim=-1)
+            finite = all(p[1] for p in parts)
+            op = _min if isinstance(phi, And) else _max
+            return op(vals, -1, sem, finite), finite
+        if isinstance(phi, Implies):
+            left, f1 = self.eval(phi.left, lo, hi)
+            right, f2 = self.eval(phi.right, lo, hi)
+            return _max(torch.stack([-left, right], dim=-1), -1, sem, f1 and f2), f1 and f2
+        if isinstance(phi, (Eventually, Always)):
+            return self.temporal(phi, lo, hi)
+        if isinstance(phi, Until):
+            return self.until(phi, lo, hi)
+        raise SpecError(f"unknown formula node {type(phi).__name__}")
 
+    def empty(self, length: int, fill: float) -> tuple[torch.Tensor, bool]:
+        """Values of an operator whose every window lies past the end of the signal."""
+        s = self.signal
+        return torch.full((s.shape[0], length), fill, dtype=s.dtype, device=s.device), False
 
-def _until(
-    phi: Until, signal: torch.Tensor, lo: int, hi: int, sem: Semantics, last: int
-) -> tuple[torch.Tensor, bool]:
-    a, b = phi.interval.window(last - lo)
-    length = hi - lo + 1
-    if a > b:
-        full = torch.full(
-            (signal.shape[0], length), -torch.inf, dtype=signal.dtype, device=signal.device
-        )
-        return full, False
-    chi = min(hi + b, last)
-    left, f1 = _eval(phi.left, signal, lo, chi, sem)
-    right, f2 = _eval(phi.right, signal, lo, chi, sem)
-    finite = f1 and f2 and hi + b <= last
-    width = b + 1  # offsets j = 0..b of t1 = t + j
-    lw = _windows(left, length, width, torch.inf)  # (B, length, width)
-    rw = _windows(right, length, width, -torch.inf)
-    # running[..., j] = min over t2 in [t, t + j] of rho_left(t2)
-    if isinstance(sem, Smooth):
-        cols = [lw[..., 0]]
-        for j in range(1, width):
-            cols.append(_min(torch.stack([cols[-1], lw[..., j]], -1), -1, sem, finite))
-        running = torch.stack(cols[a:], dim=-1)
-    else:
-        running = torch.cummin(lw, dim=-1).values[..., a:]
-    candidates = _min(torch.stack([rw[..., a:], running], dim=-1), -1, sem, finite)
-    return _max(candidates, -1, sem, finite), finite
+    def temporal(self, phi: Eventually | Always, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
+        """F and G over sliding windows of the operand."""
+        is_f = isinstance(phi, Eventually)
+        fill = -torch.inf if is_f else torch.inf
+        a, b = phi.interval.window(self.last - lo)
+        length = hi - lo + 1
+        if a > b:  # every window lies past the end of the signal
+            return self.empty(length, fill)
+        child, finite = self.eval(phi.arg, lo + a, min(hi + b, self.last))
+        finite = finite and hi + b <= self.last  # otherwise some windows are padded with +-inf
+        win = _windows(child, length, b - a + 1, fill)  # (B, length, width)
+        op = _max if is_f else _min
+        return op(win, -1, self.sem, finite), finite
+
+    def until(self, phi: Until, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
+        """``left U[a,b] right`` with a running minimum of the left operand."""
+        sem = self.sem
+        a, b = phi.interval.window(self.last - lo)
+        length = hi - lo + 1
+        if a > b:
+            return self.empty(length, -torch.inf)
+        chi = min(hi + b, self.last)
+        left, f1 = self.eval(phi.left, lo, chi)
+        right, f2 = self.eval(phi.right, lo, chi)
+        finite = f1 and f2 and hi + b <= self.last
+        width = b + 1  # offsets j = 0..b of t1 = t + j
+        lw = _windows(left, length, width, torch.inf)  # (B, length, width)
+        rw = _windows(right, length, width, -torch.inf)
+        # running[..., j] = min over t2 in [t, t + j] of rho_left(t2)
+        if isinstance(sem, Smooth):
+            cols = [lw[..., 0]]
+            for j in range(1, width):
+                cols.append(_min(torch.stack([cols[-1], lw[..., j]], -1), -1, sem, finite))
+            running = torch.stack(cols[a:], dim=-1)
+        else:
+            running = torch.cummin(lw, dim=-1).values[..., a:]
+        candidates = _min(torch.stack([rw[..., a:], running], dim=-1), -1, sem, finite)
+        return _max(candidates, -1, sem, finite), finite
