@@ -7,10 +7,13 @@ import contextlib
 import dataclasses
 import io
 import math
+import pickle
 import re
 import tempfile
+import tomllib
 import types
 import typing
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -26,6 +29,7 @@ from stlsynth.config import (
     config_from_dict,
     dump_config,
     load_config,
+    table_keys,
 )
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import SCENARIOS, ReachViaTransit
@@ -42,6 +46,8 @@ from stlsynth.validation import (
     at_least,
     between,
     field_rules,
+    is_inline,
+    nested,
     positive,
 )
 
@@ -119,6 +125,104 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
             assert base_options.pop("reject_infeasible") is True
             assert options == base_options
             assert dataclasses.replace(cfg, scenario=base.scenario) == base
+
+
+# The [train] keys of every shipped file as the flat TrainConfig read them before it nested
+# ControllerOptions: the controller options they meant, written out by hand.
+SHIPPED_CONTROLLERS = {
+    "quick": ControllerOptions(epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64),
+    "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
+    "paper_b64": ControllerOptions(
+        epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
+    ),
+}
+SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000}
+
+
+def test_shipped_configs_train_the_controllers_they_trained_before_the_nesting():
+    paths = sorted((ROOT / "configs").glob("*.toml"))
+    assert {p.stem.removesuffix("_unfiltered") for p in paths} == set(SHIPPED_CONTROLLERS)
+    for path in paths:
+        name = path.stem.removesuffix("_unfiltered")
+        train = load_config(path).train
+        assert train.controller == SHIPPED_CONTROLLERS[name], path.name
+        assert train.n_train == SHIPPED_N_TRAIN[name] and not train.init_from_single
+        assert train.controller.cell == "lstm" and train.controller.seed == 0
+
+
+def test_train_table_holds_the_controller_options_beside_its_own_keys(tmp_path):
+    cfg = config_from_dict({"train": {"n_train": 5, "epochs": 3, "hidden": 8, "workers": 2}})
+    assert cfg.train.controller == ControllerOptions(epochs=3, hidden=8)
+    assert (cfg.train.n_train, cfg.train.workers) == (5, 2)
+    written = tomllib.loads(dump_config(cfg))["train"]
+    assert written["epochs"] == 3 and written["hidden"] == 8 and "controller" not in written
+    path = tmp_path / "c.toml"
+    path.write_text(dump_config(cfg))
+    assert load_config(path) == cfg
+
+
+def test_a_controller_table_under_train_is_an_unknown_key():
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"train": {"controller": {"epochs": 3}}})
+    assert str(info.value).startswith("train.controller: unknown key (known: batch_size, cell,")
+
+
+def test_finetune_options_are_the_controller_options_with_the_finetuning_fields():
+    train = config_from_dict(
+        {"train": {"lr_schedule": "cosine", "warmup_epochs": 2, "finetune_epochs": 4}}
+    ).train
+    assert train.finetune_options() == ControllerOptions(
+        epochs=4, lr=1e-3, lr_schedule="constant", warmup_epochs=0.0, temperature_start=20.0
+    )
+
+
+def test_controller_fields_read_through_train_config_warn_and_pickle_still_works():
+    train = config_from_dict({"train": {"epochs": 7, "seed": 3}}).train
+    with pytest.warns(DeprecationWarning, match="use TrainConfig.controller.epochs"):
+        assert train.epochs == 7
+    with pytest.warns(DeprecationWarning, match="use TrainConfig.controller"):
+        assert train.controller_options() is train.controller
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert train.seed == 3  # the stage's seed, not deprecated
+        assert pickle.loads(pickle.dumps(train)) == train
+    with pytest.raises(AttributeError, match="no attribute 'colour'"):
+        _ = train.colour
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Outer:
+    seed: int = 0
+    inner: Inner = dataclasses.field(default_factory=Inner, metadata=nested(inline=True))
+
+
+def test_an_inline_field_whose_keys_collide_with_its_holder_is_refused():
+    with pytest.raises(TypeError, match="Outer: keys seed appear twice in its table"):
+        table_keys(Outer)
+
+
+# Free text, or a name looked up in a registry that plugins extend.
+OPEN_STRINGS = {"solve.ray_address", "scenario.name"}
+
+
+def test_every_string_key_with_a_closed_set_of_values_is_a_literal_checked_at_load():
+    strings = {".".join(p) for p, tp, _ in LEAVES if tp is str}
+    assert strings == OPEN_STRINGS
+    literals = [(p, tp) for p, tp, _ in LEAVES if typing.get_origin(tp) is Literal]
+    assert {"evaluate.simulate_rule", "evaluate.simulate_pool", "refine.label", "refine.keep",
+            "train.cell", "train.lr_schedule", "solve.solver", "solve.executor",
+            "cluster.criterion"} <= {".".join(p) for p, _ in literals}  # fmt: skip
+    for path, tp in literals:
+        with pytest.raises(ConfigError) as info:
+            config_from_dict(_nest(path, "no-such-choice"))
+        choices = typing.get_args(tp)
+        assert str(info.value).startswith(f"{'.'.join(path)} must be {choices[0]}")
+        assert str(info.value).endswith("got 'no-such-choice'")
 
 
 # ------------------------------------------------------------- the probe's reproducers
@@ -333,8 +437,9 @@ def _sections() -> list[tuple[tuple[str, ...], type]]:
         path, cls = stack.pop()
         out.append((path, cls))
         sub = typing.get_type_hints(cls)
-        stack += [((*path, f.name), sub[f.name]) for f in dataclasses.fields(cls)]
-        stack = [(p, c) for p, c in stack if dataclasses.is_dataclass(c)]
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(sub[f.name]):  # inline options share their holder's
+                stack.append((path if is_inline(f) else (*path, f.name), sub[f.name]))
     return out
 
 

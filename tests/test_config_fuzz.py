@@ -13,7 +13,13 @@ import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stlsynth.config import ExperimentConfig, ScenarioConfig, dump_config, load_config
+from stlsynth.config import (
+    ExperimentConfig,
+    ScenarioConfig,
+    dump_config,
+    load_config,
+    table_keys,
+)
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import SCENARIOS
 
@@ -21,17 +27,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [p.read_text(encoding="utf-8") for p in sorted((ROOT / "configs").glob("*.toml"))]
 
 
-def _keys(cls: type) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
-
-
 def _section_keys() -> dict[str, list[str]]:
     """The keys of every table a configuration has, from the dataclasses."""
     hints = typing.get_type_hints(ExperimentConfig)
-    out = {"scenario": ["name", *_keys(SCENARIOS[ScenarioConfig.name])]}
+    scenario = [f.name for f in dataclasses.fields(SCENARIOS[ScenarioConfig.name])]
+    out = {"scenario": ["name", *scenario]}
     for name in hints:
         if name != "scenario":
-            out[name] = _keys(hints[name])
+            out[name] = list(table_keys(hints[name]))
     return out
 
 

@@ -68,8 +68,24 @@ def test_shard_store_resumes_and_refuses_another_config(tmp_path):
     assert again.pending() == [0, 2] and again.read(1)["index"].tolist() == [4, 5, 6, 7]
     with pytest.raises(ConfigError, match="another configuration"):
         ShardStore(tmp_path / "s", "xyz", n_items=10, shard_size=4)
-    with pytest.raises(ConfigError, match="n must be > 0"):
-        ShardStore(tmp_path / "t", "abc", n_items=0, shard_size=4)
+
+
+@pytest.mark.parametrize(
+    ("n_items", "shard_size", "error", "message"),
+    [
+        (0, 4, ValueError, "n_items must be > 0, got 0"),
+        (10, -1, ValueError, "shard_size must be > 0, got -1"),
+        (2.5, 4, TypeError, "n_items must be an integer, got 2.5"),
+        (10, True, TypeError, "shard_size must be an integer, got True"),
+    ],
+)
+def test_shard_store_misuse_raises_type_or_value_error_not_config_error(
+    tmp_path, n_items, shard_size, error, message
+):
+    with pytest.raises(error) as err:
+        ShardStore(tmp_path / "t", "abc", n_items=n_items, shard_size=shard_size)
+    assert str(err.value) == message and not isinstance(err.value, ConfigError)
+    assert not (tmp_path / "t").exists()
 
 
 def test_atomic_write_leaves_no_partial_file(tmp_path, monkeypatch):

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from stlsynth.errors import ConfigError
-from stlsynth.parallel import LocalExecutor
+from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.parallel import LocalExecutor, RayExecutor, make_executor
 
 pytestmark = pytest.mark.skipif(
     not Path(f"/proc/{os.getpid()}/task").is_dir(), reason="reads processes from Linux /proc"
@@ -237,7 +237,27 @@ def test_training_workers_stop_writing_checkpoints_when_the_parent_is_sigkilled(
         assert [p.read_bytes() for p in ckpts] == before
 
 
-def test_local_executor_refuses_a_worker_count_below_one():
-    for bad in (0, -1, 1.5, "2"):
-        with pytest.raises(ConfigError, match="workers must be an integer >= 1"):
-            LocalExecutor(bad)
+@pytest.mark.parametrize(
+    ("bad", "error"), [(0, ValueError), (-1, ValueError), (1.5, TypeError), ("2", TypeError)]
+)
+def test_local_executor_refuses_a_worker_count_below_one(bad, error):
+    with pytest.raises(error, match="workers must be an integer >= 1") as err:
+        LocalExecutor(bad)
+    assert not isinstance(err.value, ConfigError)
+
+
+def test_make_executor_refuses_an_unknown_name_with_a_value_error():
+    with pytest.raises(ValueError) as err:
+        make_executor("slurm")
+    assert str(err.value) == "unknown executor 'slurm' (known: local, ray)"
+    assert not isinstance(err.value, ConfigError)
+    assert isinstance(make_executor("local", 1), LocalExecutor)
+
+
+def test_ray_executor_without_ray_says_so_in_one_line(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    with pytest.raises(StlsynthError) as err:
+        RayExecutor()
+    message = str(err.value)
+    assert message.startswith("the Ray executor needs Ray, which is not installed")
+    assert "\n" not in message and not isinstance(err.value, ConfigError)

@@ -1,4 +1,4 @@
-"""Typed, validated configuration of an experiment; TOML in and out.
+"""Typed, validated configuration of an experiment; TOML in and out; the stages' cache keys.
 
 A configuration file has one table per stage (``[scenario]``, ``[solve]`` with
 ``[solve.ipopt]`` and ``[solve.batched]``, ``[cluster]``, ``[classify]``, ``[train]``,
@@ -6,14 +6,28 @@ A configuration file has one table per stage (``[scenario]``, ``[solve]`` with
 type, not finite or out of range raises :class:`~stlsynth.errors.ConfigError` of one line
 naming the key, e.g. ``solve.ipopt.max_iter must be >= 1, got 0``. The ranges are declared
 on the fields of the option classes (see :mod:`stlsynth.validation`).
+
+``[train]`` holds the keys of :class:`TrainConfig` and, beside them, those of its
+``controller`` (:class:`~stlsynth.train.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
+...): the options are nested in Python (``config.train.controller.epochs``) and flat in the
+file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, see
+:func:`~stlsynth.validation.nested`).
+
+Every stage's cache key is derived from these classes by :func:`stage_key`: a stage's key
+covers the fields of its own sections and those of the stages before it, except the fields
+declared not to affect the results (where or how fast work runs: ``solve.executor``,
+``solve.workers``, ``solve.ray_address``, ``train.workers``) and the options of a solver not
+in use. Thread counts do count: torch's floating-point results depend on them.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import tomllib
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -32,14 +46,17 @@ from stlsynth.validation import (
     at_least,
     check_fields,
     each,
+    field_key_role,
+    is_inline,
+    nested,
     option,
     positive,
-    same_as,
     seed_option,
     show,
 )
 
 __all__ = [
+    "STAGES",
     "ClusterConfig",
     "EvaluateConfig",
     "ExperimentConfig",
@@ -52,10 +69,9 @@ __all__ = [
     "dump_config",
     "load_config",
     "read_config_dict",
+    "stage_key",
+    "table_keys",
 ]
-
-SOLVERS = ("ipopt", "batched", "hybrid")
-EXECUTORS = ("local", "ray")
 
 
 def _freeze(value: Any) -> Any:
@@ -107,18 +123,18 @@ class SolveConfig:
     Parameters
     ----------
     n
-        Number of instances to solve.
+        Number of instances to solve (it enters the keys of the solve stage's set, not
+        those of its shards: more instances add shards).
     seed
         Seed of the instances and of the solvers' random starts.
     solver
         ``"ipopt"`` (multi-start), ``"batched"`` (PyTorch) or ``"hybrid"`` (batched, then
-        IPOPT from the best candidates).
-    executor
-        ``"local"`` (a process pool) or ``"ray"`` (an existing or local Ray cluster).
-    workers
-        Local processes; 0 means one per CPU core.
-    ray_address
-        Address of a Ray cluster (``""``: start a local one).
+        IPOPT from the best candidates). The options of a solver not in use (``ipopt``,
+        ``batched``, ``polish``) do not enter the cache keys.
+    executor, workers, ray_address
+        Where shards run, never what they hold: ``"local"`` (a process pool of
+        ``workers`` processes, 0 for one per CPU core) or ``"ray"`` (the Ray cluster at
+        ``ray_address``; ``""`` starts a local one).
     shard_size
         Instances per task and per stored shard (the unit of resumption); 0 (default)
         means 10 for IPOPT and 100 for the batched solvers, which need larger batches.
@@ -128,16 +144,20 @@ class SolveConfig:
         The solvers' options.
     """
 
-    n: int = option(200, at_least(1))
+    n: int = option(200, at_least(1), first_stage="solve")
     seed: int = seed_option()
     solver: Literal["ipopt", "batched", "hybrid"] = "ipopt"
-    executor: Literal["local", "ray"] = "local"
-    workers: int = option(0, at_least(0))
-    ray_address: str = ""
-    shard_size: int = option(0, at_least(0))
-    polish: int = option(2, at_least(1))
-    ipopt: IpoptOptions = field(default_factory=IpoptOptions)
-    batched: BatchedOptions = field(default_factory=BatchedOptions)
+    executor: Literal["local", "ray"] = option("local", affects_results=False)
+    workers: int = option(0, at_least(0), affects_results=False)
+    ray_address: str = option("", affects_results=False)
+    shard_size: int = option(0, at_least(0), effective="resolved_shard_size")
+    polish: int = option(2, at_least(1), used_if=("solver", "hybrid"))
+    ipopt: IpoptOptions = field(
+        default_factory=IpoptOptions, metadata=nested(used_if=("solver", "ipopt", "hybrid"))
+    )
+    batched: BatchedOptions = field(
+        default_factory=BatchedOptions, metadata=nested(used_if=("solver", "batched", "hybrid"))
+    )
 
     def __post_init__(self) -> None:
         check_fields(self, "solve")
@@ -154,20 +174,6 @@ class SolveConfig:
         """``workers``, with 0 resolved to the number of CPU cores."""
         return self.workers or (os.cpu_count() or 1)
 
-    def results_hash(self, scenario: ScenarioConfig) -> str:
-        """Hash of what determines the solutions (not ``n`` or where they are computed)."""
-        d = dataclasses.asdict(self)
-        for key in ("n", "executor", "workers", "ray_address"):
-            d.pop(key)
-        d["shard_size"] = self.resolved_shard_size
-        if self.solver == "ipopt":
-            d.pop("batched")
-        if self.solver != "hybrid":
-            d.pop("polish")
-        if self.solver == "batched":
-            d.pop("ipopt")
-        return stable_hash({"scenario": dataclasses.asdict(scenario), "solve": d})
-
 
 @dataclass(frozen=True)
 class ClusterConfig:
@@ -179,8 +185,7 @@ class ClusterConfig:
         ``"landmark_mds"`` (default: an embedding of the Algorithm 1 distances through
         landmark trajectories) or ``"distance_rows"`` (the paper's rows of ``D``).
     criterion
-        ``"pyclustering_bic"`` (default: the criterion the paper ran, and the one that found
-        planted trajectory families reliably in our measurements), ``"bic"`` (Pelleg and
+        ``"pyclustering_bic"`` (default: the criterion the paper ran), ``"bic"`` (Pelleg and
         Moore), ``"aic"`` or ``"mic"`` (the paper's appendix).
     covariance
         Likelihood model of the criterion: ``"spherical"`` (Pelleg and Moore) or
@@ -219,54 +224,52 @@ class ClusterConfig:
             )
 
 
+_CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerOptions))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """The controller-training stage (Algorithms 3 and 4), and the single-RNN baseline.
 
-    ``n_train`` new instances (seeded apart from the solve stage's) are split by the
-    classifier's prediction; the other keys are :class:`~stlsynth.train.ControllerOptions`
-    fields, with its defaults and ranges (paper Table III: lr 0.01, 30 epochs, batch 8, one
-    layer of 32), except:
+    A configuration file writes the keys of ``controller`` in the ``[train]`` table, beside
+    those below.
 
+    Parameters
+    ----------
+    n_train
+        New instances (seeded apart from the solve stage's, by ``controller.seed``), split
+        by the classifier's prediction.
+    controller
+        How every controller is trained (paper Table III: lr 0.01, 30 epochs, batch 8, one
+        layer of 32).
     init_from_single
         Beyond the paper: train the single controller first, then start every cluster's
         controller from it and fine-tune it on the cluster's instances for
         ``finetune_epochs`` at ``finetune_lr`` (smooth temperature fixed at
-        ``temperature_end``), instead of training each from scratch.
+        ``controller.temperature_end``), instead of training each from scratch.
+    finetune_epochs, finetune_lr
+        The fine-tuning of ``init_from_single``.
     workers
         Controllers trained at the same time, each in its own process (0 = one per CPU
         core). It changes where they are trained, not what they learn.
     """
 
     n_train: int = option(2000, at_least(1))
-    seed: int = same_as(ControllerOptions, "seed")
-    lr: float = same_as(ControllerOptions, "lr")
-    epochs: int = same_as(ControllerOptions, "epochs")
-    batch_size: int = same_as(ControllerOptions, "batch_size")
-    hidden: int = same_as(ControllerOptions, "hidden")
-    cell: Literal["lstm", "gru", "rnn"] = "lstm"
-    grad_clip: float = same_as(ControllerOptions, "grad_clip")
-    temperature_start: float = same_as(ControllerOptions, "temperature_start")
-    temperature_end: float = same_as(ControllerOptions, "temperature_end")
-    control_eps: float = same_as(ControllerOptions, "control_eps")
-    lr_schedule: Literal["constant", "cosine"] = "constant"
-    warmup_epochs: float = same_as(ControllerOptions, "warmup_epochs")
-    threads: int = same_as(ControllerOptions, "threads")
+    controller: ControllerOptions = field(
+        default_factory=ControllerOptions, metadata=nested(inline=True)
+    )
     init_from_single: bool = False
     finetune_epochs: int = option(10, at_least(1))
     finetune_lr: float = option(1e-3, positive())
-    workers: int = option(0, at_least(0))
+    workers: int = option(0, at_least(0), affects_results=False)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
-        self.controller_options()  # the checks across fields (warmup_epochs <= epochs)
 
-    def controller_options(self) -> ControllerOptions:
-        """The options of :func:`~stlsynth.train.fit_controller` (training from scratch)."""
-        d = dataclasses.asdict(self)
-        for key in ("n_train", "init_from_single", "finetune_epochs", "finetune_lr", "workers"):
-            d.pop(key)
-        return ControllerOptions(**d)
+    @property
+    def seed(self) -> int:
+        """The stage's seed: of its instances and of the controllers' initial weights."""
+        return self.controller.seed
 
     @property
     def n_workers(self) -> int:
@@ -276,13 +279,34 @@ class TrainConfig:
     def finetune_options(self) -> ControllerOptions:
         """The options of the fine-tuning of cluster controllers (``init_from_single``)."""
         return dataclasses.replace(
-            self.controller_options(),
+            self.controller,
             epochs=self.finetune_epochs,
             lr=self.finetune_lr,
             lr_schedule="constant",
             warmup_epochs=0.0,
-            temperature_start=self.temperature_end,
+            temperature_start=self.controller.temperature_end,
         )
+
+    def controller_options(self) -> ControllerOptions:
+        """Deprecated: :attr:`controller`."""
+        warnings.warn(
+            "TrainConfig.controller_options() is deprecated: use TrainConfig.controller",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.controller
+
+    def __getattr__(self, name: str) -> Any:
+        """Deprecated: a field of :attr:`controller` read as ``train.<field>``."""
+        controller = self.__dict__.get("controller")
+        if controller is None or name not in _CONTROLLER_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        warnings.warn(
+            f"TrainConfig.{name} is deprecated: use TrainConfig.controller.{name}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(controller, name)
 
 
 @dataclass(frozen=True)
@@ -344,17 +368,22 @@ class RefineConfig:
     ``"robustness"`` the most robust one, as in the rounds. ``keep``: ``"best"`` (default)
     keeps the controllers of the round (0 = the train stage's) whose best controller
     satisfies the most training instances, ``"last"`` those of the last round.
+
+    A round's controllers depend on the train stage and on ``epochs``, ``lr`` and
+    ``batch_size``, not on the fields used after the rounds (``rounds``, ``classifier_*``,
+    ``label``, ``keep``): those enter the key of the whole stage only (``first_stage``), so
+    raising ``rounds`` keeps the rounds already trained.
     """
 
     enabled: bool = False
-    rounds: int = option(2, at_least(0))
+    rounds: int = option(2, at_least(0), first_stage="refine")
     epochs: int = option(10, at_least(1))
     lr: float = option(1e-3, positive())
     batch_size: int = option(64, at_least(1))
-    classifier_epochs: int = option(100, at_least(1))
-    classifier_batch_size: int = option(128, at_least(1))
-    label: Literal["objective", "robustness"] = "objective"
-    keep: Literal["best", "last"] = "best"
+    classifier_epochs: int = option(100, at_least(1), first_stage="refine")
+    classifier_batch_size: int = option(128, at_least(1), first_stage="refine")
+    label: Literal["objective", "robustness"] = option("objective", first_stage="refine")
+    keep: Literal["best", "last"] = option("best", first_stage="refine")
 
     def __post_init__(self) -> None:
         check_fields(self, "refine")
@@ -397,22 +426,46 @@ def _key(key: Any) -> str:
     return text[1:-1] if isinstance(key, str) else text
 
 
+@functools.cache
+def table_keys(cls: type) -> tuple[str, ...]:
+    """The keys of the table that options ``cls`` are read from, sorted: its fields, with
+    those of its inline nested options (see :func:`~stlsynth.validation.nested`) in place
+    of the field that holds them.
+
+    Raises
+    ------
+    TypeError
+        If an inline field's key is also a key of ``cls`` (the table would be ambiguous).
+    """
+    hints = typing.get_type_hints(cls)
+    keys: list[str] = []
+    for f in (f for f in dataclasses.fields(cls) if f.init):
+        keys += table_keys(hints[f.name]) if is_inline(f) else [f.name]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise TypeError(f"{cls.__name__}: keys {', '.join(twice)} appear twice in its table")
+    return tuple(sorted(keys))
+
+
 def _build(cls: type, data: Any, where: str) -> Any:
     """The options ``cls`` of table ``data`` read at ``where``: unknown keys refused,
     nested tables built, every value checked by ``cls`` itself (naming ``where.key``)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where} must be a table, got {show(data)}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - fields, key=str)
+    known = table_keys(cls)
+    unknown = sorted(set(data) - set(known), key=str)
     if unknown:
-        raise ConfigError(
-            f"{where}.{_key(unknown[0])}: unknown key (known: {', '.join(sorted(fields))})"
-        )
-    kwargs = {
-        k: _build(hints[k], v, f"{where}.{k}") if dataclasses.is_dataclass(hints[k]) else v
-        for k, v in data.items()
-    }
+        raise ConfigError(f"{where}.{_key(unknown[0])}: unknown key (known: {', '.join(known)})")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in (f for f in dataclasses.fields(cls) if f.init):
+        tp = hints[f.name]
+        if is_inline(f):
+            kwargs[f.name] = _build(tp, {k: data[k] for k in table_keys(tp) if k in data}, where)
+        elif f.name in data:
+            value = data[f.name]
+            nested_table = dataclasses.is_dataclass(tp)
+            kwargs[f.name] = _build(tp, value, f"{where}.{f.name}") if nested_table else value
     try:
         return cls(**kwargs)
     except FieldError as exc:
@@ -473,7 +526,19 @@ def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     out = {"scenario": scenario}
     for f in dataclasses.fields(config):
         if f.name != "scenario":
-            out[f.name] = _thaw(dataclasses.asdict(getattr(config, f.name)))
+            out[f.name] = _table(getattr(config, f.name))
+    return out
+
+
+def _table(options: Any) -> dict[str, Any]:
+    """``options`` as the table a configuration file writes (inline options merged)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(options):
+        value = getattr(options, f.name)
+        if is_inline(f):
+            out.update(_table(value))
+        else:
+            out[f.name] = _table(value) if dataclasses.is_dataclass(value) else _thaw(value)
     return out
 
 
@@ -516,3 +581,88 @@ def load_config(path: str | Path) -> ExperimentConfig:
 def dump_config(config: ExperimentConfig) -> str:
     """The configuration as TOML text that :func:`load_config` reads back."""
     return tomli_w.dumps(config_to_dict(config))
+
+
+# --------------------------------------------------------------------------- cache keys
+
+#: The stages in order, each with the sections it is the first to read. ``solve_shard`` is
+#: one shard of the solve stage (its instances' solutions, whatever ``solve.n``),
+#: ``refine_round`` one round of the refine stage (see :class:`RefineConfig`).
+STAGES: dict[str, tuple[str, ...]] = {
+    "solve_shard": ("scenario", "solve"),
+    "solve": (),
+    "cluster": ("cluster",),
+    "classify": ("classify",),
+    "train": ("train",),
+    "refine_round": ("refine",),
+    "refine": (),
+    "evaluate": ("evaluate",),
+}
+
+
+def stage_key(config: ExperimentConfig, stage: str) -> str:
+    """The cache key of ``stage``'s results under ``config``: a hash of every field that
+    determines them.
+
+    A field enters the key of the first stage that reads its section, or of its declared
+    ``first_stage`` (see :class:`~stlsynth.validation.KeyRole`), and of every later stage:
+    each key after the first hashes the key before it. Fields that do not affect the
+    results and options not in use (``used_if``) enter no key.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    stage
+        One of :data:`STAGES`.
+
+    Raises
+    ------
+    ValueError
+        For a stage that is not one of :data:`STAGES`.
+    """
+    if stage not in STAGES:
+        raise ValueError(f"unknown stage {stage!r} (known: {', '.join(STAGES)})")
+    key = None
+    for name in STAGES:
+        fields = _stage_fields(config, name)
+        key = stable_hash(fields if key is None else {"after": key, "stage": name, **fields})
+        if name == stage:
+            return key
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _section_stage(section: str) -> str:
+    """The first stage that reads ``section``."""
+    return next(stage for stage, sections in STAGES.items() if section in sections)
+
+
+def _stage_fields(config: ExperimentConfig, stage: str) -> dict[str, Any]:
+    """The fields that enter the keys first at ``stage``, by section (nested as the
+    options are); those of the first stage are those that solved shards were keyed by."""
+    out = {}
+    for f in dataclasses.fields(config):
+        values = _counted(getattr(config, f.name), stage, _section_stage(f.name))
+        if values:
+            out[f.name] = values
+    return out
+
+
+def _counted(options: Any, stage: str, first: str) -> dict[str, Any]:
+    """The fields of ``options`` that enter the keys first at ``stage`` (``first``: where
+    a field with no ``first_stage`` of its own enters)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(options):
+        role = field_key_role(f)
+        if not role.counts(options):
+            continue
+        value = getattr(options, role.effective or f.name)
+        entry = role.first_stage or first
+        if entry not in STAGES:
+            raise ValueError(f"{type(options).__name__}.{f.name}: unknown stage {entry!r}")
+        if dataclasses.is_dataclass(value):
+            if inner := _counted(value, stage, entry):
+                out[f.name] = inner
+        elif entry == stage:
+            out[f.name] = value
+    return out

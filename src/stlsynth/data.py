@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import numbers
 import os
 import secrets
 import struct
@@ -329,16 +330,21 @@ class ShardStore:
 
     Raises
     ------
+    TypeError, ValueError
+        When ``n_items`` or ``shard_size`` is not an integer, or not positive.
+    ConfigError
+        When the folder holds shards for another configuration hash or shard size.
     StlsynthError
         When the manifest is unreadable or malformed, or a shard of an older manifest
         holds the wrong items; the message names the file.
     """
 
     def __init__(self, folder: str | Path, config_hash: str, n_items: int, shard_size: int):
-        if n_items <= 0:
-            raise ConfigError(f"n must be > 0, got {n_items}")
-        if shard_size <= 0:
-            raise ConfigError(f"shard_size must be > 0, got {shard_size}")
+        for name, value in (("n_items", n_items), ("shard_size", shard_size)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise TypeError(f"{name} must be an integer, got {value!r}")
+            if value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
         self.folder = Path(folder)
         self.config_hash = config_hash
         self.n_items = n_items

@@ -19,7 +19,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from stlsynth.errors import ConfigError
+from stlsynth.errors import StlsynthError
 
 __all__ = ["Executor", "LocalExecutor", "RayExecutor", "die_with_parent", "make_executor"]
 
@@ -130,11 +130,18 @@ class LocalExecutor(Executor):
     ----------
     workers
         Number of processes, >= 1.
+
+    Raises
+    ------
+    TypeError, ValueError
+        When ``workers`` is not an integer, or below 1.
     """
 
     def __init__(self, workers: int):
-        if not isinstance(workers, int) or workers < 1:
-            raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+        if isinstance(workers, bool) or not isinstance(workers, int):
+            raise TypeError(f"workers must be an integer >= 1, got {workers!r}")
+        if workers < 1:
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers = workers
         self._pool: ProcessPoolExecutor | None = None
 
@@ -176,14 +183,19 @@ class RayExecutor(Executor):
         empty to start a local one.
     num_cpus
         CPUs of a local cluster (ignored when connecting to an existing one).
+
+    Raises
+    ------
+    StlsynthError
+        When Ray is not installed.
     """
 
     def __init__(self, address: str = "", num_cpus: int | None = None):
         try:
             import ray
         except ImportError:
-            raise ConfigError(
-                "solve.executor = 'ray' needs Ray: pip install 'stlsynth[ray]'"
+            raise StlsynthError(
+                "the Ray executor needs Ray, which is not installed (pip install 'stlsynth[ray]')"
             ) from None
         self._ray = ray
         if not ray.is_initialized():
@@ -212,9 +224,16 @@ class RayExecutor(Executor):
 
 
 def make_executor(name: str, workers: int = 1, ray_address: str = "") -> Executor:
-    """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`."""
+    """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`.
+
+    Raises
+    ------
+    ValueError
+        For another ``name`` (a configuration's ``solve.executor`` is checked when it is
+        loaded, so this is a caller's mistake).
+    """
     if name == "local":
         return LocalExecutor(workers)
     if name == "ray":
         return RayExecutor(ray_address, num_cpus=workers)
-    raise ConfigError(f"solve.executor: unknown executor {name!r} (known: local, ray)")
+    raise ValueError(f"unknown executor {name!r} (known: local, ray)")

@@ -19,6 +19,18 @@ normalised value. The first failure raises a :class:`FieldError`, a
 :class:`~stlsynth.errors.ConfigError` (hence a ``ValueError``) of one line naming
 ``section.key``, e.g. ``solve.seed must be >= 0, got -1``; a configuration reader names the
 key by where it read it (:meth:`FieldError.readdressed`).
+
+A field also states, once, how it enters the cache keys of the stages that use it (a
+:class:`KeyRole`, read by :func:`stlsynth.config.stage_key`)::
+
+    workers: int = option(0, at_least(0), affects_results=False)  # where work runs
+    rounds: int = option(2, at_least(0), first_stage="refine")
+    ipopt: IpoptOptions = field(
+        default_factory=IpoptOptions, metadata=nested(used_if=("solver", "ipopt", "hybrid"))
+    )
+
+and nested options whose keys a configuration file writes in the table of the options that
+hold them are declared with ``metadata=nested(inline=True)``.
 """
 
 from __future__ import annotations
@@ -42,6 +54,7 @@ __all__ = [
     "Each",
     "FieldError",
     "Interval",
+    "KeyRole",
     "NonEmpty",
     "Ordered",
     "Rule",
@@ -51,7 +64,10 @@ __all__ = [
     "box",
     "check_fields",
     "each",
+    "field_key_role",
     "field_rules",
+    "is_inline",
+    "nested",
     "non_empty",
     "option",
     "ordered",
@@ -65,6 +81,8 @@ __all__ = [
 MAX_SEED = 2**32 - 1
 
 _RULES = "stlsynth.rules"
+_KEY_ROLE = "stlsynth.key_role"
+_INLINE = "stlsynth.inline"
 
 
 class _Short(reprlib.Repr):
@@ -258,9 +276,68 @@ def each(*rules: Rule) -> Each:
 # ---------------------------------------------------------------------- declarations
 
 
-def option(default: Any, *rules: Rule) -> Any:
-    """A dataclass field with ``default`` and the declared ``rules``."""
-    return dataclasses.field(default=default, metadata={_RULES: rules})
+@dataclass(frozen=True)
+class KeyRole:
+    """How a field enters the cache keys of the stages (see :func:`stlsynth.config.stage_key`).
+
+    Parameters
+    ----------
+    affects_results
+        ``False`` for a field that says only where or how fast work runs, never what it
+        computes: it enters no key, so changing it reuses every result.
+    first_stage
+        The first stage whose key the field enters (and every later one's); ``""``: the
+        first stage that reads the field's section.
+    used_if
+        ``(field, value, ...)``: the field enters the keys only while the field ``field`` of
+        the same options holds one of the values (options of a solver not in use do not
+        count); empty: always.
+    effective
+        The attribute of the options that holds the value the field takes in effect (a 0
+        that means "the default" resolved), which the key holds instead; ``""``: the field.
+    """
+
+    affects_results: bool = True
+    first_stage: str = ""
+    used_if: tuple[str, ...] = ()
+    effective: str = ""
+
+    def __post_init__(self) -> None:
+        if self.used_if and len(self.used_if) < 2:
+            raise ValueError(f"used_if needs a field and at least one value, got {self.used_if}")
+
+    def counts(self, options: Any) -> bool:
+        """Whether the field enters the keys for these ``options`` (those that hold it)."""
+        if not self.affects_results:
+            return False
+        return not self.used_if or getattr(options, self.used_if[0]) in self.used_if[1:]
+
+
+def option(
+    default: Any,
+    *rules: Rule,
+    affects_results: bool = True,
+    first_stage: str = "",
+    used_if: tuple[str, ...] = (),
+    effective: str = "",
+) -> Any:
+    """A dataclass field with ``default``, the declared ``rules`` and its :class:`KeyRole`."""
+    role = KeyRole(affects_results, first_stage, used_if, effective)
+    return dataclasses.field(default=default, metadata={_RULES: rules, _KEY_ROLE: role})
+
+
+def nested(*, inline: bool = False, used_if: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The metadata of a field of nested options, for ``dataclasses.field``.
+
+    Parameters
+    ----------
+    inline
+        Whether a configuration file writes the nested options' keys in the table of the
+        options holding them (``[train] epochs = 30``) rather than in a table of their own.
+    used_if
+        As :attr:`KeyRole.used_if`.
+    """
+    return {_KEY_ROLE: KeyRole(used_if=used_if), _INLINE: inline}
 
 
 def seed_option(default: int = 0) -> Any:
@@ -277,6 +354,20 @@ def same_as(cls: type, name: str) -> Any:
 def field_rules(f: dataclasses.Field) -> tuple[Rule, ...]:
     """The rules declared on a dataclass field (empty where none are)."""
     return tuple(f.metadata.get(_RULES, ()))
+
+
+def field_key_role(f: dataclasses.Field) -> KeyRole:
+    """How a dataclass field enters the cache keys (the default role where none is declared:
+    it affects the results)."""
+    return f.metadata.get(_KEY_ROLE, _COUNTS)
+
+
+def is_inline(f: dataclasses.Field) -> bool:
+    """Whether a field of nested options is written in the table of the options holding it."""
+    return bool(f.metadata.get(_INLINE, False))
+
+
+_COUNTS = KeyRole()
 
 
 # --------------------------------------------------------------------------- checker
