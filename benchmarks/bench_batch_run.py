@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from stlsynth.config import load_config
-from stlsynth.models import SinglePolicy, rollout
+from stlsynth.models import RNNController, rollout
 from stlsynth.stl import robustness
 from stlsynth.train import fit_controller, load_module
 
@@ -30,9 +30,7 @@ from stlsynth.train import fit_controller, load_module
 def satisfied(scenario, controller, inst) -> float:
     """Exact fraction satisfied of ``controller`` on ``inst``."""
     with torch.no_grad():
-        X, _ = rollout(
-            scenario.system, SinglePolicy(controller), inst.x0, inst.params, scenario.horizon
-        )
+        X, _ = rollout(controller, scenario.system, inst.x0, inst.params, scenario.horizon)
         p = torch.as_tensor(inst.params, dtype=torch.float32)
         return (robustness(scenario.spec(p), X) > 0).float().mean().item()
 
@@ -111,7 +109,8 @@ def main() -> None:
             seed=seed,
         )
         t0 = time.perf_counter()
-        ctl, _ = fit_controller(scenario, inst.x0, inst.params, changed, name="single")
+        model = RNNController.for_system(scenario.system, changed, inst.params.shape[2])
+        ctl, _ = fit_controller(model, scenario, inst.x0, inst.params, changed, name="single")
         report(f"batch {batch}", ctl, changed, time.perf_counter() - t0)
 
 

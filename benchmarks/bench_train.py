@@ -20,8 +20,7 @@ import time
 
 import torch
 
-from stlsynth.models import RNNController, SinglePolicy, rollout
-from stlsynth.models.policy import _rollout_controller
+from stlsynth.models import RNNController, rollout
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import Smooth, robustness
 from stlsynth.train import ControllerOptions, fit_controller
@@ -42,7 +41,7 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
     spec = sc.spec(p)
 
     def step() -> None:
-        X, U = _rollout_controller(ctl, sc.system, x0, p, sc.horizon)
+        X, U = rollout(ctl, sc.system, x0, p, sc.horizon)
         loss = (
             -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
         )
@@ -62,7 +61,7 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
 def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float:
     inst = sc.instances(0, "bench-test", range(n))
     with torch.no_grad():
-        X, _ = rollout(sc.system, SinglePolicy(ctl), inst.x0, inst.params, sc.horizon)
+        X, _ = rollout(ctl, sc.system, inst.x0, inst.params, sc.horizon)
         p = torch.as_tensor(inst.params, dtype=torch.float32)
         return (robustness(sc.spec(p), X) > 0).float().mean().item()
 
@@ -109,7 +108,8 @@ def main() -> None:
     for lr, batch in ((0.01, 8), (0.01, 256), (0.003, 8), (0.003, 64), (0.003, 256)):
         opts = ControllerOptions(epochs=args.epochs_compare, batch_size=batch, lr=lr, seed=0)
         t0 = time.perf_counter()
-        ctl, log = fit_controller(sc, inst.x0, inst.params, opts, name="bench")
+        model = RNNController.for_system(sc.system, opts, inst.params.shape[2])
+        ctl, log = fit_controller(model, sc, inst.x0, inst.params, opts, name="bench")
         print(
             json.dumps(
                 {

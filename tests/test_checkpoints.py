@@ -25,8 +25,8 @@ from stlsynth.checkpoints import (
     restore_optimizer,
     save_module,
 )
-from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.models import DeepSetsClassifier, RNNController
+from stlsynth.errors import StlsynthError
+from stlsynth.models import Controller, DeepSetsClassifier, Model, RNNController
 
 META = {"epoch": 3, "config_hash": "abc", "log": [{"loss": 0.5}]}
 
@@ -49,8 +49,8 @@ def _controller(hidden: int = 4) -> tuple[RNNController, torch.optim.Adam]:
     torch.manual_seed(0)
     ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=hidden)
     opt = torch.optim.Adam(ctl.parameters(), lr=1e-2)
-    x = torch.randn(3, 5)
-    u, _ = ctl.step(x, torch.rand(3, 2, 3), ctl.initial_state(3, x))
+    x, p = torch.randn(3, 5), torch.rand(3, 2, 3)
+    u, _ = ctl.step(x, p, ctl.initial_state(x, p))
     u.sum().backward()
     opt.step()  # an optimiser with state to save
     return ctl, opt
@@ -257,8 +257,19 @@ def test_load_refuses_a_controller_where_a_classifier_is_expected(saved, tmp_pat
         match=r"classifier\.safetensors': holds a RNNController, not the DeepSetsClassifier",
     ):
         load_module(clf_path, kind=DeepSetsClassifier)
-    with pytest.raises(ConfigError, match="kind must be one of"):
+    with pytest.raises(TypeError, match="kind must be a model class"):
         load_module(saved, kind=torch.nn.Linear)
+    with pytest.raises(TypeError, match="kind must be a model class"):
+        load_module(saved, kind="RNNController")
+
+
+def test_load_with_a_base_class_accepts_any_kind_below_it(saved, tmp_path):
+    assert type(load_module(saved, kind=Controller)[0]) is RNNController
+    assert type(load_module(saved, kind=Model)[0]) is RNNController
+    clf_path = tmp_path / "classifier.safetensors"
+    save_module(clf_path, DeepSetsClassifier(5, 2, hidden_a=(4,), hidden_b=(4,)), META)
+    with pytest.raises(StlsynthError, match="holds a DeepSetsClassifier, not the Controller"):
+        load_module(clf_path, kind=Controller)
 
 
 def test_load_refuses_a_file_written_without_an_integrity_hash(saved):

@@ -10,7 +10,13 @@ import pytest
 import torch
 
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.models import SinglePolicy, rollout
+from stlsynth.models import (
+    ClassifierSwitch,
+    Objective,
+    RNNController,
+    SimulateSelect,
+    rollout,
+)
 from stlsynth.stl import Box, parse
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import (
@@ -48,10 +54,16 @@ class ReachBox:
 
 def _satisfied(scenario, controller, x0, params):
     with torch.no_grad():
-        X, _ = rollout(scenario.system, SinglePolicy(controller), x0, params, scenario.horizon)
+        X, _ = rollout(controller, scenario.system, x0, params, scenario.horizon)
         from stlsynth.stl import robustness
 
         return (robustness(scenario.spec(None), X) > 0).float().mean().item()
+
+
+def _fit(scenario, x0, params, options, **kwargs):
+    """``fit_controller`` of the default controller for the scenario's system."""
+    model = RNNController.for_system(scenario.system, options, np.shape(params)[2])
+    return fit_controller(model, scenario, x0, params, options, **kwargs)
 
 
 def test_controller_training_raises_satisfaction_on_a_reach_task(tmp_path):
@@ -59,13 +71,11 @@ def test_controller_training_raises_satisfaction_on_a_reach_task(tmp_path):
     x0, params = sc.sample(256, 0)
     opts = ControllerOptions(epochs=8, batch_size=32, lr=1e-2, hidden=16, seed=0)
     torch.manual_seed(opts.seed)
-    from stlsynth.models import RNNController
-
     untrained = RNNController(4, 2, sc.system.u_min, sc.system.u_max, hidden=16)
     untrained.fit_normalization(torch.as_tensor(x0).float(), torch.as_tensor(params).float())
     test_x0, test_p = sc.sample(256, 1)
     before = _satisfied(sc, untrained, test_x0, test_p)
-    ctl, log = fit_controller(sc, x0, params, opts)
+    ctl, log = _fit(sc, x0, params, opts)
     after = _satisfied(sc, ctl, test_x0, test_p)
     assert before < 0.2 and after > 0.9, (before, after)
     assert len(log.epochs) == 8 and log.epochs[-1].satisfied > 0.9
@@ -92,7 +102,7 @@ def test_killed_training_resumes_to_identical_weights(tmp_path):
     sc = ReachBox()
     x0, params = sc.sample(48, 2)
     opts = ControllerOptions(epochs=4, batch_size=16, hidden=8)
-    ref, ref_log = fit_controller(
+    ref, ref_log = _fit(
         sc, x0, params, opts, checkpoint=tmp_path / "a.safetensors", config_hash="h"
     )
 
@@ -102,24 +112,20 @@ def test_killed_training_resumes_to_identical_weights(tmp_path):
 
     ckpt = tmp_path / "b.safetensors"
     with pytest.raises(_Kill):
-        fit_controller(
-            sc, x0, params, opts, checkpoint=ckpt, config_hash="h", progress=kill_after_two
-        )
+        _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="h", progress=kill_after_two)
     assert load_module(ckpt)[1]["epoch"] == 2
-    resumed, log = fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+    resumed, log = _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
     for (k, a), b in zip(ref.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), k
     assert [e.loss for e in log.epochs] == [e.loss for e in ref_log.epochs]
     with pytest.raises(ConfigError, match="another configuration"):
-        fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="other")
+        _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="other")
 
 
 def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
     rng = np.random.default_rng(0)
     x0, params = rng.normal(size=(20, 5)), rng.uniform(0, 5, (20, 2, 3))
     clf, _ = fit_classifier(x0, params, (x0[:, 0] > 0).astype(int), ClassifierOptions(epochs=1))
-    from stlsynth.models import RNNController
-
     ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0))
     models = tmp_path / "models"
     save_module(models / "classifier.safetensors", clf, {"epoch": 1})
@@ -130,7 +136,7 @@ def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
     xt, pt = torch.as_tensor(x0).float(), torch.as_tensor(params).float()
     torch.testing.assert_close(switching.classifier(xt, pt), clf(xt, pt))
     single = load_policy(tmp_path, "single")
-    state = ctl.initial_state(20, xt)
+    state = ctl.initial_state(xt, pt)
     torch.testing.assert_close(single.controller.step(xt, pt, state)[0], ctl.step(xt, pt, state)[0])
     with pytest.raises(StlsynthError, match="does not exist"):
         load_policy(tmp_path / "nowhere", "single")
@@ -182,9 +188,9 @@ def test_warmup_changes_training_only_when_set():
     task = ReachBox()
     x0, params = task.sample(6, 0)
     base = ControllerOptions(epochs=2, batch_size=3, hidden=4, lr=1e-2)
-    a, _ = fit_controller(task, x0, params, base)
-    b, _ = fit_controller(task, x0, params, replace(base, warmup_epochs=1e-9))
-    c, _ = fit_controller(task, x0, params, replace(base, warmup_epochs=1.0))
+    a, _ = _fit(task, x0, params, base)
+    b, _ = _fit(task, x0, params, replace(base, warmup_epochs=1e-9))
+    c, _ = _fit(task, x0, params, replace(base, warmup_epochs=1.0))
     for pa, pb in zip(a.parameters(), b.parameters()):
         assert torch.equal(pa, pb)
     assert any(not torch.equal(pa, pc) for pa, pc in zip(a.parameters(), c.parameters()))
@@ -196,9 +202,9 @@ def test_resume_refuses_a_checkpoint_of_another_architecture(tmp_path):
     x0, params = sc.sample(8, 0)
     ckpt = tmp_path / "c.safetensors"
     opts = ControllerOptions(epochs=1, batch_size=8, hidden=4)
-    fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+    _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
     with pytest.raises(StlsynthError, match=r"another architecture .*hidden 4, not 8"):
-        fit_controller(sc, x0, params, replace(opts, hidden=8), checkpoint=ckpt, config_hash="h")
+        _fit(sc, x0, params, replace(opts, hidden=8), checkpoint=ckpt, config_hash="h")
 
 
 def test_resume_refuses_a_classifier_checkpoint_in_place_of_a_controller(tmp_path):
@@ -212,7 +218,7 @@ def test_resume_refuses_a_classifier_checkpoint_in_place_of_a_controller(tmp_pat
     )
     opts = ControllerOptions(epochs=1, batch_size=8, hidden=4)
     with pytest.raises(StlsynthError, match="holds a DeepSetsClassifier, not the RNNController"):
-        fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+        _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
 
 
 def test_resume_refuses_a_checkpoint_with_changed_weights(tmp_path):
@@ -220,9 +226,108 @@ def test_resume_refuses_a_checkpoint_with_changed_weights(tmp_path):
     x0, params = sc.sample(8, 0)
     ckpt = tmp_path / "c.safetensors"
     opts = ControllerOptions(epochs=2, batch_size=8, hidden=4)
-    fit_controller(sc, x0, params, replace(opts, epochs=1), checkpoint=ckpt, config_hash="h")
+    _fit(sc, x0, params, replace(opts, epochs=1), checkpoint=ckpt, config_hash="h")
     data = bytearray(ckpt.read_bytes())
     data[-4:] = b"\xff\xff\x7f\x7f"  # the last value becomes float32's largest
     ckpt.write_bytes(bytes(data))
     with pytest.raises(StlsynthError, match="corrupt"):
-        fit_controller(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+        _fit(sc, x0, params, opts, checkpoint=ckpt, config_hash="h")
+
+
+def test_for_system_is_seeded_by_the_options_and_leaves_the_global_random_state():
+    system = DoubleIntegrator(2, bound=0.5)
+    before = torch.random.get_rng_state()
+    a = RNNController.for_system(system, ControllerOptions(hidden=4, seed=3), 3)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    b = RNNController.for_system(system, ControllerOptions(hidden=4, seed=3), 3)
+    c = RNNController.for_system(system, ControllerOptions(hidden=4, seed=4), 3)
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters()))
+    assert not torch.equal(a.out.weight, c.out.weight)
+    want = {"n_x": 4, "n_u": 2, "u_min": [-0.5, -0.5], "u_max": [0.5, 0.5], "hidden": 4}
+    assert want.items() <= a.architecture().items()
+    gru = RNNController.for_system(system, ControllerOptions(cell="gru", hidden=5), 4)
+    assert (gru.architecture()["cell"], gru.architecture()["n_param"]) == ("gru", 4)
+
+
+def test_fine_tuning_a_copy_keeps_its_normalization_and_starts_from_its_weights():
+    """What the old ``init=`` did: pass a copy of the trained model with normalize=False."""
+    import copy
+
+    sc = ReachBox()
+    x0, params = sc.sample(16, 0)
+    opts = ControllerOptions(epochs=1, batch_size=8, hidden=4)
+    trained, _ = _fit(sc, x0, params, opts)
+    sub_x0, sub_p = x0[:4] + 0.5, params[:4]  # other statistics than the 16 it saw
+    tuned, log = fit_controller(
+        copy.deepcopy(trained), sc, sub_x0, sub_p, replace(opts, lr=1e-12), normalize=False
+    )
+    assert torch.equal(tuned.norm_x.mean, trained.norm_x.mean)
+    torch.testing.assert_close(tuned.out.weight, trained.out.weight, rtol=0, atol=1e-9)
+    refit, _ = fit_controller(copy.deepcopy(trained), sc, sub_x0, sub_p, opts)
+    assert not torch.equal(refit.norm_x.mean, trained.norm_x.mean)
+    assert len(log.epochs) == 1
+
+
+def test_fit_controller_in_the_old_form_warns_and_trains_the_default_controller():
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    opts = ControllerOptions(epochs=1, batch_size=4, hidden=4)
+    with pytest.warns(DeprecationWarning, match="pass the model first"):
+        old, old_log = fit_controller(sc, x0, params, opts)
+    new, new_log = _fit(sc, x0, params, opts)
+    assert old.architecture() == new.architecture()
+    assert all(
+        torch.equal(a, b) for a, b in zip(old.state_dict().values(), new.state_dict().values())
+    )
+    assert [e.loss for e in old_log.epochs] == [e.loss for e in new_log.epochs]
+    with pytest.raises(TypeError, match="trains a Controller, got Linear"):
+        fit_controller(torch.nn.Linear(2, 2), sc, x0, params, opts)
+
+
+def test_fit_controller_refuses_a_controller_without_parameters():
+    from stlsynth.models import Controller
+
+    class Zero(Controller, abstract=True):  # abstract=True: not registered
+        def initial_state(self, x0, params):
+            return ()
+
+        def step(self, x, params, state):
+            return x.new_zeros(len(x), 2), state
+
+        def architecture(self):
+            return {"kind": "Zero"}
+
+        @classmethod
+        def for_system(cls, system, options, n_param):
+            return cls()
+
+    sc = ReachBox()
+    x0, params = sc.sample(4, 0)
+    with pytest.raises(ValueError, match="the Zero has no parameters to train"):
+        fit_controller(Zero(), sc, x0, params, ControllerOptions(epochs=1))
+
+
+def test_load_policy_builds_the_policy_each_selection_names(tmp_path):
+    rng = np.random.default_rng(1)
+    x0, params = rng.normal(size=(12, 5)), rng.uniform(0, 5, (12, 2, 3))
+    clf, _ = fit_classifier(x0, params, (x0[:, 0] > 0).astype(int), ClassifierOptions(epochs=1))
+    models = tmp_path / "models"
+    save_module(models / "classifier.safetensors", clf, {"epoch": 1})
+    for c in (1, 2):
+        torch.manual_seed(c)
+        ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=3)
+        save_module(models / f"cluster-{c}.safetensors", ctl, {"epoch": 1})
+    switch = load_policy(tmp_path, "switching")
+    assert type(switch) is ClassifierSwitch and len(switch.controllers) == 2
+    cost = ReachBox().control_cost
+    sim = load_policy(tmp_path, "switching", select="simulate", rule=Objective(0.5, cost))
+    assert type(sim) is SimulateSelect and sim.rule == Objective(0.5, cost)
+    by_name = load_policy(
+        tmp_path, "switching", select="simulate", rule="objective", control_cost=cost, gamma=0.5
+    )
+    assert by_name.rule == sim.rule
+    for a, b in zip(switch.controllers, sim.controllers):
+        assert torch.equal(a.out.weight, b.out.weight)
+    assert not torch.equal(switch.controllers[0].out.weight, switch.controllers[1].out.weight)
+    with pytest.raises(ConfigError, match="select must be 'classifier' or 'simulate'"):
+        load_policy(tmp_path, "switching", select="random")

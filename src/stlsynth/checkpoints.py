@@ -5,8 +5,8 @@ tensors ``model.<key>`` (the module's state dict) and ``optim.<parameter>.<key>`
 optimiser's state, when one is saved), and three metadata entries in its JSON header:
 
 ``architecture``
-    JSON of the module's ``architecture()``: its ``kind`` (the class) and the arguments
-    that rebuild it.
+    JSON of the module's ``architecture()``: its ``kind`` (a class registered in
+    :data:`stlsynth.models.KINDS`) and the arguments that rebuild it.
 ``meta``
     JSON of the caller's metadata (epoch, training log, configuration hash, ...).
 ``sha256``
@@ -20,6 +20,7 @@ file and what is wrong.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
@@ -31,8 +32,8 @@ from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
 from stlsynth.data import atomic_write_bytes
-from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.models import DeepSetsClassifier, RNNController
+from stlsynth.errors import StlsynthError
+from stlsynth.models import KINDS, Model
 
 __all__ = [
     "KINDS",
@@ -42,12 +43,6 @@ __all__ = [
     "restore_optimizer",
     "save_module",
 ]
-
-KINDS: dict[str, type[torch.nn.Module]] = {
-    "DeepSetsClassifier": DeepSetsClassifier,
-    "RNNController": RNNController,
-}
-"""The module classes a model file can hold, by the ``kind`` of their architecture."""
 
 _FORMAT = b"stlsynth checkpoint v1"
 _MAX_HEADER = 100_000_000  # the safetensors limit on the JSON header's size
@@ -116,7 +111,8 @@ def save_module(
     path
         The file; readers see the old one or the new one, whole.
     module
-        A module with an ``architecture()`` method (one of :data:`KINDS`).
+        A module with an ``architecture()`` method (a :class:`~stlsynth.models.Model`, of a
+        kind in :data:`~stlsynth.models.KINDS`, for :func:`load_module` to rebuild it).
     meta
         JSON-serialisable metadata, returned by :func:`load_module` and
         :func:`checkpoint_meta`.
@@ -237,16 +233,19 @@ def _read_verified(path: Path) -> tuple[dict, dict, dict[str, torch.Tensor]]:
     return arch, info, tensors
 
 
-def _build(arch: dict, kind: type[torch.nn.Module] | None) -> torch.nn.Module:
-    """The module (on the meta device: no memory) that an architecture describes."""
-    name = arch.pop("kind", None)
+def _build(arch: dict, kind: type[Model], device: str | None = None) -> Model:
+    """The module that an architecture describes (``device="meta"``: no memory).
+
+    Raises ValueError unless it names a registered subclass of ``kind`` that builds.
+    """
+    name = arch.get("kind")
     if not isinstance(name, str) or name not in KINDS:
         raise ValueError(f"holds an unknown kind of model {name!r} (known: {', '.join(KINDS)})")
-    if kind is not None and KINDS[name] is not kind:
+    if not issubclass(KINDS[name], kind):
         raise ValueError(f"holds a {name}, not the {kind.__name__} expected")
     try:
-        with torch.device("meta"):
-            return KINDS[name](**arch)
+        with torch.device(device) if device else contextlib.nullcontext():
+            return kind.from_architecture(arch)
     except (TypeError, ValueError, RuntimeError, OverflowError, LookupError, AttributeError) as err:
         raise ValueError(f"its {name} architecture cannot be built ({err})") from None
 
@@ -271,9 +270,7 @@ def _check_tensors(probe: torch.nn.Module, tensors: dict[str, torch.Tensor]) -> 
         )
 
 
-def load_module(
-    path: str | Path, kind: type[torch.nn.Module] | None = None
-) -> tuple[torch.nn.Module, dict, dict]:
+def load_module(path: str | Path, kind: type[Model] | None = None) -> tuple[Model, dict, dict]:
     """Rebuild a module from a model file written by :func:`save_module`, verified.
 
     Parameters
@@ -281,7 +278,9 @@ def load_module(
     path
         The model file.
     kind
-        The class expected (one of :data:`KINDS`); ``None`` accepts any of them.
+        The class expected: the file must hold an instance of it or of a subclass
+        (:class:`~stlsynth.models.Controller`: any controller; ``Model``, or ``None``:
+        any registered kind).
 
     Returns
     -------
@@ -293,21 +292,26 @@ def load_module(
     StlsynthError
         One line naming the file and what is wrong: it does not exist, is not a
         safetensors file, is truncated, has no integrity hash or one that differs from its
-        contents, holds an unknown kind or another kind than ``kind``, or its architecture
+        contents, holds an unknown kind or one that is not a ``kind``, or its architecture
         does not match its tensors.
+    TypeError
+        If ``kind`` is not a model class.
     """
-    if kind is not None and kind not in KINDS.values():
-        raise ConfigError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    kind = Model if kind is None else kind
+    if not (isinstance(kind, type) and issubclass(kind, Model)):
+        raise TypeError(
+            f"kind must be a model class (stlsynth.models.Model or a subclass: "
+            f"{', '.join(KINDS)}), got {kind!r}"
+        )
     path = Path(path)
     if not path.is_file():
         raise StlsynthError(f"model file {str(path)!r} does not exist")
     try:
         arch, meta, tensors = _read_verified(path)
-        probe = _build(dict(arch), kind)
-        _check_tensors(probe, tensors)
+        _check_tensors(_build(arch, kind, "meta"), tensors)
+        module = _build(arch, kind)
     except ValueError as err:
         raise StlsynthError(f"model file {str(path)!r}: {err}") from None
-    module = type(probe)(**{k: v for k, v in arch.items() if k != "kind"})
     module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     optim = {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}
     return module, meta, optim

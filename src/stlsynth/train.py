@@ -10,9 +10,11 @@ epoch and ends with the same weights as an uninterrupted one.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,8 +26,18 @@ import torch
 from stlsynth.checkpoints import checkpoint_meta, load_module, restore_optimizer, save_module
 from stlsynth.data import instance_rng
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.models import DeepSetsClassifier, RNNController, SinglePolicy, SwitchingPolicy
-from stlsynth.models.policy import _rollout_controller
+from stlsynth.models import (
+    ClassifierSwitch,
+    Controller,
+    DeepSetsClassifier,
+    Policy,
+    RNNController,
+    SelectionRule,
+    SimulateSelect,
+    SinglePolicy,
+    rollout,
+    selection_rule,
+)
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.validation import (
     FieldError,
@@ -59,8 +71,8 @@ __all__ = [
 def torch_threads(n: int | None) -> Iterator[None]:
     """Run the block with ``n`` torch threads (``None``: unchanged), then restore them.
 
-    The per-step tensors of controller training are too small for several threads: on two
-    cores, two threads were about 2.3x slower than one.
+    The per-step tensors of controller training are small, so more threads than one
+    seldom pay for their synchronisation.
     """
     if n is None:
         yield
@@ -189,19 +201,67 @@ def _resume(
         ) from None
 
 
+@dataclass(frozen=True)
+class _Checkpointing:
+    """Where a training saves every epoch (``checkpoint``, with ``config_hash`` and ``meta``
+    in the file's metadata), and what ``progress`` is shown: ``{shown[0]: entry.<shown[1]>}``
+    of each epoch's log entry."""
+
+    checkpoint: str | Path | None
+    config_hash: str
+    meta: dict
+    progress: Callable[[int, int, dict], None] | None
+    shown: tuple[str, str]
+
+    @property
+    def path(self) -> Path | None:
+        """The checkpoint file, if any."""
+        return Path(self.checkpoint) if self.checkpoint else None
+
+
+def _train_epochs(
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    epochs: int,
+    run_epoch: Callable[[int], EpochLog],
+    saving: _Checkpointing,
+) -> TrainLog:
+    """Run ``run_epoch`` for the epochs a matching checkpoint has not done, saving after each.
+
+    A checkpoint at ``saving.path`` is resumed from (see :func:`_resume`); after every epoch
+    the model, the optimiser and the log so far are saved there and ``saving.progress`` is
+    called.
+    """
+    start, log = _resume(saving.path, model, opt, saving.config_hash)
+    t0 = time.perf_counter()
+    for epoch in range(start, epochs):
+        entry = run_epoch(epoch)
+        log.append(entry)
+        if saving.path is not None:
+            meta = {"epoch": epoch + 1, "config_hash": saving.config_hash, **saving.meta}
+            save_module(saving.path, model, {**meta, "log": [asdict(e) for e in log]}, opt)
+        if saving.progress is not None:
+            key, attribute = saving.shown
+            saving.progress(epoch + 1, epochs, {key: getattr(entry, attribute)})
+    return TrainLog(tuple(log), time.perf_counter() - t0)
+
+
 def fit_classifier(
     x0: np.ndarray,
     params: np.ndarray,
     labels: np.ndarray,
     options: ClassifierOptions = ClassifierOptions(),
-    **kwargs: Any,
+    *,
+    checkpoint: str | Path | None = None,
+    config_hash: str = "",
+    progress: Callable[[int, int, dict], None] | None = None,
 ) -> tuple[DeepSetsClassifier, TrainLog]:
     """Algorithm 2: train the DeepSets classifier on ``(x0, params) -> label``.
 
     Parameters
     ----------
     x0, params, labels
-        (N, n_x), (N, N_obs, 3), (N,) with labels in ``0..n_c-1``.
+        (N, n_x), (N, N_obs, n_param), (N,) with labels in ``0..n_c-1``.
     options
         Hyperparameters; a random ``val_fraction`` of the instances is held out.
     checkpoint
@@ -216,79 +276,62 @@ def fit_classifier(
     tuple
         The classifier and its :class:`TrainLog` (held-out accuracy per epoch).
     """
-    with torch_threads(options.threads):
-        return _fit_classifier(x0, params, labels, options, **kwargs)
-
-
-def _fit_classifier(
-    x0: np.ndarray,
-    params: np.ndarray,
-    labels: np.ndarray,
-    options: ClassifierOptions,
-    *,
-    checkpoint: str | Path | None = None,
-    config_hash: str = "",
-    progress: Callable[[int, int, dict], None] | None = None,
-) -> tuple[DeepSetsClassifier, TrainLog]:
-    """:func:`fit_classifier` without the thread setting."""
     labels = np.asarray(labels, dtype=np.int64)
     n = len(labels)
     if n < 2 or labels.min() < 0:
         raise StlsynthError(f"need at least 2 labelled instances with labels >= 0, got {n}")
-    n_classes = int(labels.max()) + 1
-    rng = np.random.default_rng(options.seed)
-    order = rng.permutation(n)
+    order = np.random.default_rng(options.seed).permutation(n)
     n_val = round(options.val_fraction * n)
-    val, tr = order[:n_val], order[n_val:]
     X0 = torch.as_tensor(x0, dtype=torch.float32)
     P = torch.as_tensor(params, dtype=torch.float32)
-    Y = torch.as_tensor(labels)
-    torch.manual_seed(options.seed)
-    model = DeepSetsClassifier(
-        X0.shape[1], n_classes, P.shape[2], options.hidden_a, options.hidden_b
-    )
-    model.fit_normalization(X0[tr], P[tr])
-    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-    path = Path(checkpoint) if checkpoint else None
-    start, log = _resume(path, model, opt, config_hash)
-    t0 = time.perf_counter()
-    for epoch in range(start, options.epochs):
-        te = time.perf_counter()
-        perm = instance_rng(options.seed, "classify-epoch", epoch).permutation(tr)
-        total = 0.0
-        for lo in range(0, len(perm), options.batch_size):
-            b = torch.as_tensor(perm[lo : lo + options.batch_size])
-            loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += loss.item() * len(b)
-        with torch.no_grad():
-            acc_tr = (model.predict(X0[tr], P[tr]) == Y[tr]).float().mean().item()
-            acc_val = (
-                (model.predict(X0[val], P[val]) == Y[val]).float().mean().item()
-                if n_val
-                else float("nan")
-            )
-        log.append(
-            EpochLog(
-                epoch + 1,
-                total / len(tr),
-                train_accuracy=acc_tr,
-                val_accuracy=acc_val,
-                wall_time=time.perf_counter() - te,
-            )
+    saving = _Checkpointing(checkpoint, config_hash, {}, progress, ("val_acc", "val_accuracy"))
+    with torch_threads(options.threads):
+        torch.manual_seed(options.seed)
+        model = DeepSetsClassifier(
+            X0.shape[1], int(labels.max()) + 1, P.shape[2], options.hidden_a, options.hidden_b
         )
-        if path is not None:
-            save_module(
-                path,
-                model,
-                {"epoch": epoch + 1, "config_hash": config_hash, "log": [asdict(e) for e in log]},
-                opt,
-            )
-        if progress is not None:
-            progress(epoch + 1, options.epochs, {"val_acc": acc_val})
-    return model, TrainLog(tuple(log), time.perf_counter() - t0)
+        data = (X0, P, torch.as_tensor(labels), order[n_val:], order[:n_val])
+        model.fit_normalization(X0[data[3]], P[data[3]])
+        opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+        run = functools.partial(_classifier_epoch, model, opt, data, options)
+        return model, _train_epochs(model, opt, options.epochs, run, saving)
+
+
+def _accuracy(model: DeepSetsClassifier, data: tuple, idx: np.ndarray) -> float:
+    """The fraction of the instances ``idx`` of ``data`` classified right (NaN if none)."""
+    if not len(idx):
+        return float("nan")
+    X0, P, Y = data[:3]
+    with torch.no_grad():
+        return (model.predict(X0[idx], P[idx]) == Y[idx]).float().mean().item()
+
+
+def _classifier_epoch(
+    model: DeepSetsClassifier,
+    opt: torch.optim.Optimizer,
+    data: tuple,
+    options: ClassifierOptions,
+    epoch: int,
+) -> EpochLog:
+    """One epoch of Algorithm 2 on ``data = (X0, P, Y, train, held_out)``; its log."""
+    te = time.perf_counter()
+    X0, P, Y, tr, val = data
+    perm = instance_rng(options.seed, "classify-epoch", epoch).permutation(tr)
+    total = 0.0
+    for lo in range(0, len(perm), options.batch_size):
+        b = torch.as_tensor(perm[lo : lo + options.batch_size])
+        loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += loss.item() * len(b)
+    return EpochLog(
+        epoch + 1,
+        total / len(tr),
+        train_accuracy=_accuracy(model, data, tr),
+        val_accuracy=_accuracy(model, data, val),
+        wall_time=time.perf_counter() - te,
+    )
 
 
 def split_by_cluster(
@@ -300,48 +343,6 @@ def split_by_cluster(
             torch.as_tensor(x0, dtype=torch.float32), torch.as_tensor(params, dtype=torch.float32)
         ).numpy()
     return [np.nonzero(pred == c)[0] for c in range(classifier.n_classes)]
-
-
-def fit_controller(
-    scenario: Any,
-    x0: np.ndarray,
-    params: np.ndarray,
-    options: ControllerOptions = ControllerOptions(),
-    **kwargs: Any,
-) -> tuple[RNNController, TrainLog]:
-    """Algorithm 4: train an RNN controller on instances by BPTT through the dynamics.
-
-    Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (paper eq.
-    (16)), the smooth temperature following the schedule; Adam with gradient clipping.
-
-    Parameters
-    ----------
-    scenario
-        Provides ``system``, ``horizon``, ``gamma``, ``spec(params)`` and ``control_cost``.
-    x0, params
-        Training instances (N, n_x), (N, N_obs, 3).
-    options
-        Hyperparameters.
-    checkpoint
-        File saved after every epoch and resumed from.
-    config_hash
-        Stored in the checkpoint; a checkpoint of another configuration is refused.
-    name
-        Seeds the epoch shuffles, so different controllers see different orders.
-    progress
-        Called as ``progress(epoch, epochs, info)`` after every epoch.
-    init
-        A trained controller of the same architecture to start from (fine-tuning) instead
-        of a random initialisation.
-
-    Returns
-    -------
-    tuple
-        The controller and its :class:`TrainLog` (exact robustness and fraction satisfied on
-        the training instances after every epoch).
-    """
-    with torch_threads(options.threads):
-        return _fit_controller(scenario, x0, params, options, **kwargs)
 
 
 def lr_scale(options: ControllerOptions, epochs_done: float, n: int) -> float:
@@ -371,94 +372,138 @@ def lr_scale(options: ControllerOptions, epochs_done: float, n: int) -> float:
     return scale
 
 
-def _fit_controller(
+def fit_controller(
+    model: Controller,
     scenario: Any,
     x0: np.ndarray,
     params: np.ndarray,
     options: ControllerOptions = ControllerOptions(),
     *,
+    normalize: bool = True,
     checkpoint: str | Path | None = None,
     config_hash: str = "",
     name: str = "controller",
     progress: Callable[[int, int, dict], None] | None = None,
-    init: RNNController | None = None,
-) -> tuple[RNNController, TrainLog]:
-    """:func:`fit_controller` without the thread setting."""
-    n = len(x0)
-    if n < 1:
+) -> tuple[Controller, TrainLog]:
+    """Algorithm 4: train a controller on instances by BPTT through the dynamics.
+
+    Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (paper eq.
+    (16)), the smooth temperature following the schedule; Adam with gradient clipping; the
+    torch random state seeded with ``options.seed`` first.
+
+    Parameters
+    ----------
+    model
+        Any :class:`~stlsynth.models.Controller`, trained in place: a fresh one (e.g.
+        :meth:`RNNController.for_system <stlsynth.models.RNNController.for_system>`), or a
+        copy of a trained one to fine-tune (with ``normalize=False``).
+    scenario
+        Provides ``system``, ``horizon``, ``gamma``, ``spec(params)`` and ``control_cost``.
+    x0, params
+        Training instances (N, n_x), (N, N_obs, n_param).
+    options
+        Hyperparameters (``hidden`` and ``cell`` are the model's business, not read here).
+    normalize
+        Fit the model's input statistics on ``x0, params`` first (``fit_normalization``);
+        ``False`` keeps the model's own, as fine-tuning does.
+    checkpoint
+        File saved after every epoch and resumed from (of the model's architecture).
+    config_hash
+        Stored in the checkpoint; a checkpoint of another configuration is refused.
+    name
+        Seeds the epoch shuffles, so different controllers see different orders.
+    progress
+        Called as ``progress(epoch, epochs, info)`` after every epoch.
+
+    Returns
+    -------
+    tuple
+        ``model`` and its :class:`TrainLog` (exact robustness and fraction satisfied on
+        the training instances after every epoch).
+    """
+    if not isinstance(model, Controller):
+        model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)
+    data = _training_data(model, x0, params, name)
+    saving = _Checkpointing(checkpoint, config_hash, {"name": name}, progress, ("satisfied",) * 2)
+    with torch_threads(options.threads):
+        torch.manual_seed(options.seed)
+        if normalize:
+            model.fit_normalization(*data)
+        opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+        run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name)
+        return model, _train_epochs(model, opt, options.epochs, run, saving)
+
+
+def _training_data(
+    model: Controller, x0: np.ndarray, params: np.ndarray, name: str
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x0`` and ``params`` as tensors of the model's dtype and device (checked)."""
+    like = next(model.parameters(), None)
+    if like is None:
+        raise ValueError(f"{name}: the {type(model).__name__} has no parameters to train")
+    if len(x0) < 1:
         raise StlsynthError(f"{name}: no training instances")
-    system = scenario.system
-    X0 = torch.as_tensor(x0, dtype=torch.float32)
-    P = torch.as_tensor(params, dtype=torch.float32)
-    torch.manual_seed(options.seed)
-    model = RNNController(
-        system.n_x,
-        system.n_u,
-        system.u_min,
-        system.u_max,
-        options.hidden,
-        options.cell,
-        P.shape[2],
-        system.position_dims,
-        angle_dims=getattr(system, "angle_dims", ()),
-        heading_dim=getattr(system, "heading_dim", None),
+    X0 = torch.as_tensor(x0, dtype=like.dtype, device=like.device)
+    return X0, torch.as_tensor(params, dtype=like.dtype, device=like.device)
+
+
+def _legacy_arguments(scenario: Any, x0: Any, params: Any, options: Any) -> tuple:
+    """The arguments of ``fit_controller(scenario, x0, params[, options])``, the old form
+    that built the controller itself, in their new places, with the default controller."""
+    if not hasattr(scenario, "system"):
+        raise TypeError(f"fit_controller trains a Controller, got {type(scenario).__name__}")
+    warnings.warn(
+        "fit_controller(scenario, x0, params, options) is deprecated: pass the model first, "
+        "fit_controller(RNNController.for_system(system, options, n_param), scenario, ...)",
+        DeprecationWarning,
+        stacklevel=3,
     )
-    if init is not None:
-        # Fine-tune a copy of a trained controller (its normalisation included).
-        model.load_state_dict(init.state_dict())
-    else:
-        model.fit_normalization(X0, P)
-    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-    path = Path(checkpoint) if checkpoint else None
-    start, log = _resume(path, model, opt, config_hash)
+    options = options if isinstance(options, ControllerOptions) else ControllerOptions()
+    model = RNNController.for_system(scenario.system, options, np.shape(params)[2])
+    return model, scenario, x0, params, options
+
+
+def _controller_epoch(
+    model: Controller,
+    opt: torch.optim.Optimizer,
+    scenario: Any,
+    data: tuple[torch.Tensor, torch.Tensor],
+    options: ControllerOptions,
+    name: str,
+    epoch: int,
+) -> EpochLog:
+    """One epoch of Algorithm 4 on ``data = (X0, P)``; its log (exact scores after it)."""
+    te = time.perf_counter()
+    X0, P = data
+    n = len(X0)
     ratio = options.temperature_end / options.temperature_start
-    t0 = time.perf_counter()
-    for epoch in range(start, options.epochs):
-        te = time.perf_counter()
-        frac = epoch / max(options.epochs - 1, 1)
-        sem = Smooth(options.temperature_start * ratio**frac)
-        perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
-        total = 0.0
-        for lo in range(0, n, options.batch_size):
-            if options.lr_schedule == "cosine" or options.warmup_epochs:
-                for group in opt.param_groups:
-                    group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
-            b = torch.as_tensor(perm[lo : lo + options.batch_size])
-            X, U = _rollout_controller(model, system, X0[b], P[b], scenario.horizon)
-            rho = robustness(scenario.spec(P[b]), X, sem)
-            cost = scenario.control_cost(U, options.control_eps)
-            loss = -rho.mean() + scenario.gamma * cost.mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
-            opt.step()
-            total += loss.item() * len(b)
-        with torch.no_grad():
-            X, _ = _rollout_controller(model, system, X0, P, scenario.horizon)
-            exact = robustness(scenario.spec(P), X, Exact())
-        entry = EpochLog(
-            epoch + 1,
-            total / n,
-            robustness=exact.mean().item(),
-            satisfied=(exact > 0).float().mean().item(),
-            wall_time=time.perf_counter() - te,
-        )
-        log.append(entry)
-        if path is not None:
-            save_module(
-                path,
-                model,
-                {
-                    "epoch": epoch + 1,
-                    "config_hash": config_hash,
-                    "name": name,
-                    "log": [asdict(e) for e in log],
-                },
-                opt,
-            )
-        if progress is not None:
-            progress(epoch + 1, options.epochs, {"satisfied": entry.satisfied})
-    return model, TrainLog(tuple(log), time.perf_counter() - t0)
+    sem = Smooth(options.temperature_start * ratio ** (epoch / max(options.epochs - 1, 1)))
+    perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
+    total = 0.0
+    for lo in range(0, n, options.batch_size):
+        if options.lr_schedule == "cosine" or options.warmup_epochs:
+            for group in opt.param_groups:
+                group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
+        b = torch.as_tensor(perm[lo : lo + options.batch_size])
+        X, U = rollout(model, scenario.system, X0[b], P[b], scenario.horizon)
+        rho = robustness(scenario.spec(P[b]), X, sem)
+        cost = scenario.control_cost(U, options.control_eps)
+        loss = -rho.mean() + scenario.gamma * cost.mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
+        opt.step()
+        total += loss.item() * len(b)
+    with torch.no_grad():
+        X, _ = rollout(model, scenario.system, X0, P, scenario.horizon)
+        exact = robustness(scenario.spec(P), X, Exact())
+    return EpochLog(
+        epoch + 1,
+        total / n,
+        robustness=exact.mean().item(),
+        satisfied=(exact > 0).float().mean().item(),
+        wall_time=time.perf_counter() - te,
+    )
 
 
 def load_policy(
@@ -466,47 +511,67 @@ def load_policy(
     name: str,
     select: str = "classifier",
     rounds: int | None = None,
-    **switching: Any,
-) -> SinglePolicy | SwitchingPolicy:
+    *,
+    rule: SelectionRule | str = "robustness",
+    control_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    gamma: float = 0.0,
+) -> Policy:
     """Rebuild a trained policy from a run folder, without pickle.
 
-    ``name="single"`` loads ``models/single.safetensors``; ``name="switching"`` loads
+    ``name="single"`` loads ``models/single.safetensors`` (a
+    :class:`~stlsynth.models.SinglePolicy`); ``name="switching"`` loads
     ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
     cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage);
     ``name="refined_rounds"`` (``select="simulate"`` only) every controller the refine stage
     went through, a library without a classifier: the train stage's cluster controllers and
     ``models/refined/round<r>-cluster-<c>.safetensors`` for ``r = 1..rounds`` (those a
-    round did not retrain are absent and skipped). ``select`` and ``switching`` (``rule``,
-    ``control_cost``, ``gamma``) are passed to :class:`~stlsynth.models.SwitchingPolicy`.
+    round did not retrain are absent and skipped). The controllers may be of any
+    registered kind.
+
+    With ``select="classifier"`` the cluster controllers make a
+    :class:`~stlsynth.models.ClassifierSwitch`; with ``select="simulate"`` a
+    :class:`~stlsynth.models.SimulateSelect` by ``rule`` (a
+    :class:`~stlsynth.models.Robustness` or :class:`~stlsynth.models.Objective`, or the
+    name of one, built by :func:`~stlsynth.models.selection_rule` with ``gamma`` and
+    ``control_cost``).
     """
+    if select not in ("classifier", "simulate"):
+        raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
+    if isinstance(rule, str):
+        rule = selection_rule(rule, gamma, control_cost)
     models = Path(run_dir) / "models"
     if name == "refined_rounds":
         if select != "simulate":
             raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
         if rounds is None or rounds < 0:
             raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
-        n_c = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)[0].n_classes
-        paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
-        paths += [
-            p
-            for r in range(1, rounds + 1)
-            for c in range(n_c)
-            if (p := models / "refined" / f"round{r}-cluster-{c + 1}.safetensors").is_file()
-        ]
-        controllers = [load_module(p, kind=RNNController)[0] for p in paths]
-        return SwitchingPolicy(None, controllers, select=select, **switching)
+        paths = _round_paths(models, rounds)
+        return SimulateSelect([load_module(p, kind=Controller)[0] for p in paths], rule)
     if name == "refined":
         models, name = models / "refined", "switching"
     if name == "single":
-        controller, _, _ = load_module(models / "single.safetensors", kind=RNNController)
-        return SinglePolicy(controller)
+        return SinglePolicy(load_module(models / "single.safetensors", kind=Controller)[0])
     if name == "switching":
         classifier, _, _ = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)
         controllers = [
-            load_module(models / f"cluster-{c + 1}.safetensors", kind=RNNController)[0]
+            load_module(models / f"cluster-{c + 1}.safetensors", kind=Controller)[0]
             for c in range(classifier.n_classes)
         ]
-        return SwitchingPolicy(classifier, controllers, select=select, **switching)
+        if select == "simulate":
+            return SimulateSelect(controllers, rule)
+        return ClassifierSwitch(classifier, controllers)
     raise ConfigError(
         f"unknown policy {name!r} (known: single, switching, refined, refined_rounds)"
     )
+
+
+def _round_paths(models: Path, rounds: int) -> list[Path]:
+    """The controller files of the train stage's clusters and of refine rounds 1..rounds."""
+    n_c = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)[0].n_classes
+    paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
+    return paths + [
+        p
+        for r in range(1, rounds + 1)
+        for c in range(n_c)
+        if (p := models / "refined" / f"round{r}-cluster-{c + 1}.safetensors").is_file()
+    ]

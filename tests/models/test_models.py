@@ -8,10 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.errors import ConfigError
+from stlsynth.errors import ConfigError, SignalError
 from stlsynth.models import (
+    ClassifierSwitch,
     DeepSetsClassifier,
+    Objective,
     RNNController,
+    Robustness,
+    SimulateSelect,
     SinglePolicy,
     SwitchingPolicy,
     rollout,
@@ -33,7 +37,7 @@ def test_outputs_are_exactly_equal_under_any_obstacle_permutation():
     ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), angle_dims=(2,), heading_dim=2)
     x0, p = torch.randn(6, 5), _params()
     logits = clf(x0, p)
-    state = ctl.initial_state(6, x0)
+    state = ctl.initial_state(x0, p)
     u, _ = ctl.step(x0, p, state)
     for perm in itertools.permutations(range(4)):
         q = p[:, list(perm)]
@@ -51,7 +55,8 @@ def test_controls_stay_inside_the_bounds_for_any_input():
             p.mul_(1e3)  # saturate the output layer
     for scale in (1.0, 1e3, 1e30):
         x = torch.randn(64, 5) * scale
-        u, _ = ctl.step(x, _params(64, 2) * scale, ctl.initial_state(64, x))
+        p = _params(64, 2) * scale
+        u, _ = ctl.step(x, p, ctl.initial_state(x, p))
         assert torch.isfinite(u).all()
         assert (u[:, 0] >= lo[0]).all() and (u[:, 0] <= hi[0]).all()
         assert (u[:, 1] >= lo[1]).all() and (u[:, 1] <= hi[1]).all()
@@ -87,42 +92,52 @@ def test_gradcheck_of_a_rollout_wrt_the_weights(cell):
     assert torch.autograd.gradcheck(run, weights)
 
 
-def test_switching_policy_routes_each_instance_to_its_cluster():
+def test_classifier_switch_routes_each_instance_to_its_cluster():
     torch.manual_seed(3)
     veh = Vehicle()
-    clf = DeepSetsClassifier(5, 2)
+    clf = DeepSetsClassifier(5, 2, hidden_b=())  # nn_b is one linear layer
+    with torch.no_grad():  # by hand: cluster 1 where x0[0] > 0, else cluster 0
+        clf.nn_b[0].weight.zero_()
+        clf.nn_b[0].bias.zero_()
+        clf.nn_b[0].weight[1, 0] = 1.0
     c1 = RNNController(5, 2, veh.u_min, veh.u_max)
     c2 = RNNController(5, 2, veh.u_min, veh.u_max)
     x0, p = torch.randn(10, 5), _params(10, 2)
-    policy = SwitchingPolicy(clf, [c1, c2])
+    policy = ClassifierSwitch(clf, [c1, c2])
     labels = policy.choose(x0, p)
-    X, U = rollout(veh, policy, x0, p, 6)
+    assert labels.tolist() == (x0[:, 0] > 0).long().tolist()
+    assert 0 < labels.sum() < 10  # both clusters are used, so both branches are checked
+    X, U = rollout(policy, veh, x0, p, 6)
     for c, ctl in enumerate([c1, c2]):
         idx = labels == c
-        if idx.any():
-            Xc, Uc = rollout(veh, SinglePolicy(ctl), x0[idx], p[idx], 6)
-            torch.testing.assert_close(X[idx], Xc)
-            torch.testing.assert_close(U[idx], Uc)
-    # select="simulate" keeps, per instance, the controller with the higher robustness.
-    sc = ReachViaTransit()
-    spec = sc.spec(p)
-    sim = SwitchingPolicy(clf, [c1, c2], select="simulate")
-    Xs, _ = rollout(veh, sim, x0, p, 6, spec=spec)
-    r = torch.stack(
-        [robustness(spec, rollout(veh, SinglePolicy(c), x0, p, 6)[0]) for c in (c1, c2)]
-    )
+        Xc, Uc = rollout(ctl, veh, x0[idx], p[idx], 6)
+        torch.testing.assert_close(X[idx], Xc)
+        torch.testing.assert_close(U[idx], Uc)
+    with pytest.raises(ValueError, match="1 controllers for a classifier of 2 clusters"):
+        ClassifierSwitch(clf, [c1])
+    with pytest.raises(TypeError, match=r"needs a classifier \(n_classes, predict\), got None"):
+        ClassifierSwitch(None, [c1])
+
+
+def test_simulate_select_by_robustness_keeps_the_most_robust_run():
+    torch.manual_seed(3)
+    veh = Vehicle()
+    c1 = RNNController(5, 2, veh.u_min, veh.u_max)
+    c2 = RNNController(5, 2, veh.u_min, veh.u_max)
+    x0, p = torch.randn(10, 5), _params(10, 2)
+    spec = ReachViaTransit().spec(p)
+    sim = SimulateSelect([c1, c2], Robustness())
+    Xs, _ = rollout(sim, veh, x0, p, 6, spec=spec)
+    r = torch.stack([robustness(spec, rollout(c, veh, x0, p, 6)[0]) for c in (c1, c2)])
     torch.testing.assert_close(robustness(spec, Xs), r.max(0).values)
-    with pytest.raises(ConfigError, match="spec"):
-        rollout(veh, sim, x0, p, 6)
-    with pytest.raises(ConfigError, match="2 clusters"):
-        SwitchingPolicy(clf, [c1])
+    with pytest.raises(ValueError, match="needs the specification"):
+        rollout(sim, veh, x0, p, 6)
 
 
 def test_simulate_select_by_objective_matches_a_naive_loop():
     torch.manual_seed(4)
     sc = ReachViaTransit()
     veh = sc.system
-    clf = DeepSetsClassifier(5, 3)
     ctls = [RNNController(5, 2, veh.u_min, veh.u_max) for _ in range(3)]
     inst = sc.instances(0, "test", range(64))
     x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
@@ -130,7 +145,7 @@ def test_simulate_select_by_objective_matches_a_naive_loop():
     # Obstacle avoidance alone: untrained controllers satisfy it on many instances.
     spec = parse("G[0,25] !obs1 & G[0,25] !obs2", predicates=sc.predicates(p))
     gamma = 0.5  # large, so the cheaper controller often wins over the more robust one
-    runs = [rollout(veh, SinglePolicy(c), x0, p, sc.horizon) for c in ctls]
+    runs = [rollout(c, veh, x0, p, sc.horizon) for c in ctls]
     rho = [robustness(spec, X) for X, _ in runs]
     cost = [sc.control_cost(U) for _, U in runs]
     expected = []
@@ -140,38 +155,79 @@ def test_simulate_select_by_objective_matches_a_naive_loop():
             expected.append(min(sat, key=lambda c: -rho[c][i] + gamma * cost[c][i]))
         else:
             expected.append(max(range(3), key=lambda c: rho[c][i]))
-    sim = SwitchingPolicy(
-        clf, ctls, select="simulate", rule="objective", control_cost=sc.control_cost, gamma=gamma
-    )
-    X, U = rollout(veh, sim, x0, p, sc.horizon, spec=spec)
+    sim = SimulateSelect(ctls, Objective(gamma, sc.control_cost))
+    X, U = rollout(sim, veh, x0, p, sc.horizon, spec=spec)
     most_robust = torch.stack(rho, -1).argmax(-1)
     assert (torch.tensor(expected) != most_robust).sum() >= 5  # the two rules differ here
     for i, c in enumerate(expected):
         torch.testing.assert_close(X[i], runs[c][0][i])
         torch.testing.assert_close(U[i], runs[c][1][i])
-    by_rob = SwitchingPolicy(clf, ctls, select="simulate")
-    assert (robustness(spec, rollout(veh, by_rob, x0, p, sc.horizon, spec=spec)[0]) > 0).sum() == (
+    by_rob = SimulateSelect(ctls, Robustness())
+    assert (robustness(spec, rollout(by_rob, veh, x0, p, sc.horizon, spec=spec)[0]) > 0).sum() == (
         robustness(spec, X) > 0
     ).sum()  # the rule changes which satisfying controller, never whether one satisfies
-    # Without a classifier (a library of controllers), simulate-select is the same choice.
-    library = SwitchingPolicy(
-        None, ctls, select="simulate", rule="objective", control_cost=sc.control_cost, gamma=gamma
-    )
-    torch.testing.assert_close(rollout(veh, library, x0, p, sc.horizon, spec=spec)[0], X)
-    with pytest.raises(ConfigError, match="needs a classifier"):
+
+
+def test_policies_refuse_misuse_in_one_line():
+    veh = Vehicle()
+    ctl = RNNController(5, 2, veh.u_min, veh.u_max)
+    with pytest.raises(ValueError, match="at least one controller"):
+        SimulateSelect([])
+    with pytest.raises(TypeError, match="takes Controllers, got a Linear"):
+        SimulateSelect([torch.nn.Linear(2, 2)])
+    with pytest.raises(TypeError, match="rule must be Robustness"):
+        SimulateSelect([ctl], "objective")
+    with pytest.raises(ValueError, match="gamma must be >= 0"):
+        Objective(-1.0, lambda u: u.sum((1, 2)))
+    with pytest.raises(ValueError, match="gamma must be a finite number"):
+        Objective(float("nan"), lambda u: u.sum((1, 2)))
+    with pytest.raises(TypeError, match="control_cost must be callable"):
+        Objective(0.1, None)
+    with pytest.raises(TypeError, match="runs a Controller or a Policy, got Linear"):
+        rollout(torch.nn.Linear(2, 2), veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), 2)
+    with pytest.raises(SignalError, match=r"x0 must have shape \(B, 5\), got \(1, 4\)"):
+        rollout(ctl, veh, torch.zeros(1, 4), torch.zeros(1, 1, 3), 2)
+    with pytest.raises(SignalError, match=r"params must have shape \(2, N_obs, n_param\)"):
+        rollout(ctl, veh, torch.zeros(2, 5), torch.zeros(1, 1, 3), 2)
+    with pytest.raises(ValueError, match="horizon must be an integer >= 0, got -1"):
+        rollout(ctl, veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), -1)
+
+
+def test_switching_policy_alias_warns_and_builds_the_policy_it_named():
+    veh = Vehicle()
+    clf = DeepSetsClassifier(5, 2)
+    ctls = [RNNController(5, 2, veh.u_min, veh.u_max) for _ in range(2)]
+    with pytest.warns(DeprecationWarning, match="use ClassifierSwitch"):
+        by_classifier = SwitchingPolicy(clf, ctls)
+    assert type(by_classifier) is ClassifierSwitch and by_classifier.classifier is clf
+    with pytest.warns(DeprecationWarning):
+        library = SwitchingPolicy(
+            None, ctls, select="simulate", rule="objective", control_cost=abs, gamma=0.25
+        )
+    assert type(library) is SimulateSelect and library.rule == Objective(0.25, abs)
+    assert isinstance(library, SwitchingPolicy) and isinstance(by_classifier, SwitchingPolicy)
+    assert not isinstance(SinglePolicy(ctls[0]), SwitchingPolicy)
+    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="needs a classifier"):
         SwitchingPolicy(None, ctls)
-    with pytest.raises(ConfigError, match="has no classifier"):
-        library.choose(x0, p)
-    with pytest.raises(ConfigError, match="at least one controller"):
-        SwitchingPolicy(None, [], select="simulate")
-    with pytest.raises(ConfigError, match="control_cost"):
+    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="control cost"):
         SwitchingPolicy(clf, ctls, select="simulate", rule="objective")
-    with pytest.raises(ConfigError, match="rule must be"):
+    with pytest.warns(DeprecationWarning), pytest.raises(ConfigError, match="'cheapest'"):
         SwitchingPolicy(clf, ctls, select="simulate", rule="cheapest")
 
 
+def test_rollout_in_the_old_argument_order_warns_and_gives_the_same_run():
+    torch.manual_seed(5)
+    veh = Vehicle()
+    ctl = RNNController(5, 2, veh.u_min, veh.u_max)
+    x0, p = torch.randn(4, 5), _params(4, 2)
+    with pytest.warns(DeprecationWarning, match=r"call rollout\(policy, system"):
+        X_old, U_old = rollout(veh, SinglePolicy(ctl), x0, p, 5)
+    X, U = rollout(ctl, veh, x0, p, 5)
+    assert torch.equal(X_old, X) and torch.equal(U_old, U)
+
+
 def test_bad_cell_name():
-    with pytest.raises(ConfigError, match="cell"):
+    with pytest.raises(ValueError, match="cell must be one of lstm, gru, rnn, got 'transformer'"):
         RNNController(5, 2, (-1, -1), (1, 1), cell="transformer")
     assert np.isfinite(RNNController(5, 2, (-1, -1), (1, 1)).u_max.numpy()).all()
 
@@ -183,7 +239,7 @@ def test_angle_features_make_the_controller_periodic_in_the_heading():
     ctl = ctl.double()
     shifted = x.clone()
     shifted[:, 2] += 2 * torch.pi
-    state = ctl.initial_state(8, x)
+    state = ctl.initial_state(x, p)
     torch.testing.assert_close(ctl.step(shifted, p, state)[0], ctl.step(x, p, state)[0])
     assert ctl.architecture()["angle_dims"] == [2]
 
@@ -194,7 +250,7 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
     # clearance 1. A second at (0, 1), radius 0.5: 0 ahead, 1 to the left, clearance 0.5.
     x = torch.tensor([[1.0, 1.0, torch.pi / 2, 0.7, 0.0]], dtype=torch.float64)
     p = torch.tensor([[[1.0, 4.0, 2.0], [0.0, 1.0, 0.5]]], dtype=torch.float64)
-    z = ctl._relative(x, p)
+    z = ctl.obstacle_inputs(x, p)
     want = [[0.0, 3.0, 2.0, 1.0, 3.0, 0.0], [-1.0, 0.0, 0.5, 0.5, 0.0, 1.0]]
     torch.testing.assert_close(z[0], torch.tensor(want, dtype=torch.float64))
     # Rotating positions, centres and heading together leaves clearance and body frame alone.
@@ -207,7 +263,9 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
     xr[:, :2] = (rot @ x[:, :2, None])[..., 0]
     xr[:, 2] = x[:, 2] + a[:, 0]
     pr[..., :2] = (rot[:, None] @ p[..., :2, None])[..., 0]
-    torch.testing.assert_close(ctl._relative(xr, pr)[..., 3:], ctl._relative(x, p)[..., 3:])
+    torch.testing.assert_close(
+        ctl.obstacle_inputs(xr, pr)[..., 3:], ctl.obstacle_inputs(x, p)[..., 3:]
+    )
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Dynamics: torch against CasADi, against a hand step, rollout shapes and errors."""
+"""Dynamics: torch against CasADi, against a hand step, trajectory shapes and errors."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from stlsynth import systems
 from stlsynth.errors import ConfigError, SignalError
-from stlsynth.systems import DoubleIntegrator, Vehicle, rollout, rollout_casadi
+from stlsynth.systems import DoubleIntegrator, Vehicle, trajectory, trajectory_casadi
 
 
 @pytest.mark.parametrize("system", [Vehicle(), Vehicle(mass=3.0, inertia=7.0), DoubleIntegrator(3)])
@@ -18,9 +19,9 @@ def test_torch_and_casadi_dynamics_agree(system):
     rng = np.random.default_rng(0)
     x0 = rng.normal(size=(4, system.n_x))
     u = rng.normal(size=(4, 12, system.n_u))
-    X = rollout(system, torch.from_numpy(x0), torch.from_numpy(u)).numpy()
+    X = trajectory(system, torch.from_numpy(x0), torch.from_numpy(u)).numpy()
     for i in range(4):
-        Xc = np.array(rollout_casadi(system, x0[i], casadi.DM(u[i])))
+        Xc = np.array(trajectory_casadi(system, x0[i], casadi.DM(u[i])))
         np.testing.assert_allclose(Xc, X[i], atol=1e-12, rtol=0)
     assert X.shape == (4, 13, system.n_x)
     np.testing.assert_array_equal(X[:, 0], x0)
@@ -34,11 +35,11 @@ def test_vehicle_step_by_hand():
     assert v.step(x, u)[0].tolist() == pytest.approx(want)
 
 
-def test_rollout_is_differentiable():
+def test_trajectory_is_differentiable():
     v = Vehicle()
     x0 = torch.tensor([[0.0, 0.0, 0.3, 0.7, 0.0]], dtype=torch.float64)
     u = torch.zeros(1, 4, 2, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda c: rollout(v, x0, c), (u,))
+    assert torch.autograd.gradcheck(lambda c: trajectory(v, x0, c), (u,))
 
 
 def test_clip_and_bad_input():
@@ -46,9 +47,9 @@ def test_clip_and_bad_input():
     clipped = v.clip(torch.tensor([[5.0, -50.0], [0.5, 3.0]]))
     assert clipped.tolist() == [[2.0, -10.0], [0.5, 3.0]]
     with pytest.raises(SignalError, match=r"x0 must have shape \(B, 5\)"):
-        rollout(v, torch.zeros(5), torch.zeros(1, 3, 2))
+        trajectory(v, torch.zeros(5), torch.zeros(1, 3, 2))
     with pytest.raises(SignalError, match="controls"):
-        rollout(v, torch.zeros(2, 5), torch.zeros(2, 3, 3))
+        trajectory(v, torch.zeros(2, 5), torch.zeros(2, 3, 3))
     with pytest.raises(ConfigError, match="u_min"):
         Vehicle(u_min=(1.0, -1.0), u_max=(0.0, 1.0))
     with pytest.raises(ConfigError, match="mass"):
@@ -93,7 +94,7 @@ def test_position_hulls_contain_every_simulated_position(seed):
     u = np.concatenate(
         [rng.uniform(lo, hi, size=(300, 6, 2)), np.where(rng.random((300, 6, 2)) < 0.5, lo, hi)]
     )
-    X = rollout(veh, torch.from_numpy(np.tile(x0, (600, 1))), torch.from_numpy(u)).numpy()
+    X = trajectory(veh, torch.from_numpy(np.tile(x0, (600, 1))), torch.from_numpy(u)).numpy()
     for k, points in enumerate(hulls, start=1):
         for q in X[:, k, :2]:
             assert _inside_hull(points, q)
@@ -107,3 +108,16 @@ def test_position_hulls_contain_every_simulated_position(seed):
 def test_position_hulls_stop_where_the_heading_arc_reaches_pi():
     veh = Vehicle(inertia=1.0)  # tau / I up to 10 rad per step: the arc passes pi at step 2
     assert len(veh.position_hulls(np.array([0, 0, 0, 1.0, 0]), 10)) == 2
+
+
+def test_the_old_names_of_trajectory_warn_and_give_the_states_by_hand():
+    system = DoubleIntegrator(2)  # p+ = p + v, v+ = v + u
+    x0 = torch.tensor([[0.0, 1.0, 0.5, -0.5]], dtype=torch.float64)
+    u = torch.tensor([[[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]], dtype=torch.float64)
+    want = [[0, 1, 0.5, -0.5], [0.5, 0.5, 1.5, -0.5], [2, 0, 1.5, -1.5], [3.5, -1.5, 2, -1]]
+    assert trajectory(system, x0, u)[0].tolist() == want
+    with pytest.warns(DeprecationWarning, match="use stlsynth.systems.trajectory"):
+        assert systems.rollout(system, x0, u)[0].tolist() == want
+    with pytest.warns(DeprecationWarning, match="use stlsynth.systems.trajectory_casadi"):
+        old = systems.rollout_casadi(system, x0[0].numpy(), casadi.DM(u[0].numpy()))
+    assert np.array(old).tolist() == want

@@ -1,22 +1,47 @@
-"""Neural networks of the method: the classifier, the RNN controller, and policies."""
+"""Neural networks of the method: the :class:`Controller` contract and its RNN controller,
+the classifier, the policies built from controllers and their selection rules, and
+:func:`rollout`, which runs a controller or a policy in closed loop on a system.
 
+A new controller is a subclass of :class:`Controller` (registered by its class statement,
+see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.train` and
+:mod:`stlsynth.checkpoints` accepts it.
+"""
+
+from stlsynth.models.base import KINDS, Controller, Model
 from stlsynth.models.controller import RNNController
 from stlsynth.models.deepsets import DeepSetsClassifier, Normalizer
 from stlsynth.models.policy import (
+    ClassifierSwitch,
     Policy,
+    SimulateSelect,
     SinglePolicy,
     SwitchingPolicy,
-    best_controllers,
     rollout,
+)
+from stlsynth.models.selection import (
+    Objective,
+    Robustness,
+    SelectionRule,
+    best_controllers,
+    selection_rule,
 )
 
 __all__ = [
+    "KINDS",
+    "ClassifierSwitch",
+    "Controller",
     "DeepSetsClassifier",
+    "Model",
     "Normalizer",
+    "Objective",
     "Policy",
     "RNNController",
+    "Robustness",
+    "SelectionRule",
+    "SimulateSelect",
     "SinglePolicy",
     "SwitchingPolicy",
     "best_controllers",
     "rollout",
+    "selection_rule",
 ]

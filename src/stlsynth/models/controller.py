@@ -3,19 +3,25 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, final
 
 import torch
 from torch import nn
 
-from stlsynth.errors import ConfigError
+from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
+
+if TYPE_CHECKING:
+    from stlsynth.systems import System
+    from stlsynth.train import ControllerOptions
 
 __all__ = ["RNNController"]
 
 _CELLS = {"lstm": nn.LSTMCell, "gru": nn.GRUCell, "rnn": nn.RNNCell}
 
 
-class RNNController(nn.Module):
+@final
+class RNNController(Controller):
     """``h_k = cell(h_{k-1}, [x_k, e_k])``, ``u_k = (u_max - u_min)/2 tanh(W h_k) + (u_max +
     u_min)/2``.
 
@@ -24,10 +30,8 @@ class RNNController(nn.Module):
     could not avoid obstacles it was never told about. Per obstacle,
     ``z_j = [c_j - p_k, r_j, ||c_j - p_k|| - r_j]`` (offset, radius, clearance), and with a
     ``heading_dim`` also the offset in the body frame ``R(-theta_k) (c_j - p_k)`` (what is
-    ahead and to which side). Beyond the paper, which does not say how its controller sees
-    the obstacles: the clearance and body-frame offset raised the held-out fraction
-    satisfied from 0.54-0.57 to 0.63-0.64 (4 000 instances, 20 epochs, two seeds, with
-    ``angle_dims``) in our measurements.
+    ahead and to which side); :meth:`obstacle_inputs` computes them. This encoding goes
+    beyond the paper, which does not say how its controller sees the obstacles.
 
     Parameters
     ----------
@@ -70,13 +74,13 @@ class RNNController(nn.Module):
     ):
         super().__init__()
         if cell not in _CELLS:
-            raise ConfigError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
+            raise ValueError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
         self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
         self.n_param, self.position_dims = n_param, tuple(position_dims)
         self.obstacle_features = obstacle_features
         self.angle_dims = tuple(angle_dims)
         if len(self.position_dims) != 2 and heading_dim is not None:
-            raise ConfigError("heading_dim needs a planar position (two position_dims)")
+            raise ValueError("heading_dim needs a planar position (two position_dims)")
         self.heading_dim = heading_dim
         n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
         n_obs_in = n_param + 1 + (2 if heading_dim is not None else 0)
@@ -88,11 +92,47 @@ class RNNController(nn.Module):
         self.cell = _CELLS[cell](n_in + obstacle_features, hidden)
         self.out = nn.Linear(hidden, n_u)
 
+    @classmethod
+    def for_system(cls, system: System, options: ControllerOptions, n_param: int) -> RNNController:
+        """The default controller of ``system``: ``options.hidden`` units of
+        ``options.cell``, seeing its angles and heading, initialised from ``options.seed``.
+
+        Parameters
+        ----------
+        system
+            Gives ``n_x``, ``n_u``, the control bounds, ``position_dims``, ``angle_dims`` and
+            ``heading_dim``.
+        options
+            ``hidden``, ``cell`` and ``seed`` are read.
+        n_param
+            Parameters per obstacle.
+
+        Returns
+        -------
+        RNNController
+            Untrained (its normalisation not yet fitted); the global random state is left
+            as it was.
+        """
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(options.seed)
+            return cls(
+                system.n_x,
+                system.n_u,
+                system.u_min,
+                system.u_max,
+                options.hidden,
+                options.cell,
+                n_param,
+                system.position_dims,
+                angle_dims=getattr(system, "angle_dims", ()),
+                heading_dim=getattr(system, "heading_dim", None),
+            )
+
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
         """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N, N_obs,
         n_param) (the obstacles seen from the initial positions)."""
         self.norm_x.fit(self._state_features(x0))
-        self.norm_p.fit(self._relative(x0, params))
+        self.norm_p.fit(self.obstacle_inputs(x0, params))
 
     def _state_features(self, x: torch.Tensor) -> torch.Tensor:
         if not self.angle_dims:
@@ -101,8 +141,23 @@ class RNNController(nn.Module):
         ang = x[..., list(self.angle_dims)]
         return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
 
-    def _relative(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        """Per-obstacle inputs ``z`` (B, N_obs, n_obs_in) of states ``x`` (B, n_x)."""
+    def obstacle_inputs(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """The per-obstacle inputs ``z`` of the class docstring, before normalisation.
+
+        Parameters
+        ----------
+        x
+            States (B, n_x).
+        params
+            Obstacles (B, N_obs, n_param).
+
+        Returns
+        -------
+        torch.Tensor
+            (B, N_obs, n_param + 1), plus 2 with a ``heading_dim``: the offset of each
+            centre from the position, the other parameters, the clearance, then the offset
+            in the body frame (ahead, left).
+        """
         nd = len(self.position_dims)
         p = x[:, list(self.position_dims)]  # (B, nd)
         offset = params[..., :nd] - p[:, None, :]
@@ -118,16 +173,17 @@ class RNNController(nn.Module):
             parts.append(torch.stack([ahead, left], -1))
         return torch.cat(parts, -1)
 
-    def initial_state(self, batch: int, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Zero recurrent state for ``batch`` instances."""
-        h = torch.zeros(batch, self.hidden, dtype=like.dtype, device=like.device)
+    def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
+        ``(h,)`` otherwise."""
+        h = x0.new_zeros(len(x0), self.hidden)
         return (h, h.clone()) if self.cell_type == "lstm" else (h,)
 
     def step(
         self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One control step: ``x`` (B, n_x), ``params`` (B, N_obs, n_param) -> ``u`` (B, n_u)."""
-        e = self.phi(self.norm_p(self._relative(x, canonical_order(params)))).sum(-2)
+        e = self.phi(self.norm_p(self.obstacle_inputs(x, canonical_order(params)))).sum(-2)
         inp = torch.cat([self.norm_x(self._state_features(x)), e], -1)
         if self.cell_type == "lstm":
             h, c = self.cell(inp, state)
@@ -141,16 +197,10 @@ class RNNController(nn.Module):
         # bounds exact without changing the value anywhere else.
         return torch.maximum(torch.minimum(u, hi), lo), new_state
 
-    def forward(
-        self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
-    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
-        """Same as :meth:`step`."""
-        return self.step(x, params, state)
-
-    def architecture(self) -> dict:
+    def architecture(self) -> dict[str, Any]:
         """Constructor arguments, for saving and rebuilding."""
         return {
-            "kind": "RNNController",
+            "kind": self.kind,
             "n_x": self.n_x,
             "n_u": self.n_u,
             "u_min": self.u_min.tolist(),

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
+
+from stlsynth.models.base import Model
 
 __all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "mlp"]
 
@@ -64,7 +67,7 @@ class Normalizer(nn.Module):
         return (x - self.mean) / self.std
 
 
-class DeepSetsClassifier(nn.Module):
+class DeepSetsClassifier(Model):
     """``NN_B([x0, sum_j NN_A(xi_j)])``: logits of the cluster of an instance.
 
     Invariant to the order of the obstacles by construction (a sum over them).
@@ -112,10 +115,10 @@ class DeepSetsClassifier(nn.Module):
         """Most probable cluster (B,) (paper eq. (14))."""
         return self.forward(x0, params).argmax(-1)
 
-    def architecture(self) -> dict:
+    def architecture(self) -> dict[str, Any]:
         """Constructor arguments, for saving and rebuilding."""
         return {
-            "kind": "DeepSetsClassifier",
+            "kind": self.kind,
             "n_x": self.n_x,
             "n_classes": self.n_classes,
             "n_param": self.n_param,

@@ -1,84 +1,64 @@
-"""Policies built from controllers, and the one differentiable rollout they share.
+"""Policies built from controllers, and the one closed-loop rollout they share.
 
-``SinglePolicy`` wraps one controller (the paper's baseline). ``SwitchingPolicy`` is eq. (18):
-the classifier picks a cluster once from ``(x0, obstacles)`` and that cluster's controller
-drives the system; with ``select="simulate"`` (beyond the paper) every controller is rolled
-out on the model and the one that serves the instance best is kept (:func:`best_controllers`).
+:func:`rollout` runs a :class:`~stlsynth.models.Controller` or a :class:`Policy` on a
+system. ``SinglePolicy`` wraps one controller (the paper's baseline). ``ClassifierSwitch``
+is eq. (18): the classifier picks a cluster once from ``(x0, obstacles)`` and that cluster's
+controller drives the system. ``SimulateSelect`` (beyond the paper) rolls every controller
+out on the model and keeps, per instance, the one that serves it best by a selection rule
+(:mod:`stlsynth.models.selection`).
 """
 
 from __future__ import annotations
 
+import itertools
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
-from stlsynth.errors import ConfigError
-from stlsynth.models.controller import RNNController
+from stlsynth.errors import SignalError
+from stlsynth.models import selection
+from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import DeepSetsClassifier
+from stlsynth.models.selection import Objective, Robustness, SelectionRule, best_controllers
+from stlsynth.stl import Formula, robustness
 from stlsynth.systems import System
 
-__all__ = ["Policy", "SinglePolicy", "SwitchingPolicy", "best_controllers", "rollout"]
-
-
-def best_controllers(
-    rho: np.ndarray, control_cost: np.ndarray | None, gamma: float, rule: str = "objective"
-) -> np.ndarray:
-    """The controller that serves each instance best.
-
-    Parameters
-    ----------
-    rho, control_cost
-        Exact robustness and control cost of every controller on every instance,
-        (N, n_controllers); ``control_cost`` is not read with ``rule="robustness"``.
-    gamma
-        The objective's control weight (paper eq. (12)).
-    rule
-        ``"objective"``: among the controllers with ``rho > 0``, the lowest
-        ``-rho + gamma * control_cost`` (the paper's objective (12)); the highest ``rho``
-        where none satisfies. ``"robustness"``: the highest ``rho``.
-
-    Returns
-    -------
-    numpy.ndarray
-        (N,) controller indices.
-    """
-    rho = np.asarray(rho)
-    most_robust = rho.argmax(1)
-    if rule == "robustness":
-        return most_robust
-    if rule != "objective":
-        raise ConfigError(f"unknown selection rule {rule!r} (known: objective, robustness)")
-    if control_cost is None:
-        raise ConfigError("rule='objective' needs the control cost")
-    objective = np.where(rho > 0, -rho + gamma * np.asarray(control_cost), np.inf)
-    return np.where((rho > 0).any(1), objective.argmin(1), most_robust)
+__all__ = [
+    "ClassifierSwitch",
+    "Policy",
+    "SimulateSelect",
+    "SinglePolicy",
+    "SwitchingPolicy",
+    "rollout",
+]
 
 
 class Policy(nn.Module, ABC):
-    """Maps an instance and its state history to controls (abstract)."""
+    """Maps instances to closed-loop trajectories on a system (abstract)."""
 
-    def forward(
-        self, system: System, x0: torch.Tensor, params: torch.Tensor, horizon: int, spec: Any = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, *args: Any, **kwargs: Any) -> tuple[Tensor, Tensor]:
         """Same as :meth:`rollout`."""
-        return self.rollout(system, x0, params, horizon, spec)
+        return self.rollout(*args, **kwargs)
 
     @abstractmethod
     def rollout(
-        self, system: System, x0: torch.Tensor, params: torch.Tensor, horizon: int, spec: Any = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """States (B, T+1, n_x) and controls (B, T, n_u) from ``x0`` (B, n_x)."""
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """States (B, T+1, n_x) and controls (B, T, n_u) from ``x0`` (B, n_x) and
+        ``params`` (B, N_obs, n_param); ``spec`` is the batched formula of ``params``."""
 
 
-def _rollout_controller(
-    controller: RNNController, system: System, x0: torch.Tensor, params: torch.Tensor, horizon: int
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _closed_loop(
+    controller: Controller, system: System, x0: Tensor, params: Tensor, horizon: int
+) -> tuple[Tensor, Tensor]:
+    """States (B, T+1, n_x) and controls (B, T, n_u) of ``controller`` driving ``system``."""
     x = x0
-    state = controller.initial_state(len(x0), x0)
+    state = controller.initial_state(x0, params)
     xs, us = [x0], []
     for _ in range(horizon):
         u, state = controller.step(x, params, state)
@@ -88,124 +68,244 @@ def _rollout_controller(
     return torch.stack(xs, 1), torch.stack(us, 1)
 
 
-class SinglePolicy(Policy):
-    """One controller for every instance."""
+def _checked_controllers(controllers: Sequence[Controller], who: str) -> nn.ModuleList:
+    """The controllers as a module list (TypeError or ValueError if they are not)."""
+    controllers = list(controllers)
+    if not controllers:
+        raise ValueError(f"{who} needs at least one controller")
+    for c in controllers:
+        if not isinstance(c, Controller):
+            raise TypeError(f"{who} takes Controllers, got a {type(c).__name__}")
+    return nn.ModuleList(controllers)
 
-    def __init__(self, controller: RNNController):
+
+class SinglePolicy(Policy):
+    """One controller for every instance.
+
+    Parameters
+    ----------
+    controller
+        Any :class:`~stlsynth.models.Controller`.
+    """
+
+    def __init__(self, controller: Controller):
         super().__init__()
-        self.controller = controller
+        self.controller = _checked_controllers([controller], "SinglePolicy")[0]
 
     def rollout(
-        self, system: System, x0: torch.Tensor, params: torch.Tensor, horizon: int, spec: Any = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None = None
+    ) -> tuple[Tensor, Tensor]:
         """States (B, T+1, n_x) and controls (B, T, n_u); differentiable in the weights."""
-        return _rollout_controller(self.controller, system, x0, params, horizon)
+        return _closed_loop(self.controller, system, x0, params, horizon)
 
 
-class SwitchingPolicy(Policy):
+class ClassifierSwitch(Policy):
     """Eq. (18): the classifier's cluster picks the controller, once per instance.
 
     Parameters
     ----------
     classifier
-        Maps ``(x0, params)`` to cluster logits. ``None`` is allowed with
-        ``select="simulate"``, which does not read it: ``controllers`` is then any library
-        of controllers (every refine round's, say), not one per cluster.
+        Has ``n_classes`` and ``predict(x0, params)``: the cluster (B,) of each instance
+        (a :class:`~stlsynth.models.DeepSetsClassifier`).
     controllers
         One controller per cluster, in cluster order.
-    select
-        ``"classifier"`` (the paper) or ``"simulate"``: roll every controller out on the model
-        and keep, per instance, the best one by ``rule`` (needs ``spec`` at rollout).
-    rule
-        With ``select="simulate"``: ``"robustness"`` keeps the highest exact robustness;
-        ``"objective"`` keeps, among the controllers that satisfy the instance, the lowest
-        ``-rho + gamma * control_cost(U)`` (see :func:`best_controllers`).
-    control_cost, gamma
-        The control cost ``(B, T, n_u) -> (B,)`` and its weight, read by ``rule="objective"``.
     """
 
-    def __init__(
-        self,
-        classifier: DeepSetsClassifier | None,
-        controllers: Sequence[RNNController],
-        select: str = "classifier",
-        rule: str = "robustness",
-        control_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
-        gamma: float = 0.0,
-    ):
+    #: How the controller is picked (read by code written for ``SwitchingPolicy``).
+    select: ClassVar[str] = "classifier"
+
+    def __init__(self, classifier: DeepSetsClassifier, controllers: Sequence[Controller]):
         super().__init__()
-        if select not in ("classifier", "simulate"):
-            raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
-        if rule not in ("objective", "robustness"):
-            raise ConfigError(f"rule must be 'objective' or 'robustness', got {rule!r}")
-        if rule == "objective" and control_cost is None:
-            raise ConfigError("rule='objective' needs control_cost=...")
-        if classifier is None and select != "simulate":
-            raise ConfigError("select='classifier' needs a classifier (got None)")
-        if len(controllers) == 0:
-            raise ConfigError("SwitchingPolicy needs at least one controller")
-        if classifier is not None and len(controllers) != classifier.n_classes:
-            raise ConfigError(
-                f"{len(controllers)} controllers for a classifier of "
+        if not (hasattr(classifier, "n_classes") and hasattr(classifier, "predict")):
+            raise TypeError(
+                f"ClassifierSwitch needs a classifier (n_classes, predict), got {classifier!r}"
+            )
+        self.controllers = _checked_controllers(controllers, "ClassifierSwitch")
+        if len(self.controllers) != classifier.n_classes:
+            raise ValueError(
+                f"{len(self.controllers)} controllers for a classifier of "
                 f"{classifier.n_classes} clusters"
             )
         self.classifier = classifier
-        self.controllers = nn.ModuleList(controllers)
-        self.select = select
-        self.rule = rule
-        self.control_cost = control_cost
-        self.gamma = gamma
 
-    def choose(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        """The classifier's cluster of each instance (B,)."""
-        if self.classifier is None:
-            raise ConfigError("this SwitchingPolicy has no classifier (select='simulate' only)")
+    def choose(self, x0: Tensor, params: Tensor) -> Tensor:
+        """The classifier's cluster (B,) of each instance."""
         return self.classifier.predict(x0, params)
 
     def rollout(
-        self, system: System, x0: torch.Tensor, params: torch.Tensor, horizon: int, spec: Any = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """States (B, T+1, n_x) and controls (B, T, n_u) of the selected controllers.
-
-        ``spec`` (a batched formula for ``params``) is needed with ``select="simulate"``.
-        """
-        if self.select == "simulate":
-            from stlsynth.stl import robustness
-
-            if spec is None:
-                raise ConfigError("select='simulate' needs the specification (spec=...)")
-            runs = [_rollout_controller(c, system, x0, params, horizon) for c in self.controllers]
-            with torch.no_grad():
-                rho = torch.stack([robustness(spec, X) for X, _ in runs], -1)  # (B, n_c)
-                cost = None
-                if self.rule == "objective":
-                    cost = torch.stack([self.control_cost(U) for _, U in runs], -1).cpu().numpy()
-                best = best_controllers(rho.cpu().numpy(), cost, self.gamma, self.rule)
-                pick = torch.as_tensor(best, device=x0.device)
-            X = torch.stack([r[0] for r in runs], 0)[pick, torch.arange(len(x0))]
-            U = torch.stack([r[1] for r in runs], 0)[pick, torch.arange(len(x0))]
-            return X, U
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """States (B, T+1, n_x) and controls (B, T, n_u), each instance driven by the
+        controller of its cluster; differentiable in the controllers' weights."""
         labels = self.choose(x0, params)
         X = x0.new_zeros(len(x0), horizon + 1, system.n_x)
         U = x0.new_zeros(len(x0), horizon, system.n_u)
         for c, controller in enumerate(self.controllers):
             idx = torch.nonzero(labels == c).flatten()
             if len(idx):
-                Xc, Uc = _rollout_controller(controller, system, x0[idx], params[idx], horizon)
+                Xc, Uc = _closed_loop(controller, system, x0[idx], params[idx], horizon)
                 X = X.index_copy(0, idx, Xc)
                 U = U.index_copy(0, idx, Uc)
         return X, U
 
 
-def rollout(
-    system: System, policy: Policy, x0: Any, params: Any, horizon: int, spec: Any = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Roll ``policy`` out on ``system``: ``x0`` (B, n_x), ``params`` (B, N_obs, 3).
+class SimulateSelect(Policy):
+    """Every controller rolled out on the model; per instance, the best one by ``rule``.
 
-    Returns states (B, T+1, n_x) and controls (B, T, n_u), differentiable with respect to the
-    policy's weights (backpropagation through time through the dynamics).
+    Parameters
+    ----------
+    controllers
+        Any library of controllers (one per cluster, every refine round's, ...).
+    rule
+        :class:`Robustness` (the highest exact robustness) or :class:`Objective`.
     """
-    dtype = next(policy.parameters()).dtype
-    x0 = torch.as_tensor(x0, dtype=dtype)
-    params = torch.as_tensor(params, dtype=dtype)
-    return policy.rollout(system, x0, params, horizon, spec)
+
+    #: How the controller is picked (read by code written for ``SwitchingPolicy``).
+    select: ClassVar[str] = "simulate"
+
+    def __init__(
+        self,
+        controllers: Sequence[Controller],
+        rule: SelectionRule = Robustness(),  # noqa: B008 (a frozen dataclass: immutable)
+    ):
+        super().__init__()
+        if not isinstance(rule, Robustness | Objective):
+            raise TypeError(f"rule must be Robustness() or Objective(...), got {rule!r}")
+        self.controllers = _checked_controllers(controllers, "SimulateSelect")
+        self.rule = rule
+
+    def _pick(self, runs: list, spec: Formula) -> np.ndarray:
+        """The index (B,) of the controller each instance keeps."""
+        with torch.no_grad():
+            rho = torch.stack([robustness(spec, X) for X, _ in runs], -1).cpu().numpy()
+            if isinstance(self.rule, Objective):
+                costs = [self.rule.control_cost(U) for _, U in runs]
+                cost = torch.stack(costs, -1).cpu().numpy()
+                return best_controllers(rho, cost, self.rule.gamma, self.rule.name)
+            return best_controllers(rho, None, 0.0, self.rule.name)
+
+    def rollout(
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """States (B, T+1, n_x) and controls (B, T, n_u) of the selected controllers;
+        ``spec`` (the batched formula of ``params``) is needed."""
+        if spec is None:
+            raise ValueError("SimulateSelect needs the specification to select (spec=...)")
+        runs = [_closed_loop(c, system, x0, params, horizon) for c in self.controllers]
+        pick = torch.as_tensor(self._pick(runs, spec), device=x0.device)
+        rows = torch.arange(len(x0), device=x0.device)
+        X = torch.stack([r[0] for r in runs], 0)[pick, rows]
+        U = torch.stack([r[1] for r in runs], 0)[pick, rows]
+        return X, U
+
+
+class _SwitchingAlias(type):
+    """``SwitchingPolicy(...)`` builds the policy it named; instances of both match it."""
+
+    def __instancecheck__(cls, obj: object) -> bool:
+        return isinstance(obj, ClassifierSwitch | SimulateSelect)
+
+    def __subclasscheck__(cls, sub: type) -> bool:
+        return issubclass(sub, ClassifierSwitch | SimulateSelect)
+
+    def __call__(
+        cls,
+        classifier: DeepSetsClassifier | None,
+        controllers: Sequence[Controller],
+        select: str = "classifier",
+        rule: str = "robustness",
+        control_cost: Callable[[Tensor], Tensor] | None = None,
+        gamma: float = 0.0,
+    ) -> Policy:
+        warnings.warn(
+            "SwitchingPolicy is deprecated: use ClassifierSwitch(classifier, controllers) or "
+            "SimulateSelect(controllers, rule)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        if select == "simulate":
+            return SimulateSelect(controllers, selection.selection_rule(rule, gamma, control_cost))
+        if select != "classifier":
+            raise ValueError(f"select must be 'classifier' or 'simulate', got {select!r}")
+        if classifier is None:
+            raise ValueError("select='classifier' needs a classifier (got None)")
+        return ClassifierSwitch(classifier, controllers)
+
+
+class SwitchingPolicy(metaclass=_SwitchingAlias):
+    """Deprecated: ``SwitchingPolicy(classifier, controllers)`` is
+    :class:`ClassifierSwitch`, ``SwitchingPolicy(_, controllers, select="simulate",
+    rule=..., control_cost=..., gamma=...)`` is :class:`SimulateSelect` with the rule
+    :func:`~stlsynth.models.selection_rule` names. Both are instances of this name."""
+
+
+def _parameter_like(model: nn.Module) -> Tensor | None:
+    """A parameter (or buffer) of ``model``, whose dtype and device inputs take."""
+    return next(itertools.chain(model.parameters(), model.buffers()), None)
+
+
+def _checked_inputs(
+    model: nn.Module, system: System, x0: Any, params: Any, horizon: int
+) -> tuple[Tensor, Tensor]:
+    """``x0`` and ``params`` as tensors of the model's dtype and device, shapes checked."""
+    like = _parameter_like(model)
+    dtype = like.dtype if like is not None else torch.float32
+    device = like.device if like is not None else None
+    x0 = torch.as_tensor(x0, dtype=dtype, device=device)
+    params = torch.as_tensor(params, dtype=dtype, device=device)
+    if x0.ndim != 2 or x0.shape[1] != system.n_x:
+        raise SignalError(f"x0 must have shape (B, {system.n_x}), got {tuple(x0.shape)}")
+    if params.ndim != 3 or params.shape[0] != x0.shape[0]:
+        raise SignalError(
+            f"params must have shape ({x0.shape[0]}, N_obs, n_param), got {tuple(params.shape)}"
+        )
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
+        raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+    return x0, params
+
+
+def rollout(
+    model: Controller | Policy,
+    system: System,
+    x0: Any,
+    params: Any,
+    horizon: int,
+    spec: Formula | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Run a controller or a policy in closed loop on ``system`` for ``horizon`` steps.
+
+    Parameters
+    ----------
+    model
+        A :class:`~stlsynth.models.Controller` or a :class:`Policy`.
+    system
+        The dynamics.
+    x0
+        Initial states (B, n_x), array or tensor (converted to the model's dtype).
+    params
+        The instances' parameters (B, N_obs, n_param).
+    horizon
+        Steps T.
+    spec
+        The batched formula of ``params``; read by :class:`SimulateSelect`.
+
+    Returns
+    -------
+    tuple of Tensor
+        States (B, T+1, n_x) with ``X[:, 0] = x0``, and controls (B, T, n_u);
+        differentiable with respect to the model's weights (backpropagation through time
+        through the dynamics).
+    """
+    if isinstance(model, System) and isinstance(system, Controller | Policy):
+        warnings.warn(
+            "rollout(system, policy, ...) is deprecated: call rollout(policy, system, ...)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        model, system = system, model
+    if not isinstance(model, Controller | Policy):
+        raise TypeError(f"rollout runs a Controller or a Policy, got {type(model).__name__}")
+    x0, params = _checked_inputs(model, system, x0, params, horizon)
+    if isinstance(model, Controller):
+        return _closed_loop(model, system, x0, params, horizon)
+    return model.rollout(system, x0, params, horizon, spec)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -11,7 +12,7 @@ import torch
 
 from stlsynth.errors import SignalError
 
-__all__ = ["System", "rollout", "rollout_casadi"]
+__all__ = ["System", "rollout", "rollout_casadi", "trajectory", "trajectory_casadi"]
 
 
 class System(ABC):
@@ -57,8 +58,8 @@ class System(ABC):
         return torch.maximum(torch.minimum(u, hi), lo)
 
 
-def rollout(system: System, x0: Any, controls: Any) -> torch.Tensor:
-    """Roll controls out through the dynamics.
+def trajectory(system: System, x0: Any, controls: Any) -> torch.Tensor:
+    """The states that open-loop controls drive the system through.
 
     Parameters
     ----------
@@ -89,8 +90,9 @@ def rollout(system: System, x0: Any, controls: Any) -> torch.Tensor:
     return torch.stack(states, dim=1)
 
 
-def rollout_casadi(system: System, x0: Any, controls: Any) -> Any:
-    """Roll a CasADi control matrix (T, n_u) out from ``x0`` (n_x,): states (T+1, n_x)."""
+def trajectory_casadi(system: System, x0: Any, controls: Any) -> Any:
+    """The states (T+1, n_x) that a CasADi control matrix (T, n_u) drives the system through
+    from ``x0`` (n_x,)."""
     if not isinstance(x0, (casadi.SX, casadi.MX, casadi.DM)):
         x0 = casadi.DM(np.asarray(x0, dtype=float))
     x = casadi.reshape(x0, system.n_x, 1)
@@ -99,3 +101,24 @@ def rollout_casadi(system: System, x0: Any, controls: Any) -> Any:
         x = system.step_casadi(x, controls[k, :].T)
         rows.append(x.T)
     return casadi.vertcat(*rows)
+
+
+def _renamed(old: str, new: str) -> None:
+    warnings.warn(
+        f"stlsynth.systems.{old} is deprecated: use stlsynth.systems.{new}",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+
+
+def rollout(system: System, x0: Any, controls: Any) -> torch.Tensor:
+    """Deprecated name of :func:`trajectory` (a closed-loop rollout is
+    :func:`stlsynth.models.rollout`)."""
+    _renamed("rollout", "trajectory")
+    return trajectory(system, x0, controls)
+
+
+def rollout_casadi(system: System, x0: Any, controls: Any) -> Any:
+    """Deprecated name of :func:`trajectory_casadi`."""
+    _renamed("rollout_casadi", "trajectory_casadi")
+    return trajectory_casadi(system, x0, controls)

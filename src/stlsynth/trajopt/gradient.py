@@ -21,7 +21,7 @@ import torch
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Smooth, robustness
-from stlsynth.systems import rollout
+from stlsynth.systems import trajectory
 from stlsynth.trajopt.common import random_controls
 from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver, _best
 from stlsynth.trajopt.result import SolveResult, StartResult
@@ -174,7 +174,7 @@ class BatchedSolver:
         def check() -> None:
             with torch.no_grad():
                 u = (mid + half * z.detach()).double()
-                X = rollout(sc.system, xs.double(), u)
+                X = trajectory(sc.system, xs.double(), u)
                 obj = sc.objective(robustness(spec64, X, Exact()), sc.control_cost(u))
                 better = obj < best_obj
                 best_obj[better] = obj[better]
@@ -188,7 +188,7 @@ class BatchedSolver:
             for group in adam.param_groups:
                 group["lr"] = opt.lr * 0.5 * (1 + math.cos(math.pi * frac))
             u = mid + half * z
-            X = rollout(sc.system, xs, u)
+            X = trajectory(sc.system, xs, u)
             rho = robustness(spec, X, Smooth(k))
             loss = sc.objective(rho, sc.control_cost(u, opt.control_eps)).sum()
             adam.zero_grad(set_to_none=True)

@@ -25,7 +25,7 @@ import torch
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.stl.casadi import robustness_tree
-from stlsynth.systems import rollout
+from stlsynth.systems import trajectory
 from stlsynth.trajopt.common import random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
@@ -216,7 +216,7 @@ class IpoptSolver:
             t0 = time.perf_counter()
             try:
                 with torch.no_grad():
-                    xg = rollout(
+                    xg = trajectory(
                         sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None])
                     )
                 parts = [xg[0].numpy().reshape(-1, order="F"), u_guess.reshape(-1, order="F")]

@@ -11,7 +11,7 @@ import torch
 from stlsynth.data import OptimalSet
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
-from stlsynth.systems import rollout
+from stlsynth.systems import trajectory
 
 __all__ = ["SolveResult", "StartResult", "evaluate_controls", "failed_result", "to_optimal_set"]
 
@@ -123,7 +123,7 @@ def evaluate_controls(
     x0_t = torch.as_tensor(np.asarray(x0, dtype=np.float64))
     u = scenario.system.clip(torch.as_tensor(np.asarray(controls, dtype=np.float64)))
     with torch.no_grad():
-        X = rollout(scenario.system, x0_t, u)
+        X = trajectory(scenario.system, x0_t, u)
         rho = robustness(scenario.spec(torch.as_tensor(np.asarray(params, float))), X)
         cost = scenario.control_cost(u)
         obj = scenario.objective(rho, cost)
