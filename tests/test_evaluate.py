@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.evaluate import PolicyRollouts, compare, roll_out, wilson_interval
-from stlsynth.models import RNNController, SinglePolicy
+from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, roll_out, wilson_interval
+from stlsynth.models import (
+    ClassifierSwitch,
+    DeepSetsClassifier,
+    RNNController,
+    Robustness,
+    SimulateSelect,
+    SinglePolicy,
+)
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import robustness
 
@@ -50,12 +57,12 @@ def test_wilson_interval_by_hand():
     assert wilson_interval(0, 5)[0] == 0.0 and wilson_interval(5, 5)[1] == 1.0
 
 
-def test_roll_out_scores_exactly():
+def test_evaluate_policy_scores_exactly():
     sc = ReachViaTransit()
     inst = sc.instances(0, "test", range(6))
     torch.manual_seed(0)
     policy = SinglePolicy(RNNController(5, 2, sc.system.u_min, sc.system.u_max))
-    r = roll_out(sc, policy, inst)
+    r = evaluate_policy(sc, policy, inst)
     rho = robustness(sc.spec(torch.as_tensor(inst.params)), torch.as_tensor(r.X)).numpy()
     np.testing.assert_allclose(r.robustness, rho)
     np.testing.assert_allclose(r.control_cost, sc.control_cost(torch.as_tensor(r.U)).numpy())
@@ -63,3 +70,50 @@ def test_roll_out_scores_exactly():
     by_hand = sum(np.linalg.norm(r.X[:, k + 1, :2] - goal, axis=-1) for k in range(sc.horizon))
     np.testing.assert_allclose(r.distance_cost, by_hand)
     assert r.satisfied.tolist() == (rho > 0).tolist()
+    assert r.cluster.tolist() == [-1] * 6  # a single controller chooses no cluster
+
+
+def _controllers(sc, n):
+    torch.manual_seed(1)
+    return [RNNController(5, 2, sc.system.u_min, sc.system.u_max) for _ in range(n)]
+
+
+def test_evaluate_policy_records_the_cluster_the_classifier_chose():
+    sc = ReachViaTransit()
+    inst = sc.instances(0, "test", range(8))
+    clf = DeepSetsClassifier(5, 2, hidden_b=())
+    with torch.no_grad():  # by hand: cluster 1 where x0[1] > its median, else cluster 0
+        clf.nn_b[0].weight.zero_()
+        clf.nn_b[0].bias.zero_()
+        clf.nn_b[0].weight[1, 1] = 1.0
+        clf.nn_b[0].bias[1] = -float(np.median(inst.x0[:, 1]))
+    ctls = _controllers(sc, 2)
+    r = evaluate_policy(sc, ClassifierSwitch(clf, ctls), inst)
+    expected = (inst.x0[:, 1] > np.median(inst.x0[:, 1])).astype(int)
+    assert 0 < expected.sum() < 8
+    assert r.cluster.tolist() == expected.tolist()
+    for c in (0, 1):  # each instance driven by its cluster's controller
+        idx = expected == c
+        alone = evaluate_policy(sc, SinglePolicy(ctls[c]), sc.instances(0, "test", range(8)))
+        np.testing.assert_allclose(r.robustness[idx], alone.robustness[idx], atol=1e-6)
+    assert (
+        evaluate_policy(sc, SimulateSelect(ctls, Robustness()), inst).cluster.tolist() == [-1] * 8
+    )
+
+
+def test_simulate_select_scores_the_best_of_its_controllers():
+    sc = ReachViaTransit()
+    inst = sc.instances(0, "test", range(8))
+    ctls = _controllers(sc, 3)
+    best = evaluate_policy(sc, SimulateSelect(ctls, Robustness()), inst).robustness
+    each = np.stack([evaluate_policy(sc, SinglePolicy(c), inst).robustness for c in ctls])
+    np.testing.assert_allclose(best, each.max(0), atol=1e-6)
+
+
+def test_roll_out_is_a_deprecated_name_of_evaluate_policy():
+    sc = ReachViaTransit()
+    inst = sc.instances(0, "test", range(3))
+    policy = SinglePolicy(_controllers(sc, 1)[0])
+    with pytest.warns(DeprecationWarning, match="use evaluate_policy"):
+        old = roll_out(sc, policy, inst)
+    np.testing.assert_array_equal(old.X, evaluate_policy(sc, policy, inst).X)

@@ -120,12 +120,13 @@ def _run_config(args: argparse.Namespace) -> object:
 
 def _cluster(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import cluster_stage
+    from stlsynth.results import ClusterResult
 
     summary = cluster_stage(_run_config(args), args.run, force=args.force)
+    result = ClusterResult.from_json(summary)
     print(
-        f"{summary['n_clusters']} clusters of {summary['n_trajectories']} optimal trajectories "
-        f"(sizes {', '.join(map(str, summary['sizes']))}; {summary['criterion']} on "
-        f"{summary['features']})"
+        f"{result.n_clusters} clusters of {result.n_trajectories} optimal trajectories "
+        f"(sizes {', '.join(map(str, result.sizes))}; {result.criterion} on {result.features})"
     )
     print(f"wrote {Path(args.run) / 'clusters.npz'} and {Path(args.run) / 'fig_clusters.png'}")
     return 0
@@ -134,15 +135,17 @@ def _cluster(args: argparse.Namespace) -> int:
 def _classify(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import classify_stage
     from stlsynth.progress import TqdmProgress
+    from stlsynth.results import ClassifyResult
 
     bar = TqdmProgress("classifier", unit="epoch")
     try:
         summary = classify_stage(_run_config(args), args.run, force=args.force, progress=bar)
     finally:
         bar.close()
+    result = ClassifyResult.from_json(summary)
     print(
-        f"classifier: {summary['n_classes']} clusters, held-out accuracy "
-        f"{summary['val_accuracy']:.3f} after {summary['epochs']} epochs"
+        f"classifier: {result.n_classes} clusters, held-out accuracy "
+        f"{result.val_accuracy:.3f} after {result.epochs} epochs"
     )
     print(f"wrote {Path(args.run) / 'models' / 'classifier.safetensors'}")
     return 0
@@ -151,6 +154,7 @@ def _classify(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import train_stage
     from stlsynth.progress import TqdmProgress
+    from stlsynth.results import TrainResult
 
     summary = train_stage(
         _run_config(args),
@@ -159,11 +163,12 @@ def _train(args: argparse.Namespace) -> int:
         force=args.force,
         progress_factory=lambda name: TqdmProgress(name, unit="epoch"),
     )
-    print(f"instances per cluster (Algorithm 3): {summary['cluster_sizes']}")
-    for name, row in summary["controllers"].items():
+    result = TrainResult.from_json(summary)
+    print(f"instances per cluster (Algorithm 3): {list(result.cluster_sizes)}")
+    for name, row in result.controllers.items():
         print(
-            f"{name}: {row['n_instances']} instances, {row['epochs']} epochs, "
-            f"{row['train_time_s']:.1f} s, satisfied {row['final_satisfied']:.3f} (training set)"
+            f"{name}: {row.n_instances} instances, {row.epochs} epochs, "
+            f"{row.train_time_s:.1f} s, satisfied {row.final_satisfied:.3f} (training set)"
         )
     return 0
 
@@ -171,6 +176,7 @@ def _train(args: argparse.Namespace) -> int:
 def _refine(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import refine_stage
     from stlsynth.progress import TqdmProgress
+    from stlsynth.results import RefineResult
 
     config = _run_config(args)
     if not config.refine.enabled:
@@ -182,14 +188,15 @@ def _refine(args: argparse.Namespace) -> int:
         force=args.force,
         progress_factory=lambda name: TqdmProgress(name, unit="epoch"),
     )
-    for r in summary["rounds"]:
+    result = RefineResult.from_json(summary)
+    for r in result.rounds:
         print(
-            f"round {r['round']}: instances per controller {r['label_counts']}, "
-            f"best controller satisfies {r['best_satisfied']:.3f}"
+            f"round {r.round}: instances per controller {list(r.label_counts)}, "
+            f"best controller satisfies {r.best_satisfied:.3f}"
         )
     print(
-        f"refined classifier: held-out accuracy {summary['classifier_val_accuracy']:.3f}; "
-        f"its choice satisfies {summary['switching_satisfied']:.3f} of the training instances"
+        f"refined classifier: held-out accuracy {result.classifier_val_accuracy:.3f}; "
+        f"its choice satisfies {result.switching_satisfied:.3f} of the training instances"
     )
     return 0
 
@@ -197,10 +204,12 @@ def _refine(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from stlsynth.pipeline import evaluate_stage
     from stlsynth.report import table_metrics
+    from stlsynth.results import EvaluateResult
 
     summary = evaluate_stage(_run_config(args), args.run, force=args.force)
-    print(f"{summary['n_test']} test instances, gamma = {summary['gamma']}")
-    print(table_metrics(summary["metrics"]), end="")
+    result = EvaluateResult.from_json(summary)
+    print(f"{result.n_test} test instances, gamma = {result.gamma}")
+    print(table_metrics(result.metrics), end="")
     return 0
 
 
@@ -212,21 +221,21 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import json
-
     from stlsynth.builtin_configs import resolve_config
     from stlsynth.config import load_config
     from stlsynth.pipeline import run
     from stlsynth.progress import TqdmProgress
     from stlsynth.report import table_metrics
+    from stlsynth.results import EvaluateResult
+    from stlsynth.rundir import read_json_artifact
 
     config = load_config(resolve_config(args.config))
     out = Path(args.out)
     report = run(
         config, out, force=args.force, progress_factory=lambda n: TqdmProgress(n, unit="it")
     )
-    summary = json.loads((out / "evaluate.json").read_text())
-    print(table_metrics(summary["metrics"]), end="")
+    result = EvaluateResult.from_json(read_json_artifact(out, EvaluateResult.artifact))
+    print(table_metrics(result.metrics), end="")
     print(f"report: {report}")
     return 0
 

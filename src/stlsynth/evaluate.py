@@ -11,6 +11,7 @@ Beyond the paper: a 95% Wilson confidence interval for the accuracy.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -18,10 +19,18 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances
-from stlsynth.models import Policy, SwitchingPolicy, rollout
+from stlsynth.models import Policy, rollout
+from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
 
-__all__ = ["Metrics", "PolicyRollouts", "compare", "roll_out", "wilson_interval"]
+__all__ = [
+    "Metrics",
+    "PolicyRollouts",
+    "compare",
+    "evaluate_policy",
+    "roll_out",
+    "wilson_interval",
+]
 
 
 @dataclass(frozen=True)
@@ -39,7 +48,8 @@ class PolicyRollouts:
     distance_cost
         ``C_dist`` (N,).
     cluster
-        The cluster the switching policy chose (N,), -1 for other policies.
+        The cluster (N,) the policy's classifier chose (the clustering-based policy of
+        eq. (18)), -1 for a policy without a classifier.
     """
 
     X: np.ndarray
@@ -57,7 +67,26 @@ class PolicyRollouts:
 
 @dataclass(frozen=True)
 class Metrics:
-    """The paper's Table V figures for one policy."""
+    """The paper's Table V figures for one policy.
+
+    Attributes
+    ----------
+    n
+        Test instances.
+    accuracy, accuracy_ci_low, accuracy_ci_high
+        Fraction satisfied (eq. (19)) and its 95% Wilson interval.
+    mean_robustness
+        Mean exact robustness.
+    mean_control_cost
+        Mean control cost over the ``n_jointly_satisfied`` instances that every compared
+        policy satisfies (eq. (22)); NaN when there are none.
+    mean_total
+        ``-mean_robustness + gamma * mean_control_cost``.
+    mean_distance_cost
+        Mean ``C_dist`` (eq. (24)).
+    n_jointly_satisfied
+        Test instances that every compared policy satisfies.
+    """
 
     n: int
     accuracy: float
@@ -71,7 +100,13 @@ class Metrics:
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95% by default)."""
+    """The Wilson score interval of a binomial proportion (95% by default).
+
+    Returns
+    -------
+    tuple of float
+        ``(low, high)`` within [0, 1]; NaN for ``n = 0``.
+    """
     if n == 0:
         return (float("nan"), float("nan"))
     p = successes / n
@@ -81,32 +116,74 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def roll_out(scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
-    """Run ``policy`` on ``instances`` and score each rollout exactly."""
+def evaluate_policy(scenario: Scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
+    """Run ``policy`` on ``instances`` of ``scenario`` and score each rollout exactly.
+
+    Parameters
+    ----------
+    scenario
+        Gives the system, horizon, specification, control cost and goal.
+    policy
+        Any policy; one that picks a cluster by classifier (it has ``choose(x0, params)``,
+        as :class:`~stlsynth.models.ClassifierSwitch`) has its choice recorded.
+    instances
+        ``x0`` (N, n_x) and ``params`` (N, N_obs, n_param).
+
+    Returns
+    -------
+    PolicyRollouts
+        The rollouts in float64, scored with the float64 specification.
+    """
     x0 = torch.as_tensor(instances.x0, dtype=torch.float32)
     params = torch.as_tensor(instances.params, dtype=torch.float32)
-    spec32 = scenario.spec(params)
     with torch.no_grad():
-        X, U = rollout(scenario.system, policy, x0, params, scenario.horizon, spec=spec32)
+        X, U = rollout(policy, scenario.system, x0, params, scenario.horizon, scenario.spec(params))
         X64, U64 = X.double(), U.double()
         rho = robustness(scenario.spec(torch.as_tensor(instances.params)), X64)
-        cost = scenario.control_cost(U64)
         goal = torch.as_tensor(scenario.goal_center, dtype=torch.float64)
         i0, i1 = scenario.system.position_dims
         dist = (X64[:, 1:, [i0, i1]] - goal).norm(dim=-1).sum(-1)
-        cluster = (
-            policy.choose(x0, params).numpy()
-            if isinstance(policy, SwitchingPolicy) and policy.select == "classifier"
-            else np.full(len(x0), -1)
-        )
+        cluster = _chosen_clusters(policy, x0, params)
+    cost = scenario.control_cost(U64)
     return PolicyRollouts(
-        X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), np.asarray(cluster)
+        X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), cluster
     )
+
+
+def _chosen_clusters(policy: Policy, x0: torch.Tensor, params: torch.Tensor) -> np.ndarray:
+    """The cluster (N,) the policy's classifier picks for each instance; -1 without one."""
+    choose = getattr(policy, "choose", None)
+    if choose is None:
+        return np.full(len(x0), -1)
+    return np.asarray(choose(x0, params).cpu().numpy())
+
+
+def roll_out(scenario: Scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
+    """Deprecated name of :func:`evaluate_policy` (kept for one release)."""
+    warnings.warn(
+        "stlsynth.evaluate.roll_out is deprecated: use evaluate_policy",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return evaluate_policy(scenario, policy, instances)
 
 
 def compare(runs: Mapping[str, PolicyRollouts], gamma: float) -> dict[str, Metrics]:
     """Table V: the metrics of every policy, the control cost over the instances that all
-    of them satisfy."""
+    of them satisfy.
+
+    Parameters
+    ----------
+    runs
+        Policy name to its rollouts on the same N test instances.
+    gamma
+        Weight of the control cost in the total.
+
+    Returns
+    -------
+    dict
+        Policy name to its :class:`Metrics`, in the order of ``runs``.
+    """
     names = list(runs)
     both = np.logical_and.reduce([runs[k].satisfied for k in names])
     out: dict[str, Metrics] = {}

@@ -35,12 +35,19 @@ from pathlib import Path
 import numpy as np
 
 from stlsynth.cluster import XMeans, criterion_from_name, distance_features, landmark_mds
-from stlsynth.config import ExperimentConfig, dump_config
-from stlsynth.data import OptimalSet, ShardStore, atomic_write_text, instance_rng, stable_hash
+from stlsynth.config import ExperimentConfig, dump_config, stage_key
+from stlsynth.data import OptimalSet, ShardStore, atomic_write_text, instance_rng
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.evaluate import compare, roll_out
-from stlsynth.models import DeepSetsClassifier, RNNController
-from stlsynth.models.policy import SwitchingPolicy, best_controllers
+from stlsynth.evaluate import compare, evaluate_policy
+from stlsynth.models import (
+    Controller,
+    DeepSetsClassifier,
+    RNNController,
+    SimulateSelect,
+    best_controllers,
+    rollout,
+    selection_rule,
+)
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.report import plot_clusters, write_report
@@ -120,7 +127,7 @@ def solve_stage(
     shard_dir = run_dir / "solve"
     if force and shard_dir.exists():
         shutil.rmtree(shard_dir)
-    store = ShardStore(shard_dir, cfg.results_hash(config.scenario), cfg.n, cfg.resolved_shard_size)
+    store = ShardStore(shard_dir, stage_key(config, "solve_shard"), cfg.n, cfg.resolved_shard_size)
     done = sorted(store.done())
     solved = sum(len(store.shard_items(s)) for s in done)
     satisfied = sum(_n_satisfied(store.read(s)) for s in done)  # each shard is verified
@@ -231,14 +238,8 @@ _ALL_SECTIONS = ("cluster", "classify", "train", "refine", "evaluate")
 
 
 def _stage_hash(config: ExperimentConfig, *sections: str) -> str:
-    parts = {"solve": config.solve.results_hash(config.scenario), "n": config.solve.n}
-    for name in sections:
-        parts[name] = dataclasses.asdict(getattr(config, name))
-    if "train" in parts:
-        parts["train"].pop("workers")  # where controllers train, not what they learn
-        if not parts["train"]["warmup_epochs"]:  # absent before the key existed: runs stay valid
-            parts["train"].pop("warmup_epochs")
-    return stable_hash(parts)
+    """The cache key of the stage that reads ``sections`` last (see :func:`stage_key`)."""
+    return stage_key(config, sections[-1] if sections else "solve")
 
 
 def _read_optimal(config: ExperimentConfig, run_dir: Path) -> OptimalSet:
@@ -307,17 +308,23 @@ def _job(
 
 def _train_job(job: dict, progress: object = None) -> tuple[dict, str]:
     """Train one controller (in this process or a worker); its summary and epoch log."""
-    init = load_module(job["init"], kind=RNNController)[0] if job["init"] is not None else None
+    scenario = job["scenario"].build()
+    if job["init"] is not None:  # fine-tune a copy of a trained controller
+        model = load_module(job["init"], kind=Controller)[0]
+    else:
+        n_param = job["params"].shape[2]
+        model = RNNController.for_system(scenario.system, job["options"], n_param)
     _, tlog = fit_controller(
-        job["scenario"].build(),
+        model,
+        scenario,
         job["x0"],
         job["params"],
         job["options"],
+        normalize=job["init"] is None,
         checkpoint=job["path"],
         config_hash=job["key"],
         name=job["name"],
         progress=progress,
-        init=init,
     )
     return {
         "n_instances": len(job["x0"]),
@@ -522,7 +529,7 @@ def train_stage(
             path.unlink(missing_ok=True)
         _drop_stale(path, key)
         finetune = cfg.init_from_single and name != "single"
-        options = cfg.finetune_options() if finetune else cfg.controller_options()
+        options = cfg.finetune_options() if finetune else cfg.controller
         done = summary["controllers"].get(name)
         if done and done.get("epochs") == options.epochs and path.is_file() and not force:
             continue
@@ -554,7 +561,6 @@ def _robustness_matrix(
     """
     import torch
 
-    from stlsynth.models.policy import _rollout_controller
     from stlsynth.stl import robustness
 
     X0 = torch.as_tensor(x0, dtype=torch.float32)
@@ -566,7 +572,7 @@ def _robustness_matrix(
             x, p = X0[lo : lo + 4096], P[lo : lo + 4096]
             spec = scenario.spec(p)
             for c, ctl in enumerate(controllers):
-                X, U = _rollout_controller(ctl, scenario.system, x, p, scenario.horizon)
+                X, U = rollout(ctl, scenario.system, x, p, scenario.horizon)
                 rho[lo : lo + len(x), c] = robustness(spec, X).numpy()
                 cost[lo : lo + len(x), c] = scenario.control_cost(U).numpy()
     return rho, cost
@@ -594,14 +600,8 @@ def refine_stage(
     models = run_dir / "models"
     refined = models / "refined"
     key = _stage_hash(config, "cluster", "classify", "train", "refine")
-    # A round's controllers depend on the earlier rounds and the fine-tuning options, not on
-    # how many rounds follow: raising refine.rounds keeps the rounds already done.
-    round_key = stable_hash(
-        {
-            "train": _stage_hash(config, "cluster", "classify", "train"),
-            "refine": [cfg.epochs, cfg.lr, cfg.batch_size],
-        }
-    )
+    # A round's key leaves out how many rounds follow: more rounds keep those already done.
+    round_key = stage_key(config, "refine_round")
     final = refined / "classifier.safetensors"
     if not force and final.is_file() and (summary := _current_summary(run_dir, "refine.json", key)):
         return summary
@@ -734,12 +734,8 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "single": load_policy(run_dir, "single"),
         "clustered": load_policy(run_dir, "switching"),
     }
-    simulate = {
-        "select": "simulate",
-        "rule": cfg.simulate_rule,
-        "control_cost": scenario.control_cost,
-        "gamma": scenario.gamma,
-    }
+    rule = selection_rule(cfg.simulate_rule, scenario.gamma, scenario.control_cost)
+    simulate = {"select": "simulate", "rule": rule}
     if cfg.simulate:
         policies["clustered_simulate"] = load_policy(run_dir, "switching", **simulate)
     if config.refine.enabled:
@@ -748,7 +744,7 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
             pool = {"rounds": config.refine.rounds} if cfg.simulate_pool == "rounds" else {}
             name = "refined_rounds" if pool else "refined"
             policies["clustered_refined_simulate"] = load_policy(run_dir, name, **pool, **simulate)
-    runs = {name: roll_out(scenario, p, test) for name, p in policies.items()}
+    runs = {name: evaluate_policy(scenario, p, test) for name, p in policies.items()}
     metrics = compare(runs, scenario.gamma)
     # The paper's pairwise comparison: control over the instances both policies satisfy.
     vs_single = {
@@ -800,7 +796,7 @@ def evaluate_stage(config: ExperimentConfig, run_dir: str | Path, *, force: bool
         "simulate_pools": {
             name: len(p.controllers)
             for name, p in policies.items()
-            if isinstance(p, SwitchingPolicy) and p.select == "simulate"
+            if isinstance(p, SimulateSelect)
         },
         "simulate_pool": cfg.simulate_pool,
         "metrics": {k: dataclasses.asdict(v) for k, v in metrics.items()},

@@ -1,27 +1,79 @@
-"""Figures (matplotlib, Agg backend, written to files) and tables of a run.
+"""The report of a run: figures (matplotlib, Agg backend, written to files), tables, and
+``report.md`` composed of one renderer per section.
 
-Nothing here prints or shows a window; every function writes a file and returns its path.
+Each ``render_*`` function takes one stage's result (:mod:`stlsynth.results`), and the
+configuration where it needs it, and returns the markdown of its section;
+:func:`write_report` reads the results of a run folder, draws the figures and joins the
+sections. Nothing here prints or shows a window; every plotting function writes a file
+and returns its path.
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from stlsynth.data import OptimalSet, atomic_write_bytes
+from stlsynth.data import OptimalSet, atomic_write_bytes, atomic_write_text
+from stlsynth.errors import StlsynthError
+from stlsynth.evaluate import Metrics
+from stlsynth.results import (
+    Case,
+    CaseCosts,
+    ClassifyResult,
+    ClusterMetrics,
+    ClusterResult,
+    EvaluateResult,
+    RefineResult,
+    SolveSummary,
+    TrainResult,
+)
+from stlsynth.rundir import read_json_artifact
+
+if TYPE_CHECKING:
+    from stlsynth.config import ExperimentConfig, RefineConfig
+    from stlsynth.scenarios import Scenario
 
 __all__ = [
+    "FIGURES",
+    "LABELS",
+    "RunResults",
+    "draw_figures",
     "plot_clusters",
+    "plot_environment",
     "plot_training",
     "plot_trajectories",
+    "policy_label",
+    "read_results",
+    "render_cases",
+    "render_classifier",
+    "render_clustering",
+    "render_configuration",
+    "render_figures",
+    "render_header",
+    "render_per_cluster",
+    "render_proven_infeasible",
+    "render_refinement",
+    "render_report",
+    "render_split",
+    "render_table_v",
+    "render_training",
+    "render_vs_single",
+    "rounds_pool",
     "save_figure",
     "table_cases",
     "table_metrics",
+    "table_per_cluster",
     "table_vs_single",
     "write_report",
 ]
+
+R = TypeVar("R", ClusterResult, ClassifyResult, TrainResult, RefineResult, EvaluateResult)
 
 
 def _pyplot() -> Any:
@@ -104,7 +156,8 @@ def plot_clusters(
 
 
 def plot_trajectories(scenario: Any, evaluation: Any, path: str | Path, cases: int = 8) -> Path:
-    """The paper's Fig. 8: switched (red) against single (black) trajectories on test cases.
+    """The paper's Fig. 8: clustering-based (red) against single (black) trajectories on test
+    cases.
 
     ``evaluation`` is the loaded ``evaluate.npz`` (keys ``params``, ``single.X``,
     ``clustered.X``, ``clustered.cluster``).
@@ -156,108 +209,430 @@ def plot_training(logs: dict[str, list[dict]], path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-_LABELS = {
-    "single": "single RNN",
-    "clustered": "clustering-based RNN",
-    "clustered_simulate": "clustering-based, simulate-select",
-    "clustered_refined": "clustering-based, refined",
-    "clustered_refined_simulate": "clustering-based, refined, simulate-select",
-}
+def plot_environment(scenario: Scenario, params: np.ndarray, path: str | Path) -> Path:
+    """The environment of one instance (obstacles, transit and goal regions).
+
+    Parameters
+    ----------
+    scenario
+        Provides ``plot(ax, params)``.
+    params
+        The instance's parameters, (N_obs, n_param).
+    path
+        Output file (``.png``).
+    """
+    fig, ax = _pyplot().subplots(figsize=(4, 4))
+    scenario.plot(ax, params)
+    ax.legend(loc="upper right", fontsize=6)
+    return save_figure(fig, path)
 
 
-def table_metrics(metrics: dict[str, dict]) -> str:
-    """Table V layout: one row per metric, one column per policy (markdown)."""
+LABELS = MappingProxyType(
+    {
+        "single": "single RNN",
+        "clustered": "clustering-based RNN",
+        "clustered_simulate": "clustering-based, simulate-select",
+        "clustered_refined": "clustering-based, refined",
+        "clustered_refined_simulate": "clustering-based, refined, simulate-select",
+    }
+)
+"""The report's column title of each policy name of ``evaluate.json``."""
+
+
+def policy_label(name: str) -> str:
+    """The report's title of the policy ``name`` (the name itself when it has none)."""
+    return LABELS.get(name, name)
+
+
+_METRIC_ROWS: tuple[tuple[str, Callable[[Metrics], str]], ...] = (
+    (
+        "accuracy (95% CI)",
+        lambda m: f"{m.accuracy:.3f} [{m.accuracy_ci_low:.3f}, {m.accuracy_ci_high:.3f}]",
+    ),
+    ("mean robustness", lambda m: f"{m.mean_robustness:.3f}"),
+    ("mean control loss", lambda m: f"{m.mean_control_cost:.2f}"),
+    ("mean total loss", lambda m: f"{m.mean_total:.3f}"),
+    ("mean distance cost", lambda m: f"{m.mean_distance_cost:.1f}"),
+)
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def table_metrics(metrics: Mapping[str, Metrics]) -> str:
+    """Table V layout: one row per metric, one column per policy (markdown).
+
+    Parameters
+    ----------
+    metrics
+        Policy name to its metrics, in column order.
+    """
     names = list(metrics)
-    head = "| metric | " + " | ".join(_LABELS.get(n, n) for n in names) + " |\n"
-    head += "|---" * (len(names) + 1) + "|\n"
-    rows = [
-        (
-            "accuracy (95% CI)",
-            lambda m: (
-                f"{m['accuracy']:.3f} [{m['accuracy_ci_low']:.3f}, {m['accuracy_ci_high']:.3f}]"
-            ),
-        ),
-        ("mean robustness", lambda m: f"{m['mean_robustness']:.3f}"),
-        ("mean control loss", lambda m: f"{m['mean_control_cost']:.2f}"),
-        ("mean total loss", lambda m: f"{m['mean_total']:.3f}"),
-        ("mean distance cost", lambda m: f"{m['mean_distance_cost']:.1f}"),
-    ]
-    body = "".join(
-        f"| {label} | " + " | ".join(fmt(metrics[n]) for n in names) + " |\n" for label, fmt in rows
+    header = ["metric", *map(policy_label, names)]
+    return _table(
+        header, ([label, *(fmt(metrics[n]) for n in names)] for label, fmt in _METRIC_ROWS)
     )
-    return head + body
 
 
-def table_vs_single(vs_single: dict[str, dict]) -> str:
+def table_vs_single(vs_single: Mapping[str, Mapping[str, Metrics]]) -> str:
     """Each policy against the single RNN alone: control and total over the instances that
-    both satisfy (the paper's pairwise definition), markdown."""
-    head = (
-        "| policy | instances both satisfy | control: single / policy "
-        "| total: single / policy |\n|---|---|---|---|\n"
+    both satisfy (the paper's pairwise definition), markdown.
+
+    Parameters
+    ----------
+    vs_single
+        Policy name to the metrics of ``"single"`` and of that policy, compared alone.
+    """
+    header = ["policy", "instances both satisfy", "control: single / policy"]
+    rows = (
+        [
+            policy_label(name),
+            pair[name].n_jointly_satisfied,
+            f"{pair['single'].mean_control_cost:.2f} / {pair[name].mean_control_cost:.2f}",
+            f"{pair['single'].mean_total:.3f} / {pair[name].mean_total:.3f}",
+        ]
+        for name, pair in vs_single.items()
     )
-    body = ""
-    for name, pair in vs_single.items():
-        a, b = pair["single"], pair[name]
-        body += (
-            f"| {_LABELS.get(name, name)} | {b['n_jointly_satisfied']} "
-            f"| {a['mean_control_cost']:.2f} / {b['mean_control_cost']:.2f} "
-            f"| {a['mean_total']:.3f} / {b['mean_total']:.3f} |\n"
-        )
-    return head + body
+    return _table([*header, "total: single / policy"], rows)
 
 
-def table_cases(cases: list[dict]) -> str:
-    """Table VI: per-case robustness, control, total and distance cost (markdown)."""
+def _case_cell(costs: CaseCosts) -> str:
+    return (
+        f"{costs.robustness:.3f} / {costs.control_cost:.1f} / {costs.total:.3f} / "
+        f"{costs.distance_cost:.1f}"
+    )
+
+
+def table_cases(cases: Sequence[Case]) -> str:
+    """Table VI: per-case robustness, control, total and distance cost (markdown).
+
+    Parameters
+    ----------
+    cases
+        The rows; the policies of the first are the columns.
+    """
     if not cases:
         return "(no cases)\n"
-    names = [k for k in cases[0] if k not in ("case", "cluster")]
-    head = (
-        "| case | cluster | "
-        + " | ".join(f"{_LABELS.get(n, n)}: rho / control / total / distance" for n in names)
-        + " |\n"
-        + "|---" * (len(names) + 2)
-        + "|\n"
-    )
-    body = ""
-    for c in cases:
-        cells = [
-            f"{c[n]['robustness']:.3f} / {c[n]['control_cost']:.1f} / {c[n]['total']:.3f} / "
-            f"{c[n]['distance_cost']:.1f}"
-            for n in names
+    names = list(cases[0].policies)
+    header = ["case", "cluster"]
+    header += [f"{policy_label(n)}: rho / control / total / distance" for n in names]
+    rows = ([c.case, c.cluster, *(_case_cell(c.policies[n]) for n in names)] for c in cases)
+    return _table(header, rows)
+
+
+def table_per_cluster(per_cluster: Mapping[str, Mapping[str, ClusterMetrics]]) -> str:
+    """Accuracy and mean robustness of every policy on the test instances of each cluster
+    (the classifier's choice), markdown.
+
+    Parameters
+    ----------
+    per_cluster
+        1-based cluster number to policy name to the policy's metrics there.
+    """
+    if not per_cluster:
+        return "(no clusters)\n"
+    names = list(next(iter(per_cluster.values())))
+    header = ["cluster", "test instances"]
+    header += [f"{policy_label(n)}: accuracy / robustness" for n in names]
+    rows = (
+        [
+            c,
+            next(iter(row.values())).n,
+            *(f"{row[n].accuracy:.3f} / {row[n].mean_robustness:.3f}" for n in names),
         ]
-        body += f"| {c['case']} | {c['cluster']} | " + " | ".join(cells) + " |\n"
-    return head + body
+        for c, row in per_cluster.items()
+    )
+    return _table(header, rows)
+
+
+def _counts(values: Iterable[int]) -> str:
+    return ", ".join(map(str, values))
+
+
+@dataclass(frozen=True)
+class RunResults:
+    """Every stage's result that the report reads.
+
+    Attributes
+    ----------
+    solve, clusters, classify, train, evaluation
+        The results of the solve, cluster, classify, train and evaluate stages.
+    refine
+        The refine stage's, None when it is not enabled or has not run.
+    """
+
+    solve: SolveSummary
+    clusters: ClusterResult
+    classify: ClassifyResult
+    train: TrainResult
+    evaluation: EvaluateResult
+    refine: RefineResult | None = None
+
+
+_NEEDED = ("clusters.json", "classify.json", "train.json", "evaluate.json", "evaluate.npz")
+
+
+def read_results(run_dir: str | Path, *, refine: bool) -> RunResults:
+    """The verified results of every stage of ``run_dir``.
+
+    Parameters
+    ----------
+    run_dir
+        The run folder.
+    refine
+        Whether to read the refine stage's result (when it exists).
+
+    Raises
+    ------
+    StlsynthError
+        When a result is missing, is not the one recorded, or is malformed.
+    """
+    run_dir = Path(run_dir)
+    missing = [n for n in _NEEDED if not (run_dir / n).is_file()]
+    if missing:
+        raise StlsynthError(f"{run_dir} lacks {', '.join(missing)}: run the earlier stages first")
+
+    def read(cls: type[R]) -> R:
+        return cls.from_json(read_json_artifact(run_dir, cls.artifact))
+
+    return RunResults(
+        solve=SolveSummary.from_optimal(OptimalSet.load(run_dir / "optimal.npz")),
+        clusters=read(ClusterResult),
+        classify=read(ClassifyResult),
+        train=read(TrainResult),
+        evaluation=read(EvaluateResult),
+        refine=read(RefineResult) if refine and (run_dir / "refine.json").is_file() else None,
+    )
+
+
+def render_header(title: str) -> str:
+    """The report's title and what it is made from (markdown)."""
+    return (
+        f"# stlsynth report: {title}\n\n"
+        "Generated by stlsynth from the artifacts of this run folder; every number below is\n"
+        "read from them.\n\n"
+    )
+
+
+def render_configuration(config: ExperimentConfig, scenario: Scenario, solve: SolveSummary) -> str:
+    """The scenario, the specification and each stage's main options (markdown)."""
+    given = [(k, v) for k, v in config.scenario.options if k not in ("horizon", "gamma")]
+    options = f", horizon T = {scenario.horizon}, gamma = {scenario.gamma}"
+    options += "".join(f", {k} = {json.dumps(v)}" for k, v in given)
+    ctl = config.train.controller
+    return f"""## Scenario and configuration
+
+- scenario `{config.scenario.name}`{options}
+- specification: `{scenario.spec_text()}`
+- optimal trajectories: {solve.n_instances} instances solved with `{config.solve.solver}`,
+  {solve.satisfied_fraction:.1%} satisfied (exact robustness > 0)
+- clustering: `{config.cluster.criterion}` on `{config.cluster.features}` features
+- training: N_train = {config.train.n_train}, {ctl.epochs} epochs, batch {ctl.batch_size}, \
+lr {ctl.lr},
+  {ctl.cell.upper()} of {ctl.hidden}
+- evaluation: N_test = {config.evaluate.n_test} instances from seeds never used in training
+
+"""
+
+
+def render_clustering(clusters: ClusterResult) -> str:
+    """The clusters of the optimal trajectories (Algorithm 1), markdown."""
+    return f"## Clusters\n\n{clusters.n_clusters} clusters, sizes {_counts(clusters.sizes)}.\n"
+
+
+def render_classifier(classify: ClassifyResult) -> str:
+    """The classifier's accuracy (Algorithm 2), markdown."""
+    return (
+        f"Classifier accuracy: held out {classify.val_accuracy:.3f}, training\n"
+        f"{classify.train_accuracy:.3f}.\n"
+    )
+
+
+def render_split(train: TrainResult) -> str:
+    """How the classifier splits the training instances (Algorithm 3), markdown."""
+    return (
+        f"Training instances per cluster (Algorithm 3): {_counts(train.cluster_sizes)}.\n\n"
+        "![optimal trajectories by cluster](fig_clusters.png)\n\n"
+    )
+
+
+def render_table_v(evaluation: EvaluateResult) -> str:
+    """The paper's Table V: every policy's metrics on the test instances (markdown)."""
+    n_joint = evaluation.metrics["single"].n_jointly_satisfied
+    return f"""## Single vs clustering-based controllers (the paper's Table V)
+
+The control loss is averaged over the {n_joint} test
+instances that every policy satisfies; total = -robustness + gamma x control.
+
+{table_metrics(evaluation.metrics)}
+"""
+
+
+def render_proven_infeasible(evaluation: EvaluateResult) -> str:
+    """The test instances no policy can satisfy, and the accuracy bound they give."""
+    proof, n = evaluation.proven_infeasible, evaluation.n_test
+    if proof is None:
+        return ""
+    if proof.n_proven == 0:
+        return f"None of the {n} test instances is proven infeasible.\n\n"
+    among = ", ".join(f"{policy_label(k)} {v:.3f}" for k, v in proof.accuracy_among_rest.items())
+    return (
+        f"{proof.n_proven} of the {n} test instances are proven infeasible (every control "
+        "sequence collides), so no policy can exceed an accuracy of "
+        f"{proof.accuracy_upper_bound:.3f}; accuracy among the other {n - proof.n_proven}: "
+        f"{among}.\n\n"
+    )
+
+
+def render_vs_single(evaluation: EvaluateResult) -> str:
+    """Each policy against the single RNN alone, and the test trajectories (markdown)."""
+    return (
+        "Each policy against the single RNN alone (control over the instances both satisfy):\n\n"
+        f"{table_vs_single(evaluation.vs_single)}\n"
+        "![clustering-based (red) and single (black) trajectories](fig_trajectories.png)\n\n"
+    )
+
+
+def render_cases(evaluation: EvaluateResult) -> str:
+    """The paper's Table VI: every policy on the first test cases (markdown)."""
+    return f"## Per case (the paper's Table VI)\n\n{table_cases(evaluation.cases)}\n"
+
+
+def render_per_cluster(evaluation: EvaluateResult) -> str:
+    """Every policy on the test instances of each cluster the classifier picks (markdown)."""
+    return (
+        "## Per cluster\n\nThe test instances grouped by the cluster the classifier picks "
+        f"for them.\n\n{table_per_cluster(evaluation.per_cluster)}\n"
+    )
+
+
+def rounds_pool(evaluation: EvaluateResult) -> int | None:
+    """How many controllers the refined simulate-select policy picks from, when it picks
+    from every one the refine stage went through (``evaluate.simulate_pool = "rounds"``);
+    None otherwise."""
+    n_pool = evaluation.simulate_pools.get("clustered_refined_simulate")
+    return n_pool if evaluation.simulate_pool == "rounds" and n_pool else None
+
+
+def render_refinement(
+    refine: RefineResult, config: RefineConfig, pool_size: int | None = None
+) -> str:
+    """The refinement rounds, the kept round and the refined classifier (markdown).
+
+    Parameters
+    ----------
+    refine
+        The refine stage's result.
+    config
+        The refine section of the configuration.
+    pool_size
+        See :func:`rounds_pool`: with a number, a sentence says what the refined
+        simulate-select policy picks from.
+    """
+    pool = ""
+    if pool_size is not None:
+        pool = (
+            f'\nThe "{policy_label("clustered_refined_simulate")}" column picks from every '
+            f"controller the stage went through ({pool_size}: the train stage's and every "
+            'round\'s, `evaluate.simulate_pool = "rounds"`).'
+        )
+    final = (
+        "the satisfying controller of lowest objective -robustness + gamma x control"
+        if refine.label == "objective"
+        else "the most robust controller"
+    )
+    rows = [[r.round, _counts(r.label_counts), f"{r.best_satisfied:.3f}"] for r in refine.rounds]
+    table = _table(["round", "instances per controller", "best controller satisfies"], rows)
+    return f"""## Refinement (beyond the paper)
+
+Each of the {refine.n_instances} training instances is labelled with the cluster controller
+of highest exact robustness on it; each controller is fine-tuned on its instances
+({config.epochs} epochs per round); a classifier learns the final labels
+({final}: {_counts(refine.final_label_counts)} instances per
+controller). The policy keeps the controllers after round {refine.kept_round} (`refine.keep =
+"{config.keep}"`). The "{policy_label("clustered_refined")}" column above is this policy.{pool}
+
+{table}
+Refined classifier: held out {refine.classifier_val_accuracy:.3f}, training
+{refine.classifier_train_accuracy:.3f}; its choice satisfies {refine.switching_satisfied:.3f} of
+the training instances. Training time: {refine.controllers_train_time_s:.0f} s for the
+controllers of all rounds, {refine.classifier_train_time_s:.0f} s for the classifier.
+
+"""
+
+
+def _controller_order(name: str) -> tuple[bool, int, str]:
+    """Clusters in order, then the baseline (``train.json`` lists them as they finished)."""
+    return (name == "single", len(name), name)
+
+
+def render_training(train: TrainResult, classify: ClassifyResult, n_train: int) -> str:
+    """The paper's Table IV: every network's instances, epochs and training time.
+
+    ``n_train`` is the number of training instances the clustered controllers share.
+    """
+    rows = [["classifier", classify.n_labelled, classify.epochs, f"{classify.wall_time_s:.1f}"]]
+    for name in sorted(train.controllers, key=_controller_order):
+        row = train.controllers[name]
+        label = f"{name} (fine-tuned from single)" if row.fine_tuned_from_single else name
+        rows.append([label, row.n_instances, row.epochs, f"{row.train_time_s:.1f}"])
+    clustered = sum(r.train_time_s for n, r in train.controllers.items() if n != "single")
+    rows.append(["all clustered controllers", n_train, "", f"{clustered:.1f}"])
+    table = _table(["network", "instances", "epochs", "training time (s)"], rows)
+    return (
+        f"## Training time (the paper's Table IV)\n\n{table}\n"
+        "![training curves](fig_training.png)\n\n"
+    )
+
+
+FIGURES = ("fig_environment.png", "fig_clusters.png", "fig_trajectories.png", "fig_training.png")
+"""The figures of a report, in the order it lists them."""
+
+
+def render_figures(figures: Sequence[str] = FIGURES) -> str:
+    """The list of the report's figures (markdown)."""
+    return "## Figures\n\n" + "".join(f"- [{f}]({f})\n" for f in figures)
+
+
+def render_report(
+    config: ExperimentConfig, scenario: Scenario, results: RunResults, title: str
+) -> str:
+    """The whole report (markdown): every section, in order."""
+    ev = results.evaluation
+    parts = [
+        render_header(title),
+        render_configuration(config, scenario, results.solve),
+        render_clustering(results.clusters),
+        render_classifier(results.classify),
+        render_split(results.train),
+        render_table_v(ev),
+        render_proven_infeasible(ev),
+        render_vs_single(ev),
+        render_cases(ev),
+        render_per_cluster(ev),
+    ]
+    if results.refine is not None:
+        parts.append(render_refinement(results.refine, config.refine, rounds_pool(ev)))
+    parts.append(render_training(results.train, results.classify, config.train.n_train))
+    parts.append(render_figures())
+    return "".join(parts)
 
 
 def _read_jsonl(path: Path) -> list[dict]:
-    import json
-
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def write_report(config: Any, run_dir: Path) -> Path:
-    """``report.md`` and its figures, from the artifacts of every stage of ``run_dir``."""
-    import json
-
-    from stlsynth.errors import StlsynthError
-
-    needed = ["clusters.json", "classify.json", "train.json", "evaluate.json", "evaluate.npz"]
-    missing = [n for n in needed if not (run_dir / n).is_file()]
-    if missing:
-        raise StlsynthError(f"{run_dir} lacks {', '.join(missing)}: run the earlier stages first")
-    scenario = config.scenario.build()
-    clusters = json.loads((run_dir / "clusters.json").read_text())
-    classify = json.loads((run_dir / "classify.json").read_text())
-    train = json.loads((run_dir / "train.json").read_text())
-    evaluation = json.loads((run_dir / "evaluate.json").read_text())
+def draw_figures(config: ExperimentConfig, scenario: Scenario, run_dir: Path) -> None:
+    """Draw the report's figures that the cluster stage has not: the environment, the test
+    trajectories and the training curves, into ``run_dir``."""
     optimal = OptimalSet.load(run_dir / "optimal.npz")
+    plot_environment(scenario, optimal.params[0], run_dir / "fig_environment.png")
     with np.load(run_dir / "evaluate.npz") as data:
         arrays = {k: data[k] for k in data.files}
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4, 4))
-    scenario.plot(ax, optimal.params[0])
-    ax.legend(loc="upper right", fontsize=6)
-    save_figure(fig, run_dir / "fig_environment.png")
     plot_trajectories(scenario, arrays, run_dir / "fig_trajectories.png", config.evaluate.cases)
     logs = {
         p.stem: _read_jsonl(p)
@@ -265,137 +640,20 @@ def write_report(config: Any, run_dir: Path) -> Path:
         if not p.stem.startswith("refine")
     }
     plot_training(logs, run_dir / "fig_training.png")
-    figures = [
-        "fig_environment.png",
-        "fig_clusters.png",
-        "fig_trajectories.png",
-        "fig_training.png",
-    ]
-    solve, tr = config.solve, config.train
-    times = "| network | instances | epochs | training time (s) |\n|---|---|---|---|\n"
-    times += (
-        f"| classifier | {classify['n_labelled']} | {classify['epochs']} "
-        f"| {classify['wall_time_s']:.1f} |\n"
-    )
-    clustered_total = 0.0
-    # Clusters in order, then the baseline (the file lists them as they finished).
-    order = sorted(train["controllers"], key=lambda n: (n == "single", len(n), n))
-    for name, row in ((n, train["controllers"][n]) for n in order):
-        label = f"{name} (fine-tuned from single)" if row.get("fine_tuned_from_single") else name
-        times += (
-            f"| {label} | {row['n_instances']} | {row['epochs']} | {row['train_time_s']:.1f} |\n"
-        )
-        if name != "single":
-            clustered_total += row["train_time_s"]
-    times += f"| all clustered controllers | {tr.n_train} | | {clustered_total:.1f} |\n"
-    sat = float(optimal.satisfied.mean())
-    vs_single = table_vs_single(evaluation.get("vs_single", {}))
-    given = [(k, v) for k, v in config.scenario.options if k not in ("horizon", "gamma")]
-    options = f", horizon T = {scenario.horizon}, gamma = {scenario.gamma}"
-    options += "".join(f", {k} = {json.dumps(v)}" for k, v in given)
-    proof = evaluation.get("proven_infeasible")
-    bound = ""
-    if proof is not None and proof["n_proven"] == 0:
-        bound = f"None of the {evaluation['n_test']} test instances is proven infeasible.\n\n"
-    elif proof is not None:
-        among = ", ".join(
-            f"{_LABELS.get(k, k)} {v:.3f}" for k, v in proof["accuracy_among_rest"].items()
-        )
-        bound = (
-            f"{proof['n_proven']} of the {evaluation['n_test']} test instances are proven "
-            "infeasible (every control sequence collides), so no policy can exceed an accuracy "
-            f"of {proof['accuracy_upper_bound']:.3f}; accuracy among the other "
-            f"{evaluation['n_test'] - proof['n_proven']}: {among}.\n\n"
-        )
-    refine = ""
-    if (run_dir / "refine.json").is_file() and config.refine.enabled:
-        ref = json.loads((run_dir / "refine.json").read_text())
-        rows = "".join(
-            f"| {r['round']} | {', '.join(map(str, r['label_counts']))} "
-            f"| {r['best_satisfied']:.3f} |\n"
-            for r in ref["rounds"]
-        )
-        final = (
-            "the satisfying controller of lowest objective -robustness + gamma x control"
-            if ref.get("label") == "objective"
-            else "the most robust controller"
-        )
-        kept = ref.get("kept_round", len(ref["rounds"]) - 1)
-        n_pool = evaluation.get("simulate_pools", {}).get("clustered_refined_simulate")
-        pool = ""
-        if evaluation.get("simulate_pool") == "rounds" and n_pool:
-            pool = (
-                '\nThe "clustering-based, refined, simulate-select" column picks from every '
-                f"controller the stage went through ({n_pool}: the train stage's and every "
-                'round\'s, `evaluate.simulate_pool = "rounds"`).'
-            )
-        refine = f"""## Refinement (beyond the paper)
 
-Each of the {ref["n_instances"]} training instances is labelled with the cluster controller
-of highest exact robustness on it; each controller is fine-tuned on its instances
-({config.refine.epochs} epochs per round); a classifier learns the final labels
-({final}: {", ".join(map(str, ref.get("final_label_counts", [])))} instances per
-controller). The policy keeps the controllers after round {kept} (`refine.keep =
-"{config.refine.keep}"`). The "clustering-based, refined" column above is this policy.{pool}
 
-| round | instances per controller | best controller satisfies |
-|---|---|---|
-{rows}
-Refined classifier: held out {ref["classifier_val_accuracy"]:.3f}, training
-{ref["classifier_train_accuracy"]:.3f}; its choice satisfies {ref["switching_satisfied"]:.3f} of
-the training instances. Training time: {ref.get("controllers_train_time_s", 0):.0f} s for the
-controllers of all rounds, {ref.get("classifier_train_time_s", 0):.0f} s for the classifier.
+def write_report(config: ExperimentConfig, run_dir: str | Path) -> Path:
+    """``report.md`` and its figures, from the results of every stage of ``run_dir``.
 
-"""
-    text = f"""# stlsynth report: {run_dir.name}
-
-Generated by `stlsynth report` from the artifacts of this run folder; every number below is
-read from them.
-
-## Scenario and configuration
-
-- scenario `{config.scenario.name}`{options}
-- specification: `{scenario.spec_text()}`
-- optimal trajectories: {len(optimal)} instances solved with `{solve.solver}`,
-  {sat:.1%} satisfied (exact robustness > 0)
-- clustering: `{clusters["criterion"]}` on `{clusters["features"]}` features
-- training: N_train = {tr.n_train}, {tr.epochs} epochs, batch {tr.batch_size}, lr {tr.lr},
-  {tr.cell.upper()} of {tr.hidden}
-- evaluation: N_test = {evaluation["n_test"]} instances from seeds never used in training
-
-## Clusters
-
-{clusters["n_clusters"]} clusters, sizes {", ".join(map(str, clusters["sizes"]))}.
-Classifier accuracy: held out {classify["val_accuracy"]:.3f}, training
-{classify["train_accuracy"]:.3f}.
-Training instances per cluster (Algorithm 3): {", ".join(map(str, train["cluster_sizes"]))}.
-
-![optimal trajectories by cluster](fig_clusters.png)
-
-## Single vs clustering-based controllers (the paper's Table V)
-
-The control loss is averaged over the {evaluation["metrics"]["single"]["n_jointly_satisfied"]} test
-instances that every policy satisfies; total = -robustness + gamma x control.
-
-{table_metrics(evaluation["metrics"])}
-{bound}Each policy against the single RNN alone (control over the instances both satisfy):
-
-{vs_single}
-![switched (red) and single (black) trajectories](fig_trajectories.png)
-
-## Per case (the paper's Table VI)
-
-{table_cases(evaluation["cases"])}
-{refine}## Training time (the paper's Table IV)
-
-{times}
-![training curves](fig_training.png)
-
-## Figures
-
-""" + "".join(f"- [{f}]({f})\n" for f in figures)
+    Returns
+    -------
+    Path
+        The report.
+    """
+    run_dir = Path(run_dir)
+    results = read_results(run_dir, refine=config.refine.enabled)
+    scenario = config.scenario.build()
+    draw_figures(config, scenario, run_dir)
     out = run_dir / "report.md"
-    from stlsynth.data import atomic_write_text
-
-    atomic_write_text(out, text)
+    atomic_write_text(out, render_report(config, scenario, results, run_dir.name))
     return out

@@ -1,0 +1,484 @@
+"""Typed results of the experiment's stages, one frozen dataclass per stage.
+
+Each mirrors the JSON summary its stage writes to the run folder (``clusters.json``,
+``classify.json``, ``train.json``, ``refine.json``, ``evaluate.json``): ``to_json()``
+gives that dict, and ``from_json(data)`` reads it back, refusing a missing, unknown or
+wrongly typed field with a :class:`~stlsynth.errors.StlsynthError` that names the field
+(``metrics.single.accuracy``, say). :class:`SolveSummary` is the little the report needs of
+the solve stage's :class:`~stlsynth.data.OptimalSet`.
+
+Sequences are tuples; rows keyed by a name (a policy, a controller, a cluster number) are
+dicts in the order the stage wrote them. The clustering-based policy of eq. (18) is the
+policy named ``"clustered"`` in these results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+
+from stlsynth.errors import StlsynthError
+from stlsynth.evaluate import Metrics
+
+__all__ = [
+    "Case",
+    "CaseCosts",
+    "ClassifyResult",
+    "ClusterMetrics",
+    "ClusterResult",
+    "ControllerTraining",
+    "EvaluateResult",
+    "ProvenInfeasible",
+    "RefineResult",
+    "RefineRound",
+    "SolveSummary",
+    "StageResult",
+    "TrainResult",
+]
+
+R = TypeVar("R", bound="_JsonRecord")
+
+_SCALARS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+
+
+def _refuse(source: str, where: str, problem: str) -> StlsynthError:
+    return StlsynthError(f"{source}: field {where!r} {problem}")
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut short for a message of one line."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _scalar(value: Any, hint: type, source: str, where: str) -> Any:
+    """``value`` as the scalar type ``hint``; an int is accepted as a float."""
+    wanted = (int, float) if hint is float else hint
+    if isinstance(value, bool) is not (hint is bool) or not isinstance(value, wanted):
+        raise _refuse(source, where, f"must be {_SCALARS[hint]}, got {_shown(value)}")
+    return float(value) if hint is float else value
+
+
+def _decode(value: Any, hint: Any, source: str, where: str) -> Any:
+    """``value`` (parsed JSON) as the type ``hint``, checked all the way down."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _decode(value, inner, source, where)
+    if isinstance(hint, type) and issubclass(hint, _JsonRecord):
+        return hint.decode(value, source, where)
+    if dataclasses.is_dataclass(hint):
+        return _decode_fields(hint, value, source, where)
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise _refuse(source, where, f"must be a list, got {_shown(value)}")
+        return tuple(_decode(v, args[0], source, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise _refuse(source, where, f"must be an object, got {_shown(value)}")
+        return {k: _decode(v, args[1], source, f"{where}.{k}") for k, v in value.items()}
+    return _scalar(value, hint, source, where)
+
+
+def _decode_fields(cls: type, data: Any, source: str, where: str) -> Any:
+    """An instance of the dataclass ``cls`` from the JSON object ``data``."""
+    if not isinstance(data, dict):
+        raise _refuse(source, where or "(top level)", f"must be an object, got {_shown(data)}")
+    prefix = f"{where}." if where else ""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise _refuse(source, prefix + missing[0], "is missing")
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise _refuse(source, prefix + str(unknown[0]), "is not one of this result's fields")
+    return cls(**{n: _decode(data[n], hints[n], source, prefix + n) for n in names})
+
+
+def _encode(value: Any) -> Any:
+    """The JSON form of a result, a row, a tuple, a dict or a scalar."""
+    if isinstance(value, _JsonRecord):
+        return value.to_json()
+    if dataclasses.is_dataclass(value):
+        return {f.name: _encode(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_encode(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _encode(v) for k, v in value.items()}
+    return value
+
+
+class _JsonRecord:
+    """``to_json``/``from_json`` for a frozen dataclass of scalars, tuples, dicts and rows."""
+
+    artifact: ClassVar[str] = "result"
+    """The file of the run folder the record mirrors, named in messages."""
+
+    def to_json(self) -> dict:
+        """The record as the JSON object its stage writes."""
+        return {f.name: _encode(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_json(cls: type[R], data: Mapping[str, Any]) -> R:
+        """Read a record from its JSON object.
+
+        Raises
+        ------
+        StlsynthError
+            Naming the first field that is missing, unknown or of the wrong type.
+        """
+        return cls.decode(data, cls.artifact, "")
+
+    @classmethod
+    def decode(cls: type[R], data: Any, source: str, where: str) -> R:
+        """Read a record found at ``where`` in the file ``source`` (see :meth:`from_json`)."""
+        return _decode_fields(cls, data, source, where)
+
+
+@dataclass(frozen=True)
+class StageResult(_JsonRecord):
+    """What every stage's JSON summary holds first.
+
+    Attributes
+    ----------
+    config_hash
+        The cache key of the configuration the stage computed its result for.
+    """
+
+    config_hash: str
+
+
+@dataclass(frozen=True)
+class SolveSummary(_JsonRecord):
+    """What the report says of the solve stage's optimal set.
+
+    Attributes
+    ----------
+    n_instances
+        Instances solved.
+    n_satisfied
+        Solutions with exact robustness > 0 (failed solves not counted).
+    n_failed
+        Instances no start solved.
+    """
+
+    artifact: ClassVar[str] = "optimal.npz"
+
+    n_instances: int
+    n_satisfied: int
+    n_failed: int
+
+    @classmethod
+    def from_optimal(cls, optimal: Any) -> SolveSummary:
+        """The summary of an :class:`~stlsynth.data.OptimalSet`."""
+        return cls(len(optimal), int(np.sum(optimal.satisfied)), int(np.sum(optimal.failed)))
+
+    @property
+    def satisfied_fraction(self) -> float:
+        """``n_satisfied / n_instances`` (0 for an empty set)."""
+        return self.n_satisfied / max(self.n_instances, 1)
+
+
+@dataclass(frozen=True)
+class ClusterResult(StageResult):
+    """The cluster stage (Algorithm 1 features, X-means): ``clusters.json``.
+
+    Attributes
+    ----------
+    n_clusters
+        Number of clusters; cluster 1 is the largest.
+    sizes
+        Trajectories per cluster, (n_clusters,), decreasing.
+    criterion, covariance, features
+        The X-means criterion, its covariance model and the feature kind.
+    feature_dims
+        Columns of the feature matrix.
+    n_trajectories, n_failed_left_out
+        Optimal trajectories clustered, and failed solves left out (label -1).
+    history
+        Number of centres after each X-means improve-structure step.
+    """
+
+    artifact: ClassVar[str] = "clusters.json"
+
+    n_clusters: int
+    sizes: tuple[int, ...]
+    criterion: str
+    covariance: str
+    features: str
+    feature_dims: int
+    n_trajectories: int
+    n_failed_left_out: int
+    history: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class ClassifyResult(StageResult):
+    """The classify stage (Algorithm 2): ``classify.json``.
+
+    Attributes
+    ----------
+    n_classes, n_labelled
+        Clusters it tells apart, and labelled optimal instances it learnt from.
+    val_fraction
+        Fraction of them held out.
+    val_accuracy, train_accuracy
+        Accuracy after the last epoch, held out and on the training part.
+    epochs, wall_time_s
+        Epochs trained and their summed wall time in seconds.
+    """
+
+    artifact: ClassVar[str] = "classify.json"
+
+    n_classes: int
+    n_labelled: int
+    val_fraction: float
+    val_accuracy: float
+    train_accuracy: float
+    epochs: int
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class ControllerTraining:
+    """One controller of ``train.json`` (a row of the paper's Table IV).
+
+    Attributes
+    ----------
+    n_instances, epochs
+        Training instances and epochs.
+    train_time_s
+        Summed wall time of its epochs, seconds.
+    final_satisfied, final_robustness
+        Fraction satisfied and mean exact robustness on its instances after the last epoch.
+    fine_tuned_from_single
+        Whether it started from the single controller's weights.
+    """
+
+    n_instances: int
+    epochs: int
+    train_time_s: float
+    final_satisfied: float
+    final_robustness: float
+    fine_tuned_from_single: bool
+
+
+@dataclass(frozen=True)
+class TrainResult(StageResult):
+    """The train stage (Algorithms 3 and 4): ``train.json``.
+
+    Attributes
+    ----------
+    controllers
+        Controller name (``"single"``, ``"cluster-<c>"``) to its training, in the order
+        they finished.
+    cluster_sizes
+        Training instances the classifier sends to each cluster (Algorithm 3), (n_clusters,).
+    """
+
+    artifact: ClassVar[str] = "train.json"
+
+    controllers: dict[str, ControllerTraining]
+    cluster_sizes: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class RefineRound:
+    """One round of ``refine.json``: the labels its controllers give the training instances.
+
+    Attributes
+    ----------
+    round
+        0 for the train stage's controllers, ``r`` after the r-th fine-tuning.
+    label_counts
+        Instances each controller serves best, (n_clusters,).
+    best_satisfied
+        Fraction of instances that some controller of the round satisfies.
+    """
+
+    round: int
+    label_counts: tuple[int, ...]
+    best_satisfied: float
+
+
+@dataclass(frozen=True)
+class RefineResult(StageResult):
+    """The refine stage (beyond the paper): ``refine.json``.
+
+    Attributes
+    ----------
+    rounds
+        Every round, 0 first.
+    kept_round
+        The round whose controllers the refined policy keeps.
+    label
+        How the refined classifier's labels were chosen (``"objective"``, ``"robustness"``).
+    final_label_counts
+        Instances per controller in those labels, (n_clusters,).
+    n_instances
+        Training instances.
+    classifier_val_accuracy, classifier_train_accuracy
+        The refined classifier's accuracy after its last epoch.
+    switching_satisfied
+        Fraction of training instances that the controller the refined classifier picks
+        satisfies.
+    controllers_train_time_s, classifier_train_time_s, wall_time_s
+        Seconds spent fine-tuning controllers (all rounds), training the classifier, and
+        in the whole stage.
+    """
+
+    artifact: ClassVar[str] = "refine.json"
+
+    rounds: tuple[RefineRound, ...]
+    kept_round: int
+    label: str
+    final_label_counts: tuple[int, ...]
+    n_instances: int
+    classifier_val_accuracy: float
+    classifier_train_accuracy: float
+    switching_satisfied: float
+    controllers_train_time_s: float
+    classifier_train_time_s: float
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class ProvenInfeasible:
+    """Test instances the scenario proves no control sequence can satisfy.
+
+    Attributes
+    ----------
+    n_proven
+        How many.
+    accuracy_upper_bound
+        The accuracy no policy can exceed: the fraction not proven infeasible.
+    accuracy_among_rest
+        Policy name to its accuracy on the instances not proven infeasible (NaN if none).
+    """
+
+    n_proven: int
+    accuracy_upper_bound: float
+    accuracy_among_rest: dict[str, float]
+
+
+@dataclass(frozen=True)
+class CaseCosts:
+    """One policy on one test case (a cell of the paper's Table VI)."""
+
+    robustness: float
+    control_cost: float
+    total: float
+    distance_cost: float
+
+
+_CASE_KEYS = ("case", "cluster")
+
+
+@dataclass(frozen=True)
+class Case(_JsonRecord):
+    """One row of the paper's Table VI.
+
+    In JSON the policies are keys of the row itself, next to ``case`` and ``cluster``.
+
+    Attributes
+    ----------
+    case
+        1-based test case number.
+    cluster
+        1-based cluster the clustering-based policy's classifier picks for it.
+    policies
+        Policy name to its costs on the case.
+    """
+
+    case: int
+    cluster: int
+    policies: dict[str, CaseCosts]
+
+    def __post_init__(self) -> None:
+        clash = [k for k in _CASE_KEYS if k in self.policies]
+        if clash:
+            raise ValueError(f"a policy cannot be named {clash[0]!r} in a Case")
+
+    def to_json(self) -> dict:
+        """The row as ``evaluate.json`` writes it."""
+        return {"case": self.case, "cluster": self.cluster, **_encode(self.policies)}
+
+    @classmethod
+    def decode(cls, data: Any, source: str, where: str) -> Case:
+        """Read a row found at ``where`` in the file ``source``."""
+        if not isinstance(data, dict):
+            raise _refuse(source, where, f"must be an object, got {_shown(data)}")
+        for key in _CASE_KEYS:
+            if key not in data:
+                raise _refuse(source, f"{where}.{key}", "is missing")
+        case, cluster = (_decode(data[k], int, source, f"{where}.{k}") for k in _CASE_KEYS)
+        rest = {k: v for k, v in data.items() if k not in _CASE_KEYS}
+        return cls(case, cluster, _decode(rest, dict[str, CaseCosts], source, where))
+
+
+@dataclass(frozen=True)
+class ClusterMetrics:
+    """One policy on the test instances the classifier sends to one cluster.
+
+    Attributes
+    ----------
+    n
+        Test instances in the cluster.
+    accuracy, mean_robustness
+        The policy's fraction satisfied and mean exact robustness on them.
+    """
+
+    n: int
+    accuracy: float
+    mean_robustness: float
+
+
+@dataclass(frozen=True)
+class EvaluateResult(StageResult):
+    """The evaluate stage (section V): ``evaluate.json``.
+
+    Policy names: ``"single"`` (the single RNN), ``"clustered"`` (eq. (18)) and, as
+    configured, ``"clustered_simulate"``, ``"clustered_refined"`` and
+    ``"clustered_refined_simulate"``.
+
+    Attributes
+    ----------
+    n_test, gamma
+        Test instances, and the control weight of the total loss.
+    proven_infeasible
+        Test instances proven infeasible, None when the scenario has no such proof.
+    simulate_pools
+        Simulate-select policy name to the number of controllers it picks from.
+    simulate_pool
+        Which controllers the refined simulate-select policy picks from (``"kept"``,
+        ``"rounds"``).
+    metrics
+        Policy name to its Table V metrics, control over the instances all policies satisfy.
+    vs_single
+        Policy name to the metrics of ``"single"`` and of it, compared alone.
+    cases
+        Table VI rows.
+    per_cluster
+        1-based cluster number (a string) to policy name to the policy's metrics there.
+    """
+
+    artifact: ClassVar[str] = "evaluate.json"
+
+    n_test: int
+    gamma: float
+    proven_infeasible: ProvenInfeasible | None
+    simulate_pools: dict[str, int]
+    simulate_pool: str
+    metrics: dict[str, Metrics]
+    vs_single: dict[str, dict[str, Metrics]]
+    cases: tuple[Case, ...]
+    per_cluster: dict[str, dict[str, ClusterMetrics]]
