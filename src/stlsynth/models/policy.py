@@ -166,7 +166,7 @@ class SimulateSelect(Policy):
     def __init__(
         self,
         controllers: Sequence[Controller],
-        rule: SelectionRule = Robustness(),  # noqa: B008 (a frozen dataclass: immutable)
+        rule: SelectionRule = Robustness(),
     ):
         super().__init__()
         if not isinstance(rule, Robustness | Objective):
