@@ -3,16 +3,20 @@ multi-start finding the better homotopy class, and failures recorded on the inst
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from stlsynth.data import instance_rng
+from stlsynth.errors import ConfigError
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import robustness
-from stlsynth.systems import rollout
+from stlsynth.systems import trajectory
 from stlsynth.trajopt import IpoptOptions, IpoptSolver
 from stlsynth.trajopt.gradient import BatchedOptions, BatchedSolver, HybridOptions, HybridSolver
+from stlsynth.trajopt.result import StartResult, best_result, evaluate_controls
 from stlsynth.trajopt.run import solve_instances
 
 FAST_IPOPT = IpoptOptions(max_iter=150, max_starts=4)
@@ -30,7 +34,7 @@ def instances(scenario):
 
 
 def _check_invariants(scenario, instances, result):
-    X = rollout(scenario.system, torch.from_numpy(result.x0), torch.from_numpy(result.U))
+    X = trajectory(scenario.system, torch.from_numpy(result.x0), torch.from_numpy(result.U))
     np.testing.assert_allclose(result.X, X.numpy(), atol=1e-9, rtol=0)
     np.testing.assert_array_equal(result.x0, instances.x0)
     lo, hi = np.array(scenario.u_min), np.array(scenario.u_max)
@@ -134,3 +138,76 @@ def test_random_starts_come_from_the_instance_seed(scenario, instances):
     a = solver.starts(instances.x0[0], instances.params[0], instance_rng(0, "solve-starts", 0))
     b = solver.starts(instances.x0[0], instances.params[0], instance_rng(0, "solve-starts", 0))
     assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+class _NoHeuristicForTheLast(ReachViaTransit):
+    """The paper's scenario, but no heuristic guess is kept for the last instance."""
+
+    def guess_waypoints(self, x0, params, detour_margin=1.0):
+        names, waypoints, keep = super().guess_waypoints(x0, params, detour_margin)
+        keep = keep.copy()
+        keep[-1] = False
+        return names, waypoints, keep
+
+
+HEURISTIC_ONLY = BatchedOptions(iterations=20, zero_start=False, random_starts=0)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda sc: BatchedSolver(sc, HEURISTIC_ONLY),
+        lambda sc: HybridSolver(sc, HybridOptions(HEURISTIC_ONLY, FAST_IPOPT, polish=1)),
+    ],
+    ids=["batched", "hybrid"],
+)
+def test_batched_solvers_record_an_instance_without_starts_as_failed(make):
+    sc = _NoHeuristicForTheLast()
+    instances = sc.instances(0, "solve", range(3))
+    result = solve_instances(sc, make(sc), instances, seed=0)
+    assert len(result.failed) == 3
+    assert result.failed.tolist() == [False, False, True]
+    assert result.status[2] == "error: no starts"
+    np.testing.assert_array_equal(result.x0, instances.x0)
+
+
+def test_hybrid_options_refuse_a_bool_polish_and_options_of_the_wrong_kind():
+    with pytest.raises(ConfigError, match=r"^hybrid\.polish must be an integer, got True$"):
+        HybridOptions(polish=True)
+    with pytest.raises(ConfigError, match=r"^hybrid\.polish must be >= 1, got 0$"):
+        HybridOptions(polish=0)
+    with pytest.raises(ConfigError, match=r"^hybrid\.batched must be BatchedOptions options"):
+        HybridOptions(batched=FAST_IPOPT)
+
+
+@pytest.mark.parametrize("options", [IpoptOptions, BatchedOptions])
+def test_every_solver_refuses_options_without_starts(options):
+    section = "ipopt" if options is IpoptOptions else "batched"
+    with pytest.raises(ConfigError, match=rf"^{section}: no starts enabled"):
+        options(zero_start=False, heuristic_starts=False, random_starts=0)
+
+
+def test_best_result_keeps_the_first_lowest_exact_objective_and_scores_every_start(
+    scenario, instances
+):
+    x0, params = instances.x0[0], instances.params[0]
+    T, nu = scenario.horizon, scenario.system.n_u
+    ramp = np.linspace(-1, 1, T * nu).reshape(T, nu)
+    controls = {"zero": np.zeros((T, nu)), "ramp": ramp, "ramp-again": ramp.copy()}
+    starts = [
+        StartResult("zero", "ok", 3, 0.1, math.inf),
+        StartResult("broken", "error: RuntimeError: boom", 0, 0.2, math.inf),
+        StartResult("ramp", "acceptable", 7, 0.1, math.inf),
+        StartResult("ramp-again", "ok", 5, 0.1, math.inf),
+    ]
+    res = best_result(scenario, x0, params, controls, starts, 0.5, "ipopt")
+    batch = (np.repeat(x0[None], 3, 0), np.repeat(params[None], 3, 0))
+    want = evaluate_controls(scenario, *batch, np.stack(list(controls.values())))[-1]
+    assert want[1] == want[2] < want[0]  # the ramp beats zero control, twice
+    assert [s.objective for s in res.starts] == [want[0], math.inf, want[1], want[2]]
+    assert (res.start, res.status, res.iterations) == ("ramp", "acceptable", 7)
+    assert res.objective == want[1] and res.solve_time == 0.5 and not res.failed
+
+    none = best_result(scenario, x0, params, {}, starts[1:2], 0.5, "ipopt")
+    assert none.failed and none.status == "error: RuntimeError: boom"
+    assert best_result(scenario, x0, params, {}, [], 0.5, "ipopt").status == "error: no starts"

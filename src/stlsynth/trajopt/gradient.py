@@ -13,26 +13,28 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
 
-from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.systems import trajectory
-from stlsynth.trajopt.common import random_controls
-from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver, _best
-from stlsynth.trajopt.result import SolveResult, StartResult
-from stlsynth.validation import FieldError, at_least, between, check_fields, option, positive
+from stlsynth.trajopt.common import Solver, StartOptions, random_controls
+from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt.result import SolveResult, StartResult, best_result, failed_result
+from stlsynth.validation import at_least, check_fields, option, positive
 
-__all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver"]
+__all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver", "Screening"]
 
 
 @dataclass(frozen=True)
-class BatchedOptions:
+class BatchedOptions(StartOptions):
     """Options of :class:`BatchedSolver`.
+
+    The starts are those of :class:`~stlsynth.trajopt.common.StartOptions`, with two random
+    starts by default; every heuristic guess the scenario keeps is used.
 
     Parameters
     ----------
@@ -44,8 +46,6 @@ class BatchedOptions:
         Geometric annealing of the smooth robustness' temperature.
     control_eps
         ``eps`` under the square root of the control cost.
-    heuristic_starts, zero_start, random_starts, random_scale
-        The starts of each instance (as for IPOPT; all heuristic guesses are used).
     check_every
         Exact objective evaluated every this many steps to keep each row's best.
     chunk
@@ -59,41 +59,46 @@ class BatchedOptions:
     temperature_start: float = option(3.0, positive())
     temperature_end: float = option(30.0, positive())
     control_eps: float = option(1e-4, positive())
-    heuristic_starts: bool = True
-    zero_start: bool = True
     random_starts: int = option(2, at_least(0))
-    random_scale: float = option(0.3, between(0, 1, lo_open=True))
     check_every: int = option(25, at_least(1))
     chunk: int = option(256, at_least(1))
     dtype: Literal["float32", "float64"] = "float32"
 
-    def __post_init__(self) -> None:
-        check_fields(self, "batched")
-        if not (self.zero_start or self.heuristic_starts or self.random_starts):
-            raise FieldError(
-                "",
-                "no starts enabled (zero, heuristic and random are all off)",
-                "batched",
-                colon=True,
-            )
+    section: ClassVar[str] = "batched"
 
 
-class BatchedSolver:
+@dataclass(frozen=True)
+class Screening:
+    """What the batched optimisation found for one instance, one entry per start.
+
+    Attributes
+    ----------
+    starts
+        Names of the instance's starts (S,); empty when it has none.
+    U
+        Each start's best controls, shape (S, T, n_u).
+    objective
+        Their exact objectives, shape (S,).
+    solve_time
+        The instance's share of the wall time of its chunk, in seconds.
+    """
+
+    starts: tuple[str, ...]
+    U: np.ndarray
+    objective: np.ndarray
+    solve_time: float
+
+
+class BatchedSolver(Solver):
     """Adam on many instances and starts at once (see the module docstring).
 
-    Parameters
-    ----------
-    scenario
-        The problem family.
-    options
-        Solver options.
+    Constructed as :class:`~stlsynth.trajopt.common.Solver`, with :class:`BatchedOptions`.
     """
 
     method = "batched"
 
     def __init__(self, scenario: Scenario, options: BatchedOptions = BatchedOptions()):
-        self.scenario = scenario
-        self.options = options
+        super().__init__(scenario, options)
 
     def start_controls(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
@@ -139,7 +144,7 @@ class BatchedSolver:
             parts.append(rand.transpose(1, 0, 2, 3).reshape(-1, T, nu))
         rows_a = np.asarray(rows, dtype=np.int64)
         order = np.argsort(rows_a, kind="stable")  # group each instance's rows together
-        u0 = np.concatenate(parts)[order]
+        u0 = np.concatenate(parts)[order] if parts else np.zeros((0, T, nu))
         return rows_a[order], [names[k] for k in order], u0
 
     def optimise(
@@ -158,6 +163,8 @@ class BatchedSolver:
         dtype = torch.float32 if opt.dtype == "float32" else torch.float64
         rows, names, u0 = self.start_controls(x0, params, rngs)
         r = u0.shape[0]
+        if r == 0:
+            return rows, names, u0, np.zeros(0), time.perf_counter() - t0
         lo, hi = (t.to(dtype) for t in sc.system.u_bounds())
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         z = ((torch.as_tensor(u0, dtype=dtype) - mid) / half).clamp(-1, 1)
@@ -169,7 +176,6 @@ class BatchedSolver:
         adam = torch.optim.Adam([z], lr=opt.lr)
         best_obj = torch.full((r,), math.inf, dtype=torch.float64)
         best_u = (mid + half * z.detach()).double().clone()
-        ratio = opt.temperature_end / opt.temperature_start
 
         def check() -> None:
             with torch.no_grad():
@@ -183,10 +189,9 @@ class BatchedSolver:
         for it in range(opt.iterations):
             if it % opt.check_every == 0:
                 check()
-            frac = it / max(opt.iterations - 1, 1)
-            k = opt.temperature_start * ratio**frac
+            k, lr = _annealed(opt, it)
             for group in adam.param_groups:
-                group["lr"] = opt.lr * 0.5 * (1 + math.cos(math.pi * frac))
+                group["lr"] = lr
             u = mid + half * z
             X = trajectory(sc.system, xs, u)
             rho = robustness(spec, X, Smooth(k))
@@ -199,35 +204,58 @@ class BatchedSolver:
         check()
         return rows, names, best_u.numpy(), best_obj.numpy(), time.perf_counter() - t0
 
+    def screen(
+        self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
+    ) -> list[Screening]:
+        """Optimise instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3), in chunks.
+
+        ``rngs`` holds one generator per instance (for its random starts).
+
+        Returns
+        -------
+        list of Screening
+            One per instance, in order.
+        """
+        out: list[Screening] = []
+        for lo in range(0, len(x0), self.options.chunk):
+            sl = slice(lo, lo + self.options.chunk)
+            rows, names, u, obj, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
+            n = len(x0[sl])
+            for i in range(n):
+                mine = np.nonzero(rows == i)[0]
+                out.append(
+                    Screening(tuple(names[j] for j in mine), u[mine], obj[mine], elapsed / n)
+                )
+        return out
+
     def solve_batch(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
     ) -> list[SolveResult]:
         """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3), in chunks.
 
-        ``rngs`` holds one generator per instance (for its random starts).
+        ``rngs`` holds one generator per instance (for its random starts). An instance
+        without starts is recorded as failed (``"error: no starts"``).
         """
-        out: list[SolveResult] = []
         its = self.options.iterations
-        for lo in range(0, len(x0), self.options.chunk):
-            sl = slice(lo, lo + self.options.chunk)
-            rows, names, u, _, elapsed = self.optimise(x0[sl], params[sl], rngs[sl])
-            per = elapsed / (rows.max() + 1)
-            for i in range(rows.max() + 1):
-                mine = np.nonzero(rows == i)[0]
-                candidates = [(names[j], u[j], "adam", its) for j in mine]
-                records = [[names[j], "adam", its, per / len(mine)] for j in mine]
-                out.append(
-                    _best(
-                        self.scenario,
-                        x0[sl][i],
-                        params[sl][i],
-                        candidates,
-                        records,
-                        per,
-                        self.method,
-                    )
+        out: list[SolveResult] = []
+        for i, found in enumerate(self.screen(x0, params, rngs)):
+            share = found.solve_time / max(len(found.starts), 1)
+            controls = dict(zip(found.starts, found.U))
+            starts = [StartResult(n, "adam", its, share, math.inf) for n in found.starts]
+            out.append(
+                best_result(
+                    self.scenario, x0[i], params[i], controls, starts, found.solve_time, self.method
                 )
+            )
         return out
+
+
+def _annealed(opt: BatchedOptions, it: int) -> tuple[float, float]:
+    """The smooth robustness' temperature and Adam's learning rate at step ``it``: geometric
+    from ``temperature_start`` to ``temperature_end``, and cosine from ``lr`` to 0."""
+    frac = it / max(opt.iterations - 1, 1)
+    ratio = opt.temperature_end / opt.temperature_start
+    return opt.temperature_start * ratio**frac, opt.lr * 0.5 * (1 + math.cos(math.pi * frac))
 
 
 @dataclass(frozen=True)
@@ -237,16 +265,16 @@ class HybridOptions:
 
     batched: BatchedOptions = field(default_factory=lambda: BatchedOptions(iterations=400))
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
-    polish: int = 2
+    polish: int = option(2, at_least(1))
 
     def __post_init__(self) -> None:
-        if not isinstance(self.polish, int) or self.polish < 1:
-            raise ConfigError(f"hybrid.polish must be an integer >= 1, got {self.polish!r}")
+        check_fields(self, "hybrid")
 
 
-class HybridSolver:
+class HybridSolver(Solver):
     """Batched screening, then IPOPT from each instance's ``polish`` best candidates.
 
+    Constructed as :class:`~stlsynth.trajopt.common.Solver`, with :class:`HybridOptions`.
     The kept solution is the best exact objective among the batched candidates and the
     polished ones, so polishing never makes a result worse.
     """
@@ -254,47 +282,48 @@ class HybridSolver:
     method = "hybrid"
 
     def __init__(self, scenario: Scenario, options: HybridOptions = HybridOptions()):
-        self.scenario = scenario
-        self.options = options
+        super().__init__(scenario, options)
         self.batched = BatchedSolver(scenario, options.batched)
         self.ipopt = IpoptSolver(scenario, options.ipopt)
 
     def solve_batch(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
     ) -> list[SolveResult]:
-        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3)."""
-        out: list[SolveResult] = []
-        chunk = self.options.batched.chunk
-        its = self.options.batched.iterations
-        for lo in range(0, len(x0), chunk):
-            sl = slice(lo, lo + chunk)
-            rows, names, u, obj, elapsed = self.batched.optimise(x0[sl], params[sl], rngs[sl])
-            per = elapsed / (rows.max() + 1)
-            for i in range(rows.max() + 1):
-                mine = np.nonzero(rows == i)[0]
-                order = mine[np.argsort(obj[mine], kind="stable")][: self.options.polish]
-                guesses = {f"{names[j]}>ipopt": u[j] for j in order}
-                polished = self.ipopt.solve(x0[sl][i], params[sl][i], guesses=guesses)
-                j = int(order[0])
-                screened = StartResult(names[j], "adam", its, per, float(obj[j]))
-                if polished.failed or obj[j] < polished.objective:
-                    keep = _best(
-                        self.scenario,
-                        x0[sl][i],
-                        params[sl][i],
-                        [(names[j], u[j], "adam", its)],
-                        [[names[j], "adam", its, per]],
-                        per,
-                        self.method,
-                    )
-                else:
-                    keep = polished
-                out.append(
-                    dataclasses.replace(
-                        keep,
-                        method=self.method,
-                        solve_time=per + polished.solve_time,
-                        starts=(screened, *polished.starts),
-                    )
-                )
-        return out
+        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3).
+
+        ``rngs`` holds one generator per instance (for its random starts). An instance
+        without starts is recorded as failed (``"error: no starts"``).
+        """
+        found = self.batched.screen(x0, params, rngs)
+        return [self.polish_instance(x0[i], params[i], f) for i, f in enumerate(found)]
+
+    def polish_instance(self, x0: np.ndarray, params: np.ndarray, found: Screening) -> SolveResult:
+        """IPOPT from the best screened starts of one instance; the better of both is kept.
+
+        Parameters
+        ----------
+        x0, params
+            The instance: initial state (n_x,) and obstacles (N_obs, 3).
+        found
+            Its batched screening.
+        """
+        if not found.starts:
+            return failed_result(self.scenario, self.method, "error: no starts", found.solve_time)
+        its, per = self.options.batched.iterations, found.solve_time
+        order = np.argsort(found.objective, kind="stable")[: self.options.polish]
+        guesses = {f"{found.starts[j]}>ipopt": found.U[j] for j in order}
+        polished = self.ipopt.solve(x0, params, guesses=guesses)
+        j = int(order[0])
+        name, objective = found.starts[j], float(found.objective[j])
+        keep = polished
+        if polished.failed or objective < polished.objective:
+            start = StartResult(name, "adam", its, per, math.inf)
+            keep = best_result(
+                self.scenario, x0, params, {name: found.U[j]}, [start], per, self.method
+            )
+        return dataclasses.replace(
+            keep,
+            method=self.method,
+            solve_time=per + polished.solve_time,
+            starts=(StartResult(name, "adam", its, per, objective), *polished.starts),
+        )

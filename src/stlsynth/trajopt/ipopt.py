@@ -14,9 +14,10 @@ best *exact* objective, recomputed on the rolled-out controls, is kept.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import casadi
 import numpy as np
@@ -25,20 +26,21 @@ import torch
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.stl.casadi import robustness_tree
-from stlsynth.systems import trajectory
-from stlsynth.trajopt.common import random_controls
+from stlsynth.systems import System, trajectory
+from stlsynth.trajopt.common import Solver, StartOptions, random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
-from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls, failed_result
-from stlsynth.validation import FieldError, at_least, between, check_fields, option, positive
+from stlsynth.trajopt.result import SolveResult, StartResult, best_result, error_status
+from stlsynth.validation import at_least, option, positive
 
-__all__ = ["IpoptOptions", "IpoptSolver"]
-
-_OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+__all__ = ["IpoptOptions", "IpoptSolver", "Nlp"]
 
 
 @dataclass(frozen=True)
-class IpoptOptions:
+class IpoptOptions(StartOptions):
     """Options of :class:`IpoptSolver`.
+
+    The starts are those of :class:`~stlsynth.trajopt.common.StartOptions`, at most
+    ``max_starts`` of them.
 
     Parameters
     ----------
@@ -52,11 +54,6 @@ class IpoptOptions:
         ``eps`` under the square root of the control cost (its gradient at ``u = 0``).
     max_iter, tol, acceptable_tol
         IPOPT's iteration limit and tolerances.
-    zero_start, heuristic_starts, random_starts
-        Which initial guesses to solve from: zero control, the scenario's homotopy-aware
-        guesses (one per transit region and obstacle side), and this many random controls.
-    random_scale
-        Random starts draw each control uniformly in ``random_scale`` times its range.
     max_starts
         At most this many starts per instance (heuristic ones first, then zero, then random).
     """
@@ -67,42 +64,67 @@ class IpoptOptions:
     max_iter: int = option(500, at_least(1))
     tol: float = option(1e-6, positive())
     acceptable_tol: float = option(1e-4, positive())
-    zero_start: bool = True
-    heuristic_starts: bool = True
-    random_starts: int = option(1, at_least(0))
-    random_scale: float = option(0.3, between(0, 1, lo_open=True))
     max_starts: int = option(12, at_least(1))
 
-    def __post_init__(self) -> None:
-        check_fields(self, "ipopt")
-        if not (self.zero_start or self.heuristic_starts or self.random_starts):
-            raise FieldError(
-                "",
-                "no starts enabled (zero, heuristic and random are all off)",
-                "ipopt",
-                colon=True,
-            )
+    section: ClassVar[str] = "ipopt"
 
 
-class IpoptSolver:
+@dataclass(frozen=True)
+class Nlp:
+    """The NLP of one scenario, built once and solved for every instance and start.
+
+    Its variables are ``vec(X)`` (T+1, n_x), ``vec(U)`` (T, n_u) and, for the epigraph
+    formulation, the epigraph variables; its parameters are ``x0`` (n_x,) and ``vec(P)`` of
+    the obstacles ``P`` (max(N_obs, 1), 3), both column-major.
+
+    Attributes
+    ----------
+    ipopt
+        IPOPT on the NLP: a CasADi function of the initial point ``x0``, the parameters
+        ``p`` and the bounds.
+    lbx, ubx
+        Bounds of the variables, shape (n_w,).
+    lbg, ubg
+        Bounds of the constraints, shape (n_g,).
+    epigraph_guess
+        For the epigraph formulation, a CasADi function of ``X`` and ``P`` giving consistent
+        initial values of the epigraph variables; ``None`` otherwise.
+    """
+
+    ipopt: Any
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    epigraph_guess: Any
+
+
+def _dynamics(system: System, X: Any, U: Any, x0: Any) -> list:
+    """The shooting constraints ``X[0] = x0`` and ``X[k+1] = f(X[k], U[k])``, as columns."""
+    g = [X[0, :].T - x0]
+    for k in range(U.shape[0]):
+        g.append(X[k + 1, :].T - system.step_casadi(X[k, :].T, U[k, :].T))
+    return g
+
+
+def _obstacle_matrix(params: np.ndarray) -> np.ndarray:
+    """The NLP parameter ``P`` for obstacles ``params``: (N_obs, 3), or one zero row."""
+    return params.reshape(-1, 3) if params.size else np.zeros((1, 3))
+
+
+class IpoptSolver(Solver):
     """Multi-start IPOPT for one scenario.
 
-    Parameters
-    ----------
-    scenario
-        The problem family.
-    options
-        Solver options.
+    Constructed as :class:`~stlsynth.trajopt.common.Solver`, with :class:`IpoptOptions`.
     """
 
     method = "ipopt"
 
     def __init__(self, scenario: Scenario, options: IpoptOptions = IpoptOptions()):
-        self.scenario = scenario
-        self.options = options
-        self._solver: Any = None
+        super().__init__(scenario, options)
+        self._nlp: Nlp | None = None
 
-    def _build(self) -> Any:
+    def _build(self) -> Nlp:
         sc, opt = self.scenario, self.options
         T, nx, nu = sc.horizon, sc.system.n_x, sc.system.n_u
         n_obs = getattr(sc, "n_obstacles", 0)
@@ -112,14 +134,12 @@ class IpoptSolver:
         P = casadi.SX.sym("P", max(n_obs, 1), 3)
         spec = sc.spec(P[:n_obs, :])
         cost = sc.control_cost_casadi(U, opt.control_eps)
-        g = [X[0, :].T - x0]
-        for k in range(T):
-            g.append(X[k + 1, :].T - sc.system.step_casadi(X[k, :].T, U[k, :].T))
+        g = _dynamics(sc.system, X, U, x0)
         n_dyn = (T + 1) * nx
         lbg, ubg = [0.0] * n_dyn, [0.0] * n_dyn
         lo, hi = np.asarray(sc.system.u_min), np.asarray(sc.system.u_max)
-        lbx = [np.full((T + 1) * nx, -np.inf), np.repeat(lo, T)]
-        ubx = [np.full((T + 1) * nx, np.inf), np.repeat(hi, T)]
+        lbx = [np.full(n_dyn, -np.inf), np.repeat(lo, T)]
+        ubx = [np.full(n_dyn, np.inf), np.repeat(hi, T)]
         w = [casadi.vec(X), casadi.vec(U)]
         guess = None
         if opt.formulation == "epigraph":
@@ -134,12 +154,14 @@ class IpoptSolver:
             guess = casadi.Function("epigraph_guess", [X, P], [casadi.vertcat(*epi.guesses)])
         else:
             f = -to_casadi(spec, X, Smooth(opt.temperature)) + sc.gamma * cost
-        nlp = {
-            "x": casadi.vertcat(*w),
-            "p": casadi.vertcat(x0, casadi.vec(P)),
-            "f": f,
-            "g": casadi.vertcat(*g),
-        }
+        nlp = {"x": casadi.vertcat(*w), "p": casadi.vertcat(x0, casadi.vec(P)), "f": f}
+        nlp["g"] = casadi.vertcat(*g)
+        bounds = (np.concatenate(lbx), np.concatenate(ubx), np.asarray(lbg), np.asarray(ubg))
+        return Nlp(self._ipopt(nlp), *bounds, guess)
+
+    def _ipopt(self, nlp: dict) -> Any:
+        """IPOPT on ``nlp``, silent, with the options' iteration limit and tolerances."""
+        opt = self.options
         ipopt = {
             "print_level": 0,
             "sb": "yes",
@@ -147,18 +169,16 @@ class IpoptSolver:
             "tol": opt.tol,
             "acceptable_tol": opt.acceptable_tol,
         }
-        solver = casadi.nlpsol(
+        return casadi.nlpsol(
             "stl_ocp", "ipopt", nlp, {"expand": True, "print_time": False, "ipopt": ipopt}
         )
-        bounds = (np.concatenate(lbx), np.concatenate(ubx), np.asarray(lbg), np.asarray(ubg))
-        return solver, bounds, guess
 
     @property
-    def solver(self) -> Any:
-        """The CasADi NLP solver (built on first use)."""
-        if self._solver is None:
-            self._solver = self._build()
-        return self._solver
+    def nlp(self) -> Nlp:
+        """The scenario's NLP (built on first use)."""
+        if self._nlp is None:
+            self._nlp = self._build()
+        return self._nlp
 
     def starts(self, x0: np.ndarray, params: np.ndarray, rng: np.random.Generator) -> dict:
         """The initial control guesses for one instance, by name, at most ``max_starts``."""
@@ -198,92 +218,59 @@ class IpoptSolver:
         Returns
         -------
         SolveResult
-            ``failed`` is True, with zero controls, when every start raised.
+            ``failed`` is True, with zero controls, when no start gave a finite solution.
         """
         rng = rng if rng is not None else np.random.default_rng(0)
         x0 = np.asarray(x0, dtype=np.float64)
         params = np.asarray(params, dtype=np.float64)
         guesses = guesses if guesses is not None else self.starts(x0, params, rng)
         t_start = time.perf_counter()
-        solver, (lbx, ubx, lbg, ubg), guess = self.solver
-        sc = self.scenario
-        T, nx = sc.horizon, sc.system.n_x
-        # vec(P) of the NLP is column-major, i.e. params transposed and flattened.
-        pvec = params.reshape(-1, 3).T.reshape(-1) if params.size else np.zeros(3)
-        p = np.concatenate([x0, pvec])
-        candidates, records = [], []
+        nlp = self.nlp
+        controls: dict[str, np.ndarray] = {}
+        starts: list[StartResult] = []
         for name, u_guess in guesses.items():
-            t0 = time.perf_counter()
-            try:
-                with torch.no_grad():
-                    xg = trajectory(
-                        sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None])
-                    )
-                parts = [xg[0].numpy().reshape(-1, order="F"), u_guess.reshape(-1, order="F")]
-                if guess is not None:
-                    pmat = pvec.reshape(3, -1).T if params.size else np.zeros((1, 3))
-                    parts.append(np.asarray(guess(xg[0].numpy(), pmat)).ravel())
-                w0 = np.concatenate(parts)
-                sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = solver.stats()
-                w = np.asarray(sol["x"]).ravel()
-                nu = sc.system.n_u
-                u = w[(T + 1) * nx : (T + 1) * nx + T * nu].reshape(T, nu, order="F")
-                status = str(stats.get("return_status", "unknown"))
-                iters = int(stats.get("iter_count", -1))
-                if np.all(np.isfinite(u)):
-                    candidates.append((name, u, status, iters))
-                else:
-                    status = f"{status} (non-finite solution)"
-                records.append([name, status, iters, time.perf_counter() - t0])
-            except Exception as exc:  # a failed start is recorded, never fatal
-                records.append(
-                    [name, f"error: {type(exc).__name__}: {exc}", 0, time.perf_counter() - t0]
-                )
-        return _best(
-            sc, x0, params, candidates, records, time.perf_counter() - t_start, self.method
-        )
+            u, start = self._solve_from(nlp, name, x0, params, u_guess)
+            starts.append(start)
+            if u is not None:
+                controls[name] = u
+        elapsed = time.perf_counter() - t_start
+        return best_result(self.scenario, x0, params, controls, starts, elapsed, self.method)
 
+    def _solve_from(
+        self, nlp: Nlp, name: str, x0: np.ndarray, params: np.ndarray, u_guess: np.ndarray
+    ) -> tuple[np.ndarray | None, StartResult]:
+        """One local solve from controls ``u_guess``: the controls (T, n_u) it ended at
+        (``None`` when it raised or ended non-finite) and its record."""
+        t0 = time.perf_counter()
+        try:
+            u, status, iters = self._local_solve(nlp, x0, params, u_guess)
+        except Exception as exc:  # a failed start is recorded, never fatal
+            return None, StartResult(name, error_status(exc), 0, time.perf_counter() - t0, math.inf)
+        finite = bool(np.all(np.isfinite(u)))
+        if not finite:
+            status = f"{status} (non-finite solution)"
+        start = StartResult(name, status, iters, time.perf_counter() - t0, math.inf)
+        return (u if finite else None), start
 
-def _best(
-    sc: Scenario,
-    x0: np.ndarray,
-    params: np.ndarray,
-    candidates: list,
-    records: list,
-    elapsed: float,
-    method: str,
-) -> SolveResult:
-    """Score every candidate exactly and keep the best objective."""
-    objectives: dict[str, float] = {}
-    if candidates:
-        U, X, rho, cost, obj = evaluate_controls(
-            sc,
-            np.repeat(x0[None], len(candidates), 0),
-            np.repeat(params[None], len(candidates), 0),
-            np.stack([c[1] for c in candidates]),
+    def _local_solve(
+        self, nlp: Nlp, x0: np.ndarray, params: np.ndarray, u_guess: np.ndarray
+    ) -> tuple[np.ndarray, str, int]:
+        """IPOPT from the rollout of ``u_guess``: the controls (T, n_u), status, iterations."""
+        sc = self.scenario
+        T, nx, nu = sc.horizon, sc.system.n_x, sc.system.n_u
+        pmat = _obstacle_matrix(params)
+        with torch.no_grad():
+            xg = trajectory(sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None]))
+        xg = xg[0].numpy()
+        parts = [xg.reshape(-1, order="F"), u_guess.reshape(-1, order="F")]
+        if nlp.epigraph_guess is not None:
+            parts.append(np.asarray(nlp.epigraph_guess(xg, pmat)).ravel())
+        # vec(P) of the NLP is column-major, i.e. the obstacles transposed and flattened.
+        p = np.concatenate([x0, pmat.T.reshape(-1)])
+        sol = nlp.ipopt(
+            x0=np.concatenate(parts), p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg
         )
-        objectives = {c[0]: float(o) for c, o in zip(candidates, obj)}
-    starts = tuple(
-        StartResult(name, status, iters, float(t), objectives.get(name, float("inf")))
-        for name, status, iters, t in records
-    )
-    if not candidates:
-        status = records[0][1] if records else "error: no starts"
-        return failed_result(sc, method, status, elapsed, starts)
-    i = int(np.argmin(obj))
-    name, _, status, iters = candidates[i]
-    return SolveResult(
-        X=X[i],
-        U=U[i],
-        robustness=float(rho[i]),
-        control_cost=float(cost[i]),
-        objective=float(obj[i]),
-        status=status,
-        failed=False,
-        iterations=iters,
-        solve_time=elapsed,
-        method=method,
-        start=name,
-        starts=starts,
-    )
+        stats = nlp.ipopt.stats()
+        w = np.asarray(sol["x"]).ravel()
+        u = w[(T + 1) * nx : (T + 1) * nx + T * nu].reshape(T, nu, order="F")
+        return u, str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +15,15 @@ from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
 from stlsynth.systems import trajectory
 
-__all__ = ["SolveResult", "StartResult", "evaluate_controls", "failed_result", "to_optimal_set"]
+__all__ = [
+    "SolveResult",
+    "StartResult",
+    "best_result",
+    "error_status",
+    "evaluate_controls",
+    "failed_result",
+    "to_optimal_set",
+]
 
 
 @dataclass(frozen=True)
@@ -101,6 +111,72 @@ def failed_result(
         method=method,
         start="",
         starts=starts,
+    )
+
+
+def error_status(exc: BaseException) -> str:
+    """The status recorded for a start or instance whose solve raised ``exc``."""
+    return f"error: {type(exc).__name__}: {exc}"
+
+
+def best_result(
+    scenario: Scenario,
+    x0: np.ndarray,
+    params: np.ndarray,
+    controls: Mapping[str, np.ndarray],
+    starts: Sequence[StartResult],
+    elapsed: float,
+    method: str,
+) -> SolveResult:
+    """Score the controls of every usable start exactly and keep the best objective.
+
+    Parameters
+    ----------
+    scenario, x0, params
+        The problem family and the instance: initial state (n_x,), obstacles (N_obs, 3).
+    controls
+        The controls (T, n_u) each usable start ended at, by start name.
+    starts
+        Every start tried; the exact objective of its controls replaces its ``objective``.
+    elapsed, method
+        Wall time of all starts in seconds, and the solver's name.
+
+    Returns
+    -------
+    SolveResult
+        The best start (the first of equal objectives), or :func:`failed_result` with the
+        first start's status when no start is usable.
+    """
+    names = list(controls)
+    if not names:
+        status = starts[0].status if starts else "error: no starts"
+        unscored = tuple(dataclasses.replace(s, objective=math.inf) for s in starts)
+        return failed_result(scenario, method, status, elapsed, unscored)
+    U, X, rho, cost, obj = evaluate_controls(
+        scenario,
+        np.repeat(x0[None], len(names), 0),
+        np.repeat(params[None], len(names), 0),
+        np.stack([controls[n] for n in names]),
+    )
+    objectives = {n: float(o) for n, o in zip(names, obj)}
+    scored = tuple(
+        dataclasses.replace(s, objective=objectives.get(s.start, math.inf)) for s in starts
+    )
+    i = int(np.argmin(obj))
+    kept = next(s for s in scored if s.start == names[i])
+    return SolveResult(
+        X=X[i],
+        U=U[i],
+        robustness=float(rho[i]),
+        control_cost=float(cost[i]),
+        objective=float(obj[i]),
+        status=kept.status,
+        failed=False,
+        iterations=kept.iterations,
+        solve_time=elapsed,
+        method=method,
+        start=kept.start,
+        starts=scored,
     )
 
 

@@ -11,17 +11,17 @@ import numpy as np
 from stlsynth.data import Instances, OptimalSet, instance_rng
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
+from stlsynth.trajopt.common import Solver
 from stlsynth.trajopt.gradient import BatchedSolver, HybridOptions, HybridSolver
 from stlsynth.trajopt.ipopt import IpoptSolver
-from stlsynth.trajopt.result import failed_result, to_optimal_set
+from stlsynth.trajopt.result import error_status, failed_result, to_optimal_set
 
 __all__ = ["make_solver", "solve_instances", "solve_shard"]
 
 
-def make_solver(
-    scenario: Scenario, solve_config: Any
-) -> IpoptSolver | BatchedSolver | HybridSolver:
-    """The solver named by ``solve_config.solver`` with its options."""
+def make_solver(scenario: Scenario, solve_config: Any) -> Solver:
+    """The solver named by ``solve_config.solver`` with its options (an
+    :class:`IpoptSolver`, :class:`BatchedSolver` or :class:`HybridSolver`)."""
     name = solve_config.solver
     if name == "ipopt":
         return IpoptSolver(scenario, solve_config.ipopt)
@@ -33,11 +33,9 @@ def make_solver(
     raise ConfigError(f"solve.solver: unknown solver {name!r} (known: ipopt, batched, hybrid)")
 
 
-def _message(exc: BaseException) -> str:
-    return f"error: {type(exc).__name__}: {exc}"
-
-
-def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed: int) -> OptimalSet:
+def solve_instances(
+    scenario: Scenario, solver: Solver, instances: Instances, seed: int
+) -> OptimalSet:
     """Solve every instance; instance ``i``'s random starts come from its own seed.
 
     A solver exception on one instance is recorded on that instance (``failed``, with the
@@ -52,7 +50,9 @@ def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed:
                 results.append(solver.solve(x0, p, rng))
             except Exception as exc:  # recorded on the instance; the run goes on
                 results.append(
-                    failed_result(scenario, solver.method, _message(exc), time.perf_counter() - t0)
+                    failed_result(
+                        scenario, solver.method, error_status(exc), time.perf_counter() - t0
+                    )
                 )
     else:
         t0 = time.perf_counter()
@@ -61,7 +61,7 @@ def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed:
         except Exception as exc:  # the batch failed as a whole: record it on each instance
             per = (time.perf_counter() - t0) / len(instances)
             results = [
-                failed_result(scenario, solver.method, _message(exc), per)
+                failed_result(scenario, solver.method, error_status(exc), per)
                 for _ in range(len(instances))
             ]
     return to_optimal_set(results, instances.x0, instances.params, instances.index)
@@ -69,7 +69,8 @@ def solve_instances(scenario: Scenario, solver: Any, instances: Instances, seed:
 
 @lru_cache(maxsize=4)
 def _cached(scenario_config: Any, solve_config: Any) -> tuple[Scenario, Any]:
-    # One solver per process and configuration: building the CasADi NLP costs ~0.3 s.
+    # One solver per process and configuration, so each process builds its CasADi NLP once
+    # rather than once per shard.
     scenario = scenario_config.build()
     return scenario, make_solver(scenario, solve_config)
 
