@@ -35,9 +35,11 @@ __all__ = [
     "Formula",
     "Implies",
     "Interval",
+    "NaryOperator",
     "Not",
     "Or",
     "Predicate",
+    "TemporalOperator",
     "Until",
     "as_interval",
     "check_length",
@@ -300,8 +302,10 @@ class Predicate(Formula):
 
     @property
     def required_width(self) -> int:
-        """The smallest number of signal components the predicate can read (0 if unknown)."""
-        return 0
+        """The smallest number of signal components the predicate can read (0 if unknown):
+        one past the largest of its ``dims``, for a predicate on signal components."""
+        dims = getattr(self, "dims", ())
+        return max(dims) + 1 if dims else 0
 
     @abstractmethod
     def describe(self) -> str:
@@ -373,14 +377,15 @@ class Not(Formula):
 
 
 @dataclass(frozen=True, init=False)
-class And(Formula):
-    """Conjunction of two or more formulas: robustness ``min`` of the arguments."""
+class NaryOperator(Formula):
+    """An operator over two or more formulas (abstract): And and Or."""
 
     args: tuple[Formula, ...]
-    precedence: ClassVar[int] = 2
 
     def __init__(self, *args: Formula) -> None:
-        _check_nary(args, "And")
+        if type(self) is NaryOperator:
+            raise TypeError("NaryOperator is abstract: build an And or an Or")
+        _check_nary(args, type(self).__name__)
         object.__setattr__(self, "args", tuple(args))
         _record_measures(self)
 
@@ -390,20 +395,17 @@ class And(Formula):
 
 
 @dataclass(frozen=True, init=False)
-class Or(Formula):
+class And(NaryOperator):
+    """Conjunction of two or more formulas: robustness ``min`` of the arguments."""
+
+    precedence: ClassVar[int] = 2
+
+
+@dataclass(frozen=True, init=False)
+class Or(NaryOperator):
     """Disjunction of two or more formulas: robustness ``max`` of the arguments."""
 
-    args: tuple[Formula, ...]
     precedence: ClassVar[int] = 1
-
-    def __init__(self, *args: Formula) -> None:
-        _check_nary(args, "Or")
-        object.__setattr__(self, "args", tuple(args))
-        _record_measures(self)
-
-    @property
-    def children(self) -> tuple[Formula, ...]:
-        return self.args
 
 
 def _check_nary(args: tuple[Any, ...], name: str) -> None:
@@ -432,15 +434,18 @@ class Implies(Formula):
 
 
 @dataclass(frozen=True)
-class Eventually(Formula):
-    """``F[a,b] arg``: ``arg`` holds at some step of ``t + [a, b]``; robustness the max."""
+class TemporalOperator(Formula):
+    """An operator over the steps ``t + [a, b]`` of one argument (abstract): Eventually and
+    Always."""
 
     arg: Formula
     interval: Interval = field(default_factory=Interval)
     precedence: ClassVar[int] = 4
 
     def __post_init__(self) -> None:
-        _check_formula(self.arg, "argument of Eventually")
+        if type(self) is TemporalOperator:
+            raise TypeError("TemporalOperator is abstract: build an Eventually or an Always")
+        _check_formula(self.arg, f"argument of {type(self).__name__}")
         object.__setattr__(self, "interval", as_interval(self.interval))
         _record_measures(self)
 
@@ -450,21 +455,13 @@ class Eventually(Formula):
 
 
 @dataclass(frozen=True)
-class Always(Formula):
+class Eventually(TemporalOperator):
+    """``F[a,b] arg``: ``arg`` holds at some step of ``t + [a, b]``; robustness the max."""
+
+
+@dataclass(frozen=True)
+class Always(TemporalOperator):
     """``G[a,b] arg``: ``arg`` holds at every step of ``t + [a, b]``; robustness the min."""
-
-    arg: Formula
-    interval: Interval = field(default_factory=Interval)
-    precedence: ClassVar[int] = 4
-
-    def __post_init__(self) -> None:
-        _check_formula(self.arg, "argument of Always")
-        object.__setattr__(self, "interval", as_interval(self.interval))
-        _record_measures(self)
-
-    @property
-    def children(self) -> tuple[Formula, ...]:
-        return (self.arg,)
 
 
 @dataclass(frozen=True)

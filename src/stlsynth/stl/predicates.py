@@ -187,10 +187,6 @@ class Halfspace(Predicate):
         object.__setattr__(self, "offset", _static_param(self.offset, "Halfspace.offset"))
         self._check_name()
 
-    @property
-    def required_width(self) -> int:
-        return max(self.dims) + 1
-
     def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
         """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
         d = len(self.dims)
@@ -285,10 +281,6 @@ class Box(Predicate):
         object.__setattr__(self, "upper", upper)
         self._check_name()
 
-    @property
-    def required_width(self) -> int:
-        return max(self.dims) + 1
-
     def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
         """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
         d = len(self.dims)
@@ -350,10 +342,6 @@ class Circle(Predicate):
             raise SpecError(f"Circle.radius must be >= 0, got {_brief(radius)}")
         object.__setattr__(self, "radius", radius)
         self._check_name()
-
-    @property
-    def required_width(self) -> int:
-        return max(self.dims) + 1
 
     def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
         """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
