@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
+from stlsynth import stages
 from stlsynth.config import config_from_dict
-from stlsynth.pipeline import solve_stage
 
 SOLVERS = {
     "ipopt_single_start": {
@@ -49,7 +49,7 @@ def main() -> None:
         cfg = config_from_dict({"solve": solve})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            res = solve_stage(cfg, tmp)
+            res = stages.solve.run(cfg, tmp)
             wall = time.perf_counter() - t0
         row = {
             "bench": "trajopt",

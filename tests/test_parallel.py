@@ -86,14 +86,13 @@ if __name__ == "__main__":
 
 _TRAIN = """
 import sys, time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import torch
-from stlsynth.parallel import _init_worker
+from stlsynth.models import RNNController
+from stlsynth.parallel import LocalExecutor
 from stlsynth.stl import Box, parse
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import ControllerOptions, fit_controller
@@ -117,14 +116,15 @@ def train(folder, i):
     x0 = np.random.default_rng(i).uniform(-1, 1, (4, 4))
     opts = ControllerOptions(epochs=10**6, batch_size=4, hidden=4)
     path = Path(folder, f"ckpt-{i}.safetensors")
-    fit_controller(ReachBox(), x0, np.zeros((4, 1, 3)), opts, checkpoint=path, config_hash="h")
+    sc = ReachBox()
+    model = RNNController.for_system(sc.system, opts, 3)
+    fit_controller(model, sc, x0, np.zeros((4, 1, 3)), opts, checkpoint=path, config_hash="h")
 
 
 if __name__ == "__main__":
     folder = sys.argv[1]
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(2, mp_context=ctx, initializer=_init_worker) as pool:
-        list(pool.map(train, [folder, folder], [0, 1]))
+    with LocalExecutor(2) as pool:  # as the train stage runs controllers in workers
+        list(pool.map_unordered(train, [(folder, 0), (folder, 1)]))
 """
 
 
@@ -225,8 +225,8 @@ def test_worker_started_by_a_thread_outlives_the_thread_and_dies_with_the_proces
 
 
 def test_training_workers_stop_writing_checkpoints_when_the_parent_is_sigkilled(tmp_path):
-    """The train stage's pool (spawn, ``initializer=_init_worker``): after the kill, no
-    worker lives on and no checkpoint changes any more."""
+    """The train stage's pool (a LocalExecutor, ``initializer=init_worker``): after the
+    kill, no worker lives on and no checkpoint changes any more."""
     with _parent(tmp_path, _TRAIN) as (parent, pids):
         ckpts = [tmp_path / "ckpt-0.safetensors", tmp_path / "ckpt-1.safetensors"]
         _wait_for(lambda: all(p.exists() for p in ckpts), 180, "two checkpoints")
@@ -261,3 +261,60 @@ def test_ray_executor_without_ray_says_so_in_one_line(monkeypatch):
     message = str(err.value)
     assert message.startswith("the Ray executor needs Ray, which is not installed")
     assert "\n" not in message and not isinstance(err.value, ConfigError)
+
+
+def test_map_unordered_calls_while_waiting_while_no_task_finishes():
+    calls = []
+    with LocalExecutor(2) as pool:
+        tasks = [(1.5,), (1.5,)]
+        done = list(
+            pool.map_unordered(time.sleep, tasks, while_waiting=lambda: calls.append(1), every=0.1)
+        )
+    assert sorted(i for i, _ in done) == [0, 1]
+    assert len(calls) >= 5  # 1.5 s of waiting, looked at every 0.1 s
+
+
+def test_an_error_in_a_task_leaves_the_pool_without_waiting_for_the_running_ones():
+    pool = LocalExecutor(2)
+    start = None
+    with pytest.raises(ValueError, match="sleep length must be non-negative"):
+        with pool:
+            try:
+                # Task 0 sleeps long; task 1 fails at once.
+                for _ in pool.map_unordered(time.sleep, [(10,), (-1,)]):
+                    pass
+            finally:
+                start = time.monotonic()
+    assert time.monotonic() - start < 5  # closed without waiting for task 0
+
+
+_INIT = """
+import os, torch
+torch.set_num_threads(2)
+from stlsynth.parallel import init_worker
+init_worker()
+print(torch.get_num_threads(), os.environ["OMP_WAIT_POLICY"])
+"""
+
+
+def test_a_worker_is_set_up_by_the_public_initializer():
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run(
+        [sys.executable, "-c", _INIT], capture_output=True, text=True, check=True, env=env
+    )
+    assert out.stdout.split() == ["1", "passive"]
+
+
+def test_one_worker_runs_each_task_here_only_when_its_result_is_asked_for():
+    ran = []
+
+    def task(i):
+        ran.append(i)
+        return i * i
+
+    with LocalExecutor(1) as pool:
+        results = pool.map_unordered(task, [(1,), (2,), (3,)])
+        assert next(results) == (0, 1) and ran == [1]
+        assert list(results) == [(1, 4), (2, 9)] and ran == [1, 2, 3]
+    with pytest.raises(ZeroDivisionError):
+        list(LocalExecutor(1).map_unordered(lambda x: 1 / x, [(0,)]))

@@ -3,12 +3,34 @@
 The STL toolkit lives in :mod:`stlsynth.stl`; the dynamics in :mod:`stlsynth.systems`; the
 :class:`~stlsynth.models.Controller` contract, the controllers, the policies and their
 closed-loop :func:`~stlsynth.models.rollout` in :mod:`stlsynth.models`; training in
-:mod:`stlsynth.train`; the errors bad input raises in :mod:`stlsynth.errors`.
+:mod:`stlsynth.train`; the experiment's stages and :func:`run`, which runs them all, in
+:mod:`stlsynth.stages`, their run folder in :mod:`stlsynth.rundir`; the errors bad input
+raises in :mod:`stlsynth.errors`.
+See ``docs/architecture.md`` for how the pieces fit.
 """
+
+from typing import Any
 
 from stlsynth import stl
 from stlsynth.errors import ConfigError, SignalError, SpecError, StlsynthError
 
 __version__ = "0.1.0"
 
-__all__ = ["ConfigError", "SignalError", "SpecError", "StlsynthError", "__version__", "stl"]
+__all__ = [
+    "ConfigError",
+    "SignalError",
+    "SpecError",
+    "StlsynthError",
+    "__version__",
+    "run",
+    "stl",
+]
+
+
+def __getattr__(name: str) -> Any:
+    """:func:`stlsynth.run` is :func:`stlsynth.stages.run`, imported when first used."""
+    if name == "run":
+        from stlsynth.stages import run
+
+        return run
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

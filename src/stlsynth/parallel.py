@@ -7,6 +7,7 @@ the arguments), so the results are the same whichever executor runs them, in any
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import signal
 import sys
@@ -14,14 +15,22 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent import futures
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from stlsynth.errors import StlsynthError
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "die_with_parent", "make_executor"]
+__all__ = [
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "die_with_parent",
+    "init_worker",
+    "make_executor",
+]
 
 _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 _WATCH_INTERVAL_S = 0.25  # how often a worker checks that its parent lives
@@ -88,10 +97,13 @@ def die_with_parent() -> None:
         os._exit(1)
 
 
-def _init_worker() -> None:
-    """Worker set-up: the worker dies with its parent (:func:`die_with_parent`), OpenMP
-    must not spin, and torch uses one thread per process (small per-step tensors are slower
-    on two threads than on one)."""
+def init_worker() -> None:
+    """Set up a worker process (the initializer of a pool's processes).
+
+    The worker dies with its parent (:func:`die_with_parent`), OpenMP does not spin while
+    it waits, and torch uses one thread per process (the workers share the cores, and the
+    small per-step tensors of training gain nothing from more).
+    """
     die_with_parent()
     os.environ.setdefault("OMP_WAIT_POLICY", "passive")
     import torch
@@ -100,31 +112,89 @@ def _init_worker() -> None:
 
 
 class Executor(ABC):
-    """Runs ``fn(*args)`` for many argument tuples (abstract)."""
+    """Runs ``fn(*args)`` for many argument tuples (abstract).
 
-    @abstractmethod
+    A subclass says how to start a task (:meth:`starter`), wait for some to finish
+    (:meth:`finished`), get a finished task's result (:meth:`result`), and how many tasks
+    it keeps started at once (:attr:`in_flight`); :meth:`map_unordered` does the rest.
+    """
+
+    in_flight: float = float("inf")
+    """How many tasks are started before one finishes."""
+
     def map_unordered(
-        self, fn: Callable[..., Any], tasks: Sequence[tuple]
+        self,
+        fn: Callable[..., Any],
+        tasks: Sequence[tuple],
+        *,
+        while_waiting: Callable[[], None] | None = None,
+        every: float = 2.0,
     ) -> Iterator[tuple[int, Any]]:
         """Yield ``(task number, result)`` as tasks finish, in any order.
 
         An exception in a task is raised here; tasks already yielded are unaffected.
-        """
 
-    def close(self) -> None:  # noqa: B027 - optional hook, a no-op by default
-        """Release workers (a no-op where there are none)."""
+        Parameters
+        ----------
+        fn
+            The task function, picklable (a module-level function).
+        tasks
+            The argument tuple of each task.
+        while_waiting
+            Called every ``every`` seconds while no task finishes (to follow their
+            progress).
+        every
+            Seconds, > 0.
+        """
+        start = self.starter(fn)
+        pending: dict[Any, int] = {}
+        queue = list(enumerate(tasks))[::-1]
+        while queue or pending:
+            while queue and len(pending) < self.in_flight:
+                i, args = queue.pop()
+                pending[start(args)] = i
+            done = self.finished(list(pending), every)
+            if not done and while_waiting is not None:
+                while_waiting()
+            for handle in done:
+                yield pending.pop(handle), self.result(handle)
+
+    @abstractmethod
+    def starter(self, fn: Callable[..., Any]) -> Callable[[tuple], Any]:
+        """``start(args)``: starts ``fn(*args)`` and returns a handle on the task."""
+
+    @abstractmethod
+    def finished(self, handles: list[Any], timeout: float) -> list[Any]:
+        """The handles of tasks that have finished, waiting up to ``timeout`` seconds for
+        one (an empty list when none has)."""
+
+    @abstractmethod
+    def result(self, handle: Any) -> Any:
+        """The result of a finished task (its exception raised)."""
+
+    def close(self, wait: bool = True) -> None:  # noqa: B027 - optional hook, a no-op here
+        """Release workers (a no-op where there are none).
+
+        Parameters
+        ----------
+        wait
+            Wait for the tasks that are running; False: cancel the pending ones and return
+            at once (as after an error or an interrupt).
+        """
 
     def __enter__(self) -> Executor:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        self.close(wait=exc_type is None)
 
 
 class LocalExecutor(Executor):
-    """A pool of ``workers`` processes (``spawn``); with one worker, tasks run in-process.
+    """A pool of ``workers`` processes (``spawn``); with one worker, tasks run in-process,
+    one at a time.
 
     The workers end with this process, even when it is killed (:func:`die_with_parent`).
+    At most 2 tasks per worker are started at once, so that an interrupt loses little work.
 
     Parameters
     ----------
@@ -143,38 +213,43 @@ class LocalExecutor(Executor):
         if workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers = workers
+        self.in_flight = 2 * workers if workers > 1 else 1
         self._pool: ProcessPoolExecutor | None = None
 
-    def map_unordered(
-        self, fn: Callable[..., Any], tasks: Sequence[tuple]
-    ) -> Iterator[tuple[int, Any]]:
+    def starter(self, fn: Callable[..., Any]) -> Callable[[tuple], futures.Future]:
         if self.workers == 1:
-            for i, args in enumerate(tasks):
-                yield i, fn(*args)
-            return
+            return functools.partial(_run_here, fn)
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=get_context("spawn"), initializer=_init_worker
+                self.workers, mp_context=get_context("spawn"), initializer=init_worker
             )
-        # Keep at most 2 tasks per worker in flight so an interrupt loses little work.
-        pending: dict[Any, int] = {}
-        queue = list(enumerate(tasks))[::-1]
-        while queue or pending:
-            while queue and len(pending) < 2 * self.workers:
-                i, args = queue.pop()
-                pending[self._pool.submit(fn, *args)] = i
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield pending.pop(fut), fut.result()
+        pool = self._pool
+        return lambda args: pool.submit(fn, *args)
 
-    def close(self) -> None:
+    def finished(self, handles: list[futures.Future], timeout: float) -> list[futures.Future]:
+        return list(futures.wait(handles, timeout, return_when=FIRST_COMPLETED)[0])
+
+    def result(self, handle: futures.Future) -> Any:
+        return handle.result()
+
+    def close(self, wait: bool = True) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool.shutdown(wait=wait, cancel_futures=True)
             self._pool = None
 
 
+def _run_here(fn: Callable[..., Any], args: tuple) -> futures.Future:
+    """``fn(*args)`` run in this process, as a finished future."""
+    done: futures.Future = futures.Future()
+    try:
+        done.set_result(fn(*args))
+    except Exception as exc:
+        done.set_exception(exc)
+    return done
+
+
 class RayExecutor(Executor):
-    """Tasks as Ray remote functions (one CPU each).
+    """Tasks as Ray remote functions (one CPU each), all started at once.
 
     Parameters
     ----------
@@ -206,21 +281,19 @@ class RayExecutor(Executor):
                 kwargs["num_cpus"] = num_cpus
             ray.init(**kwargs, runtime_env={"env_vars": {"OMP_WAIT_POLICY": "passive"}})
 
-    def map_unordered(
-        self, fn: Callable[..., Any], tasks: Sequence[tuple]
-    ) -> Iterator[tuple[int, Any]]:
-        ray = self._ray
-
+    def starter(self, fn: Callable[..., Any]) -> Callable[[tuple], Any]:
         def run(*args: Any) -> Any:
-            _init_worker()
+            init_worker()
             return fn(*args)
 
-        remote = ray.remote(num_cpus=1)(run)
-        refs = {remote.remote(*args): i for i, args in enumerate(tasks)}
-        while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
-            for ref in done:
-                yield refs.pop(ref), ray.get(ref)
+        remote = self._ray.remote(num_cpus=1)(run)
+        return lambda args: remote.remote(*args)
+
+    def finished(self, handles: list[Any], timeout: float) -> list[Any]:
+        return self._ray.wait(handles, num_returns=1, timeout=timeout)[0]
+
+    def result(self, handle: Any) -> Any:
+        return self._ray.get(handle)
 
 
 def make_executor(name: str, workers: int = 1, ray_address: str = "") -> Executor:

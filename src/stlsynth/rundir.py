@@ -1,13 +1,35 @@
-"""Run-folder integrity: recorded content hashes of the artifacts, and the folder's lock.
+"""The run folder: :class:`RunDir` knows every path in it, and its integrity (recorded
+content hashes of the artifacts, and the folder's lock).
+
+Layout of a run folder, with the :class:`RunDir` member that names each path::
+
+    config.toml                                 config
+    artifacts.json                              ledger (the SHA-256 of every artifact)
+    .lock                                       lock_file (while a stage runs: its pid)
+    solve/                                      shards (and their manifest.json)
+    optimal.npz                                 optimal (the OptimalSet)
+    clusters.npz                                clusters (labels, index, features)
+    clusters.json, classify.json, train.json,   summary(stage) (the stage's result,
+    refine.json, evaluate.json                      see stlsynth.results)
+    evaluate.npz                                rollouts (the test rollouts of every policy)
+    fig_<name>.png                              figure(name)
+    report.md                                   report
+    logs/<name>.jsonl                           log(name) (one JSON line per epoch)
+    models/single.safetensors                   controller("single")
+    models/cluster-<c>.safetensors              controller("clustered", c)
+    models/classifier.safetensors               classifier("clustered")
+    models/refined/cluster-<c>.safetensors      controller("refined", c)
+    models/refined/round<r>-cluster-<c>.safetensors   controller("refined", c, round=r)
+    models/refined/classifier.safetensors       classifier("refined")
 
 Every artifact a stage writes (``optimal.npz``, ``clusters.npz``, the JSON summaries,
 ``evaluate.npz``, the epoch logs) is recorded in the folder's ``artifacts.json``: its
 SHA-256 and, where given, the configuration hash it was computed for. A stage reads an
-artifact only through :func:`read_artifact` (or its JSON and ``.npz`` forms), which
-refuses, in one line naming the file, one whose content is not what was recorded, one
-never recorded (a folder of an older version: recompute the stage) and one computed for
-another configuration. Deleting a refused file, or recomputing the stage that writes it,
-recovers.
+artifact only through :func:`read_artifact` (or its JSON and ``.npz`` forms, which the
+methods of :class:`RunDir` call), which refuses, in one line naming the file, one whose
+content is not what was recorded, one never recorded (a folder of an older version:
+recompute the stage) and one computed for another configuration. Deleting a refused
+file, or recomputing the stage that writes it, recovers.
 
 A write records the new hash next to the current one before it replaces the file, and
 drops the old one after, so an interrupted write leaves a file that is accepted: the old
@@ -28,8 +50,10 @@ import json
 import logging
 import os
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, TypeVar
 
 import numpy as np
@@ -38,8 +62,11 @@ from stlsynth.data import atomic_write_bytes, content_hash, load_npz_bytes, npz_
 from stlsynth.errors import StlsynthError
 
 __all__ = [
+    "ARRAYS",
     "LEDGER",
     "LOCK",
+    "SUMMARIES",
+    "RunDir",
     "locked",
     "read_artifact",
     "read_json_artifact",
@@ -60,23 +87,232 @@ LEDGER = "artifacts.json"
 LOCK = ".lock"
 """The lock file of a run folder."""
 
-_STAGES = {
-    "optimal.npz": "solve",
-    "clusters.npz": "cluster",
-    "clusters.json": "cluster",
-    "classify.json": "classify",
-    "logs/classifier.jsonl": "classify",
-    "train.json": "train",
-    "refine.json": "refine",
-    "evaluate.json": "evaluate",
-    "evaluate.npz": "evaluate",
-}
+SUMMARIES = MappingProxyType(
+    {
+        "cluster": "clusters.json",
+        "classify": "classify.json",
+        "train": "train.json",
+        "refine": "refine.json",
+        "evaluate": "evaluate.json",
+    }
+)
+"""The JSON summary (the result, see :mod:`stlsynth.results`) each stage writes."""
+
+ARRAYS = MappingProxyType(
+    {"solve": "optimal.npz", "cluster": "clusters.npz", "evaluate": "evaluate.npz"}
+)
+"""The ``.npz`` artifact each stage that has one writes."""
+
+_POLICY_FOLDERS = MappingProxyType({"clustered": "models", "refined": "models/refined"})
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """A run folder: every path in it, and its verified reads, recorded writes and lock.
+
+    A path-like object (``Path(rundir)`` and ``open`` accept it), equal to another of the
+    same folder. Nothing is created until something is written.
+
+    Parameters
+    ----------
+    path
+        The folder (a ``RunDir`` is accepted too).
+    """
+
+    path: Path
+
+    def __init__(self, path: str | os.PathLike[str]):
+        object.__setattr__(self, "path", Path(path))
+
+    def __fspath__(self) -> str:
+        return os.fspath(self.path)
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    # ------------------------------------------------------------------------ the layout
+
+    @property
+    def config(self) -> Path:
+        """``config.toml``: the configuration the folder's stages ran with."""
+        return self.path / "config.toml"
+
+    @property
+    def ledger(self) -> Path:
+        """``artifacts.json``: the SHA-256 of every artifact."""
+        return self.path / LEDGER
+
+    @property
+    def lock_file(self) -> Path:
+        """``.lock``: present while a stage runs, holding its process id."""
+        return self.path / LOCK
+
+    @property
+    def shards(self) -> Path:
+        """``solve/``: the solve stage's shards and their manifest."""
+        return self.path / "solve"
+
+    @property
+    def optimal(self) -> Path:
+        """``optimal.npz``: the solve stage's :class:`~stlsynth.data.OptimalSet`."""
+        return self.path / ARRAYS["solve"]
+
+    @property
+    def clusters(self) -> Path:
+        """``clusters.npz``: cluster labels (N,), instance numbers (N,), features (N, d)."""
+        return self.path / ARRAYS["cluster"]
+
+    @property
+    def rollouts(self) -> Path:
+        """``evaluate.npz``: the test instances and every policy's rollouts on them."""
+        return self.path / ARRAYS["evaluate"]
+
+    @property
+    def report(self) -> Path:
+        """``report.md``."""
+        return self.path / "report.md"
+
+    def summary(self, stage: str) -> Path:
+        """The JSON summary of ``stage`` (``"cluster"``: ``clusters.json``, ...).
+
+        Raises
+        ------
+        ValueError
+            For a stage that writes no summary.
+        """
+        if stage not in SUMMARIES:
+            raise ValueError(
+                f"stage {stage!r} writes no summary (those that do: {', '.join(SUMMARIES)})"
+            )
+        return self.path / SUMMARIES[stage]
+
+    def figure(self, name: str) -> Path:
+        """``fig_<name>.png``: a figure of the report (``"clusters"``, ``"training"``...)."""
+        return self.path / f"fig_{_plain(name, 'figure')}.png"
+
+    def log(self, name: str) -> Path:
+        """``logs/<name>.jsonl``: the epoch log of the network ``name``."""
+        return self.path / "logs" / f"{_plain(name, 'log')}.jsonl"
+
+    def logs(self) -> list[Path]:
+        """The epoch logs in the folder, sorted by name."""
+        return sorted((self.path / "logs").glob("*.jsonl"))
+
+    def controller(
+        self, policy: str, cluster: int | None = None, *, round: int | None = None
+    ) -> Path:
+        """The checkpoint of a controller.
+
+        Parameters
+        ----------
+        policy
+            ``"single"`` (the single-RNN baseline; no ``cluster``), ``"clustered"`` (the
+            train stage's controller of a cluster) or ``"refined"`` (the refine stage's).
+        cluster
+            The 1-based cluster number (cluster 1 is the largest).
+        round
+            ``"refined"`` only: the controller after refinement round ``round`` >= 1
+            rather than the one the refined policy keeps.
+
+        Raises
+        ------
+        ValueError
+            For another policy, a cluster number or round that is missing, not a positive
+            integer or not wanted.
+        """
+        if policy == "single":
+            if cluster is not None or round is not None:
+                raise ValueError("the single controller has no cluster and no round")
+            return self.path / "models" / "single.safetensors"
+        folder = self._policy_folder(policy)
+        name = f"cluster-{_number(cluster, 'cluster')}"
+        if round is not None:
+            if policy != "refined":
+                raise ValueError(f"only refined controllers have rounds, not {policy!r} ones")
+            name = f"round{_number(round, 'round')}-{name}"
+        return folder / f"{name}.safetensors"
+
+    def classifier(self, policy: str = "clustered", *, partial: bool = False) -> Path:
+        """The checkpoint of a policy's classifier (``"clustered"``: Algorithm 2's;
+        ``"refined"``: the refine stage's); ``partial``: the refined one while it trains."""
+        folder = self._policy_folder(policy)
+        if partial and policy != "refined":
+            raise ValueError("only the refined classifier is trained to a partial file")
+        return folder / ("classifier.partial.safetensors" if partial else "classifier.safetensors")
+
+    def _policy_folder(self, policy: str) -> Path:
+        if policy not in _POLICY_FOLDERS:
+            known = ", ".join(("single", *_POLICY_FOLDERS))
+            raise ValueError(f"unknown policy {policy!r} (known: {known})")
+        return self.path / _POLICY_FOLDERS[policy]
+
+    # ------------------------------------------------------------------------- integrity
+
+    def name_of(self, path: str | os.PathLike[str]) -> str:
+        """``path`` as the ledger names it: POSIX, relative to the folder."""
+        return _name(self.path, path)
+
+    def stage_of(self, path: str | os.PathLike[str]) -> str:
+        """The stage that writes the artifact ``path`` (see :func:`stage_of`)."""
+        return stage_of(self.name_of(path))
+
+    def read(self, path: str | os.PathLike[str], key: str | None = None) -> bytes:
+        """:func:`read_artifact` of ``path`` (absolute, or relative to the folder)."""
+        return read_artifact(self.path, path, key)
+
+    def read_json(self, path: str | os.PathLike[str], key: str | None = None) -> dict:
+        """:func:`read_json_artifact` of ``path``."""
+        return read_json_artifact(self.path, path, key)
+
+    def read_npz(self, path: str | os.PathLike[str], key: str | None = None) -> dict:
+        """:func:`read_npz_artifact` of ``path``."""
+        return read_npz_artifact(self.path, path, key)
+
+    def verify(self, path: str | os.PathLike[str]) -> str | None:
+        """:func:`verify_artifact` of ``path``: its recorded configuration hash."""
+        return verify_artifact(self.path, path)
+
+    def write(self, path: str | os.PathLike[str], data: bytes, key: str | None = None) -> None:
+        """:func:`write_artifact` of ``data`` to ``path``."""
+        write_artifact(self.path, path, data, key)
+
+    def write_json(self, path: str | os.PathLike[str], obj: dict, key: str | None = None) -> None:
+        """:func:`write_json_artifact` of ``obj`` to ``path``."""
+        write_json_artifact(self.path, path, obj, key)
+
+    def write_npz(
+        self, path: str | os.PathLike[str], arrays: dict[str, np.ndarray], key: str | None = None
+    ) -> None:
+        """:func:`write_npz_artifact` of ``arrays`` to ``path``."""
+        write_npz_artifact(self.path, path, arrays, key)
+
+    def lock(self, *, create: bool = False) -> AbstractContextManager[None]:
+        """:func:`run_lock` of the folder, for a ``with`` block."""
+        return run_lock(self.path, create=create)
+
+
+def _plain(name: str, what: str) -> str:
+    """``name`` if it is a plain file name stem (no folder, not empty)."""
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", ".."):
+        raise ValueError(f"a {what} name must be a plain file name, got {name!r}")
+    return name
+
+
+def _number(value: int | None, what: str) -> int:
+    """``value`` if it is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{what} must be an integer >= 1, got {value!r}")
+    return value
 
 
 def stage_of(name: str) -> str:
     """The stage that writes the artifact ``name`` (a path relative to the run folder)."""
-    if name in _STAGES:
-        return _STAGES[name]
+    for table in (SUMMARIES, ARRAYS):
+        for stage, file in table.items():
+            if name == file:
+                return stage
+    if name == "logs/classifier.jsonl":
+        return "classify"
     if name.startswith("logs/refine"):
         return "refine"
     return "train" if name.startswith("logs/") else "solve"
@@ -85,17 +321,21 @@ def stage_of(name: str) -> str:
 # ----------------------------------------------------------------------------- the ledger
 
 
+def _parse_json(data: bytes) -> tuple[Any, str | None]:
+    """The JSON value of ``data``, or why it is not JSON (a one-line reason)."""
+    try:
+        return json.loads(data.decode()), None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        return None, f"not valid JSON: {' '.join(str(exc).split())}"
+
+
 def _read_ledger(run_dir: Path) -> dict[str, list[dict]]:
     """``name -> versions`` (each ``{"sha256", "key"}``, newest first) of ``run_dir``."""
     path = run_dir / LEDGER
     if not path.is_file():
         return {}
-    try:
-        raw = json.loads(path.read_bytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        problem = f"not valid JSON: {' '.join(str(exc).split())}"
-    else:
-        problem = _ledger_problem(raw)
+    raw, problem = _parse_json(path.read_bytes())
+    problem = problem or _ledger_problem(raw)
     if problem is not None:
         raise StlsynthError(
             f"{path} is not a record of artifact hashes ({problem}): recompute the stages "
@@ -249,13 +489,11 @@ def read_json_artifact(run_dir: str | Path, name: str | Path, key: str | None = 
     StlsynthError
         As :func:`read_artifact`, or when the content is not a JSON object.
     """
-    data = read_artifact(run_dir, name, key)
-    try:
-        obj = json.loads(data.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise StlsynthError(f"{Path(run_dir) / name} is not valid JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise StlsynthError(f"{Path(run_dir) / name} is not a JSON object")
+    obj, problem = _parse_json(read_artifact(run_dir, name, key))
+    if problem is None and not isinstance(obj, dict):
+        problem = "not a JSON object"
+    if problem is not None:
+        raise StlsynthError(f"{Path(run_dir) / name} is {problem}")
     return obj
 
 

@@ -27,16 +27,11 @@ from stlsynth.checkpoints import checkpoint_meta, load_module, restore_optimizer
 from stlsynth.data import instance_rng
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
-    ClassifierSwitch,
     Controller,
     DeepSetsClassifier,
     Policy,
     RNNController,
-    SelectionRule,
-    SimulateSelect,
-    SinglePolicy,
     rollout,
-    selection_rule,
 )
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.validation import (
@@ -506,72 +501,14 @@ def _controller_epoch(
     )
 
 
-def load_policy(
-    run_dir: str | Path,
-    name: str,
-    select: str = "classifier",
-    rounds: int | None = None,
-    *,
-    rule: SelectionRule | str = "robustness",
-    control_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
-    gamma: float = 0.0,
-) -> Policy:
-    """Rebuild a trained policy from a run folder, without pickle.
-
-    ``name="single"`` loads ``models/single.safetensors`` (a
-    :class:`~stlsynth.models.SinglePolicy`); ``name="switching"`` loads
-    ``models/classifier.safetensors`` and ``models/cluster-<c>.safetensors`` for every
-    cluster; ``name="refined"`` the same files under ``models/refined/`` (the refine stage);
-    ``name="refined_rounds"`` (``select="simulate"`` only) every controller the refine stage
-    went through, a library without a classifier: the train stage's cluster controllers and
-    ``models/refined/round<r>-cluster-<c>.safetensors`` for ``r = 1..rounds`` (those a
-    round did not retrain are absent and skipped). The controllers may be of any
-    registered kind.
-
-    With ``select="classifier"`` the cluster controllers make a
-    :class:`~stlsynth.models.ClassifierSwitch`; with ``select="simulate"`` a
-    :class:`~stlsynth.models.SimulateSelect` by ``rule`` (a
-    :class:`~stlsynth.models.Robustness` or :class:`~stlsynth.models.Objective`, or the
-    name of one, built by :func:`~stlsynth.models.selection_rule` with ``gamma`` and
-    ``control_cost``).
-    """
-    if select not in ("classifier", "simulate"):
-        raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
-    if isinstance(rule, str):
-        rule = selection_rule(rule, gamma, control_cost)
-    models = Path(run_dir) / "models"
-    if name == "refined_rounds":
-        if select != "simulate":
-            raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
-        if rounds is None or rounds < 0:
-            raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
-        paths = _round_paths(models, rounds)
-        return SimulateSelect([load_module(p, kind=Controller)[0] for p in paths], rule)
-    if name == "refined":
-        models, name = models / "refined", "switching"
-    if name == "single":
-        return SinglePolicy(load_module(models / "single.safetensors", kind=Controller)[0])
-    if name == "switching":
-        classifier, _, _ = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)
-        controllers = [
-            load_module(models / f"cluster-{c + 1}.safetensors", kind=Controller)[0]
-            for c in range(classifier.n_classes)
-        ]
-        if select == "simulate":
-            return SimulateSelect(controllers, rule)
-        return ClassifierSwitch(classifier, controllers)
-    raise ConfigError(
-        f"unknown policy {name!r} (known: single, switching, refined, refined_rounds)"
+def load_policy(run_dir: str | Path, name: str, *args: Any, **kwargs: Any) -> Policy:
+    """Deprecated: :func:`stlsynth.stages.load_policy` (the same arguments), next to the
+    run folder it reads (kept for one release)."""
+    warnings.warn(
+        "stlsynth.train.load_policy is deprecated: use stlsynth.stages.load_policy",
+        DeprecationWarning,
+        stacklevel=2,
     )
+    from stlsynth.stages.policies import load_policy as load  # the stages import this module
 
-
-def _round_paths(models: Path, rounds: int) -> list[Path]:
-    """The controller files of the train stage's clusters and of refine rounds 1..rounds."""
-    n_c = load_module(models / "classifier.safetensors", kind=DeepSetsClassifier)[0].n_classes
-    paths = [models / f"cluster-{c + 1}.safetensors" for c in range(n_c)]
-    return paths + [
-        p
-        for r in range(1, rounds + 1)
-        for c in range(n_c)
-        if (p := models / "refined" / f"round{r}-cluster-{c + 1}.safetensors").is_file()
-    ]
+    return load(run_dir, name, *args, **kwargs)

@@ -18,7 +18,8 @@ from stlsynth.config import config_from_dict, dump_config
 from stlsynth.data import OptimalSet
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.parallel import LocalExecutor
-from stlsynth.pipeline import solve_stage
+from stlsynth.rundir import RunDir
+from stlsynth.stages import solve
 
 TINY = {
     "solve": {
@@ -55,35 +56,69 @@ class _KillAfter:
 def ref_dir(tmp_path_factory):
     """A finished solve folder of TINY (copy it before changing anything)."""
     path = tmp_path_factory.mktemp("ref")
-    solve_stage(config_from_dict(TINY), path)
+    solve.run(config_from_dict(TINY), path)
     return path
 
 
 @pytest.fixture(scope="module")
 def reference(ref_dir):
-    return OptimalSet.load(ref_dir / "optimal.npz")
+    return OptimalSet.load(RunDir(ref_dir).optimal)
+
+
+def test_the_solve_stage_returns_the_optimal_set_it_writes_where_the_run_folder_says(tmp_path):
+    result = solve.run(config_from_dict({"solve": {**TINY["solve"], "n": 2}}), tmp_path)
+    _assert_same(OptimalSet.load(RunDir(tmp_path).optimal), result)
+    assert RunDir(tmp_path).config.is_file() and RunDir(tmp_path).shards.is_dir()
+
+
+class _Bar:
+    """A progress bar that records its updates and whether it was closed."""
+
+    def __init__(self, name, unit):
+        self.name, self.unit, self.updates, self.closed = name, unit, [], False
+
+    def update(self, done, total, **info):
+        self.updates.append((done, total, sorted(info)))
+
+    def close(self):
+        self.closed = True
+
+
+def test_the_solve_bar_counts_solved_instances_and_is_closed(tmp_path):
+    bars = []
+
+    def make(name, unit):
+        bars.append(_Bar(name, unit))
+        return bars[-1]
+
+    solve.run(config_from_dict(TINY), tmp_path, progress=make)
+    [bar] = bars
+    assert (bar.name, bar.unit, bar.closed) == ("solve", "solved", True)
+    # 6 instances in shards of 2: before the first shard, then after each.
+    assert [u[0] for u in bar.updates] == [0, 2, 4, 6]
+    assert all(total == 6 and info == ["satisfied"] for _, total, info in bar.updates)
 
 
 def test_resume_after_a_fault_gives_identical_arrays(reference, tmp_path):
     cfg = config_from_dict(TINY)
     with pytest.raises(_Kill):
-        solve_stage(cfg, tmp_path, progress=_KillAfter(2))
+        solve.run(cfg, tmp_path, progress=lambda name, unit: _KillAfter(2))
     shards = sorted(p.name for p in (tmp_path / "solve").glob("shard-*.npz"))
     assert shards == ["shard-00000.npz"]
     t0 = time.perf_counter()
-    resumed = solve_stage(cfg, tmp_path)
+    resumed = solve.run(cfg, tmp_path)
     assert len(resumed) == 6 and resumed.index.tolist() == list(range(6))
     _assert_same(reference, resumed)
     # A finished stage is not recomputed.
     t1 = time.perf_counter()
-    again = solve_stage(cfg, tmp_path)
+    again = solve.run(cfg, tmp_path)
     assert time.perf_counter() - t1 < (t1 - t0) and np.array_equal(again.X, resumed.X)
 
 
 def test_process_pool_gives_the_same_results(reference, tmp_path):
     cfg = config_from_dict(TINY)
     with LocalExecutor(2) as pool:
-        pooled = solve_stage(cfg, tmp_path, executor=pool)
+        pooled = solve.run(cfg, tmp_path, executor=pool)
     _assert_same(reference, pooled)
 
 
@@ -93,7 +128,7 @@ def test_ray_executor_gives_the_same_results(reference, tmp_path):
 
     ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
     try:
-        result = solve_stage(config_from_dict(TINY), tmp_path, executor=RayExecutor())
+        result = solve.run(config_from_dict(TINY), tmp_path, executor=RayExecutor())
     finally:
         ray.shutdown()
     _assert_same(reference, result)
@@ -143,16 +178,16 @@ def test_solve_refuses_a_shard_copied_over_another_and_recovers(ref_dir, referen
     shutil.copyfile(run / "solve" / "shard-00001.npz", run / "solve" / "shard-00002.npz")
     before = _snapshot(run)
     with pytest.raises(StlsynthError, match=r"shard-00002\.npz does not match the SHA-256"):
-        solve_stage(cfg, run)
+        solve.run(cfg, run)
     assert _snapshot(run) == before  # refused: nothing written, config.toml included
     # Deleting the refused file recomputes that shard alone.
     (run / "solve" / "shard-00002.npz").unlink()
     kept = (run / "solve" / "shard-00000.npz").stat().st_mtime_ns
-    _assert_same(reference, solve_stage(cfg, run))
+    _assert_same(reference, solve.run(cfg, run))
     assert (run / "solve" / "shard-00000.npz").stat().st_mtime_ns == kept
     # Recomputing the stage (force) recovers too.
     shutil.copyfile(run / "solve" / "shard-00001.npz", run / "solve" / "shard-00002.npz")
-    _assert_same(reference, solve_stage(cfg, run, force=True))
+    _assert_same(reference, solve.run(cfg, run, force=True))
 
 
 def test_refused_solve_leaves_the_folder_and_config_toml_unchanged(ref_dir, tmp_path):
@@ -160,7 +195,7 @@ def test_refused_solve_leaves_the_folder_and_config_toml_unchanged(ref_dir, tmp_
     before = _snapshot(run)
     other = config_from_dict({"solve": {**TINY["solve"], "ipopt": {"max_iter": 61}}})
     with pytest.raises(ConfigError, match="holds shards for another configuration"):
-        solve_stage(other, run)
+        solve.run(other, run)
     assert _snapshot(run) == before
     assert (run / "config.toml").read_text() == dump_config(config_from_dict(TINY))
 
@@ -213,7 +248,7 @@ def test_cli_solve_refuses_a_folder_in_use_by_another_process(tmp_path):
 def test_solve_files_honour_the_umask(tmp_path):
     old = os.umask(0o027)
     try:
-        solve_stage(config_from_dict({"solve": {**TINY["solve"], "n": 2}}), tmp_path)
+        solve.run(config_from_dict({"solve": {**TINY["solve"], "n": 2}}), tmp_path)
     finally:
         os.umask(old)
     files = [p for p in tmp_path.rglob("*") if p.is_file()]
@@ -229,7 +264,7 @@ def test_solve_reverifies_the_shards_of_an_older_folder(ref_dir, reference, tmp_
     (run / "solve" / "manifest.json").write_text(json.dumps(manifest))
     (run / "artifacts.json").unlink()
     stamps = [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))]
-    _assert_same(reference, solve_stage(config_from_dict(TINY), run))
+    _assert_same(reference, solve.run(config_from_dict(TINY), run))
     assert [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))] == stamps
     upgraded = json.loads((run / "solve" / "manifest.json").read_text())["shards"]
     assert all(len(entry["sha256"]) == 64 for entry in upgraded.values())

@@ -1,0 +1,97 @@
+"""The classify stage (Algorithm 2): the classifier from an instance ``(x0, obstacles)`` to
+the cluster of its optimal trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.data import OptimalSet
+from stlsynth.errors import StlsynthError
+from stlsynth.results import ClassifyResult
+from stlsynth.rundir import RunDir, locked
+from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
+from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
+from stlsynth.train import fit_classifier
+
+__all__ = ["STAGE", "describe", "labelled_optimal", "run"]
+
+
+@locked()
+def run(
+    config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
+) -> ClassifyResult:
+    """Train the classifier on the labelled optimal instances of ``rundir``.
+
+    Reads ``rundir.optimal`` and ``rundir.clusters``; writes the checkpoint
+    ``rundir.classifier("clustered")``, the log ``rundir.log("classifier")`` and the
+    summary. Resumes from the last finished epoch; skipped when done for the same
+    configuration, unless ``force``. ``progress`` makes the bar ``"classifier"``.
+    """
+    rundir = RunDir(rundir)
+    key = stage_key(config, "classify")
+    path = rundir.classifier("clustered")
+    done = None if force else current_result(rundir, "classify", ClassifyResult, key)
+    if done and is_current(path, key):
+        return done
+    optimal, labels = labelled_optimal(config, rundir)  # refused before anything changes
+    drop_stale(path, key, force=force)
+    keep = labels >= 0
+    with progress_bar(progress, "classifier", "epoch") as bar:
+        model, log = fit_classifier(
+            optimal.x0[keep],
+            optimal.params[keep],
+            labels[keep],
+            config.classify,
+            checkpoint=path,
+            config_hash=key,
+            progress=epoch_callback(bar),
+        )
+    rundir.write(rundir.log("classifier"), log.to_json_lines().encode())
+    last = log.epochs[-1]
+    result = ClassifyResult(
+        config_hash=key,
+        n_classes=model.n_classes,
+        n_labelled=int(keep.sum()),
+        val_fraction=config.classify.val_fraction,
+        val_accuracy=last.val_accuracy,
+        train_accuracy=last.train_accuracy,
+        epochs=len(log.epochs),
+        wall_time_s=float(sum(e.wall_time for e in log.epochs)),
+    )
+    rundir.write_json(rundir.summary("classify"), result.to_json())
+    return result
+
+
+def labelled_optimal(config: ExperimentConfig, rundir: RunDir) -> tuple[OptimalSet, np.ndarray]:
+    """The verified optimal set of ``rundir`` and its cluster labels (N,), -1: left out.
+
+    Raises
+    ------
+    StlsynthError
+        When either is refused, or the labels are not those of the optimal set.
+    """
+    clusters = rundir.read_npz(rundir.clusters, stage_key(config, "cluster"))
+    optimal = read_optimal(config, rundir)
+    if not np.array_equal(clusters["index"], optimal.index):
+        raise StlsynthError(
+            f"{rundir.clusters} does not match {rundir.optimal.name}: recompute the cluster stage"
+        )
+    return optimal, clusters["labels"]
+
+
+def describe(result: ClassifyResult, config: ExperimentConfig, rundir: RunDir) -> str:
+    """What the command line says of the classifier."""
+    accuracy = f"held-out accuracy {result.val_accuracy:.3f} after {result.epochs} epochs"
+    return f"classifier: {result.n_classes} clusters, {accuracy}\nwrote {rundir.classifier()}"
+
+
+STAGE = Stage(
+    name="classify",
+    help="train the classification network (Algorithm 2)",
+    description="Train the DeepSets classifier from (x0, obstacles) to the run's clusters.",
+    run=run,
+    describe=describe,
+    folder_help="run folder with clusters.npz",
+    force_help="retrain from scratch",
+)

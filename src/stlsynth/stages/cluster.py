@@ -1,0 +1,133 @@
+"""The cluster stage (Algorithm 1's features, then X-means) of the optimal trajectories."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stlsynth.config import ClusterConfig, ExperimentConfig, stage_key
+from stlsynth.data import instance_rng
+from stlsynth.errors import StlsynthError
+from stlsynth.report import plot_clusters
+from stlsynth.results import ClusterResult
+from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import Scenario
+from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.common import current_result, read_optimal
+
+__all__ = ["STAGE", "describe", "run"]
+
+
+@locked()
+def run(
+    config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
+) -> ClusterResult:
+    """Cluster the optimal trajectories of ``rundir``.
+
+    Reads ``rundir.optimal``; writes ``rundir.clusters`` (``labels`` (N,), ``index`` (N,),
+    ``features`` (n_usable, d)), the summary and the figure ``rundir.figure("clusters")``
+    (the paper's Fig. 5). Failed solves are left out and get label -1; clusters are
+    numbered by decreasing size. Skipped when the summary exists for the same
+    configuration, unless ``force``. ``progress`` is not used.
+
+    Raises
+    ------
+    StlsynthError
+        When fewer than two optimal trajectories are usable, or an artifact is refused.
+    """
+    rundir = RunDir(rundir)
+    key = stage_key(config, "cluster")
+    if not force and (
+        done := current_result(rundir, "cluster", ClusterResult, key, rundir.clusters)
+    ):
+        return done
+    optimal = read_optimal(config, rundir)
+    scenario = config.scenario.build()
+    usable = ~optimal.failed
+    if usable.sum() < 2:
+        raise StlsynthError(f"only {int(usable.sum())} usable optimal trajectories: cannot cluster")
+    features = _features(config.cluster, scenario, optimal.X[usable])
+    found, n_clusters, history = _xmeans(config.cluster, features)
+    labels = np.full(len(optimal), -1, dtype=np.int64)
+    labels[usable] = found
+    result = _result(config.cluster, key, labels, n_clusters, features, history)
+    rundir.write_npz(
+        rundir.clusters, {"labels": labels, "index": optimal.index, "features": features}, key
+    )
+    plot_clusters(scenario, optimal, labels, rundir.figure("clusters"))
+    rundir.write_json(rundir.summary("cluster"), result.to_json())
+    return result
+
+
+def _features(cfg: ClusterConfig, scenario: Scenario, X: np.ndarray) -> np.ndarray:
+    """Algorithm 1's features of the trajectories ``X`` (N, T+1, n_x): (N, d)."""
+    from stlsynth.cluster import distance_features, landmark_mds  # scikit-learn: slow import
+
+    M = np.asarray(cfg.weights) if cfg.weights else None
+    dims = scenario.system.position_dims
+    if cfg.features == "distance_rows":
+        return distance_features(X, M, position_dims=dims)
+    rng = instance_rng(cfg.seed, "cluster", 0)
+    return landmark_mds(X, cfg.n_landmarks, cfg.mds_dims, M, position_dims=dims, rng=rng)
+
+
+def _xmeans(cfg: ClusterConfig, features: np.ndarray) -> tuple[np.ndarray, int, list[int]]:
+    """X-means on ``features``: the labels (N,), renumbered so that cluster 0 is the
+    largest, the number of clusters, and the number of centres after each step."""
+    from stlsynth.cluster import XMeans, criterion_from_name
+
+    xm = XMeans(
+        criterion_from_name(cfg.criterion, cfg.covariance),
+        kmax=cfg.kmax,
+        k_init=cfg.k_init,
+        n_split_trials=cfg.n_split_trials,
+        random_state=cfg.seed,
+        max_samples=cfg.max_samples or None,
+    ).fit(features)
+    order = np.argsort(-np.bincount(xm.labels_), kind="stable")
+    relabel = np.empty_like(order)
+    relabel[order] = np.arange(len(order))
+    return relabel[xm.labels_], int(xm.n_clusters_), [int(h) for h in xm.history_]
+
+
+def _result(
+    cfg: ClusterConfig,
+    key: str,
+    labels: np.ndarray,
+    n_clusters: int,
+    features: np.ndarray,
+    history: list[int],
+) -> ClusterResult:
+    """The summary of a clustering: ``labels`` (N,), -1 for trajectories left out."""
+    usable = labels >= 0
+    return ClusterResult(
+        config_hash=key,
+        n_clusters=n_clusters,
+        sizes=tuple(np.bincount(labels[usable], minlength=n_clusters).tolist()),
+        criterion=cfg.criterion,
+        covariance=cfg.covariance,
+        features=cfg.features,
+        feature_dims=int(features.shape[1]),
+        n_trajectories=int(usable.sum()),
+        n_failed_left_out=int((~usable).sum()),
+        history=tuple(history),
+    )
+
+
+def describe(result: ClusterResult, config: ExperimentConfig, rundir: RunDir) -> str:
+    """What the command line says of a clustering."""
+    return (
+        f"{result.n_clusters} clusters of {result.n_trajectories} optimal trajectories "
+        f"(sizes {', '.join(map(str, result.sizes))}; {result.criterion} on {result.features})\n"
+        f"wrote {rundir.clusters} and {rundir.figure('clusters')}"
+    )
+
+
+STAGE = Stage(
+    name="cluster",
+    help="cluster the optimal trajectories of a run (Algorithm 1, X-means)",
+    description="Compute the Algorithm 1 features of the run's optimal trajectories, "
+    "cluster them with X-means, and draw them by cluster (the paper's Fig. 5).",
+    run=run,
+    describe=describe,
+    folder_help="run folder written by the solve stage",
+)

@@ -1,0 +1,93 @@
+"""What several stages share: the verified artifacts of earlier stages, the results a
+folder already holds, and checkpoints of another configuration."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TypeVar
+
+from stlsynth.checkpoints import load_module
+from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.data import OptimalSet
+from stlsynth.errors import StlsynthError
+from stlsynth.results import StageResult
+from stlsynth.rundir import RunDir
+
+__all__ = [
+    "current_result",
+    "drop_stale",
+    "is_current",
+    "previous_result",
+    "read_optimal",
+    "require",
+]
+
+log = logging.getLogger(__name__)
+
+R = TypeVar("R", bound=StageResult)
+
+
+def read_optimal(config: ExperimentConfig, rundir: RunDir) -> OptimalSet:
+    """The verified optimal set of ``rundir``, solved for ``config``."""
+    return OptimalSet.from_arrays(rundir.read_npz(rundir.optimal, stage_key(config, "solve")))
+
+
+def current_result(
+    rundir: RunDir, stage: str, cls: type[R], key: str, *artifacts: Path
+) -> R | None:
+    """The result of ``stage`` in ``rundir`` if it and ``artifacts`` exist and match ``key``.
+
+    None when any is missing or is for another configuration (as a stage interrupted
+    between its files leaves them); a file whose content is not the one recorded, or a
+    summary that is not a ``cls``, is refused with a :class:`StlsynthError`.
+    """
+    summary = rundir.summary(stage)
+    if not all(p.is_file() for p in (summary, *artifacts)):
+        return None
+    data = rundir.read_json(summary)
+    if data.get("config_hash") != key:
+        return None
+    if any(rundir.verify(other) != key for other in artifacts):
+        return None
+    return cls.from_json(data)
+
+
+def previous_result(rundir: RunDir, stage: str, cls: type[R], *, force: bool) -> R | None:
+    """The verified result of an earlier run of ``stage``, whatever its configuration, or
+    None if there is none; with ``force`` one that fails verification is ignored too."""
+    if not rundir.summary(stage).is_file():
+        return None
+    try:
+        return cls.from_json(rundir.read_json(rundir.summary(stage)))
+    except StlsynthError:
+        if force:
+            return None
+        raise
+
+
+def is_current(path: Path, key: str) -> bool:
+    """Whether the checkpoint ``path`` exists and was written for ``key`` (verified)."""
+    return path.is_file() and load_module(path)[1].get("config_hash") == key
+
+
+def drop_stale(path: Path, key: str, *, force: bool = False) -> None:
+    """Delete the checkpoint ``path`` if it was written for another configuration (it
+    cannot be resumed), or in any case with ``force``."""
+    if force:
+        path.unlink(missing_ok=True)
+    elif path.is_file() and not is_current(path, key):
+        log.warning("%s was trained with another configuration; retraining", path)
+        path.unlink()
+
+
+def require(path: Path, stage: str) -> None:
+    """Refuse to go on without the file ``path``, which ``stage`` writes.
+
+    Raises
+    ------
+    StlsynthError
+        When ``path`` does not exist.
+    """
+    if not path.is_file():
+        raise StlsynthError(f"{path} does not exist: run the {stage} stage first")

@@ -1,0 +1,170 @@
+"""The evaluate stage (the paper's section V): every policy on fresh test instances."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.data import Instances
+from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy
+from stlsynth.models import Policy, SimulateSelect, selection_rule
+from stlsynth.report import table_metrics
+from stlsynth.results import Case, CaseCosts, ClusterMetrics, EvaluateResult, ProvenInfeasible
+from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import Scenario
+from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.common import current_result
+from stlsynth.stages.policies import load_policy
+
+__all__ = ["STAGE", "describe", "policies", "run"]
+
+
+@locked()
+def run(
+    config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
+) -> EvaluateResult:
+    """Evaluate the policies of ``rundir`` on ``evaluate.n_test`` fresh test instances.
+
+    The policies are those of :func:`policies`. Writes the summary (metrics per policy,
+    per case and per cluster) and ``rundir.rollouts`` (every test rollout). Skipped when
+    done for the same configuration, unless ``force``. ``progress`` is not used.
+    """
+    rundir = RunDir(rundir)
+    key = stage_key(config, "evaluate")
+    if not force and (
+        done := current_result(rundir, "evaluate", EvaluateResult, key, rundir.rollouts)
+    ):
+        return done
+    scenario = config.scenario.build()
+    cfg = config.evaluate
+    test = scenario.instances(cfg.seed, "test", range(cfg.n_test))
+    chosen = policies(config, rundir, scenario)
+    runs = {name: evaluate_policy(scenario, p, test) for name, p in chosen.items()}
+    infeasible = scenario.proven_infeasible(test.x0, test.params)
+    gamma = scenario.gamma
+    result = EvaluateResult(
+        config_hash=key,
+        n_test=cfg.n_test,
+        gamma=gamma,
+        proven_infeasible=None if infeasible is None else _proof(runs, infeasible),
+        # The controllers each simulate-select policy picks from.
+        simulate_pools={
+            name: len(p.controllers) for name, p in chosen.items() if isinstance(p, SimulateSelect)
+        },
+        simulate_pool=cfg.simulate_pool,
+        metrics=compare(runs, gamma),
+        # The paper's pairwise comparison: control over the instances both policies satisfy.
+        vs_single={
+            name: compare({"single": runs["single"], name: r}, gamma)
+            for name, r in runs.items()
+            if name != "single"
+        },
+        cases=_cases(runs, gamma, min(cfg.cases, cfg.n_test)),
+        per_cluster=_per_cluster(runs),
+    )
+    rundir.write_npz(rundir.rollouts, _arrays(test, runs, infeasible), key)
+    rundir.write_json(rundir.summary("evaluate"), result.to_json())
+    return result
+
+
+def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> dict[str, Policy]:
+    """The policies the stage compares, by their names in the results: ``"single"``,
+    ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``
+    and ``"clustered_refined_simulate"``."""
+    cfg = config.evaluate
+    out = {"single": load_policy(rundir, "single"), "clustered": load_policy(rundir, "clustered")}
+    rule = selection_rule(cfg.simulate_rule, scenario.gamma, scenario.control_cost)
+    if cfg.simulate:
+        out["clustered_simulate"] = load_policy(rundir, "clustered", "simulate", rule=rule)
+    if config.refine.enabled:
+        out["clustered_refined"] = load_policy(rundir, "refined")
+        if cfg.simulate and cfg.simulate_pool == "rounds":
+            pool = load_policy(
+                rundir, "refined_rounds", "simulate", config.refine.rounds, rule=rule
+            )
+            out["clustered_refined_simulate"] = pool
+        elif cfg.simulate:
+            out["clustered_refined_simulate"] = load_policy(
+                rundir, "refined", "simulate", rule=rule
+            )
+    return out
+
+
+def _cases(runs: dict[str, PolicyRollouts], gamma: float, n: int) -> tuple[Case, ...]:
+    """The paper's Table VI: every policy on the first ``n`` test instances."""
+
+    def costs(r: PolicyRollouts, i: int) -> CaseCosts:
+        return CaseCosts(
+            robustness=float(r.robustness[i]),
+            control_cost=float(r.control_cost[i]),
+            total=float(-r.robustness[i] + gamma * r.control_cost[i]),
+            distance_cost=float(r.distance_cost[i]),
+        )
+
+    cluster = runs["clustered"].cluster
+    return tuple(
+        Case(i + 1, int(cluster[i]) + 1, {name: costs(r, i) for name, r in runs.items()})
+        for i in range(n)
+    )
+
+
+def _per_cluster(runs: dict[str, PolicyRollouts]) -> dict[str, dict[str, ClusterMetrics]]:
+    """Every policy on the test instances the clustered policy sends to each cluster,
+    keyed by the 1-based cluster number."""
+    chosen = runs["clustered"].cluster
+    out = {}
+    for c in np.unique(chosen):
+        idx = chosen == c
+        out[str(int(c) + 1)] = {
+            name: ClusterMetrics(
+                n=int(idx.sum()),
+                accuracy=float(r.satisfied[idx].mean()),
+                mean_robustness=float(r.robustness[idx].mean()),
+            )
+            for name, r in runs.items()
+        }
+    return out
+
+
+def _proof(runs: dict[str, PolicyRollouts], infeasible: np.ndarray) -> ProvenInfeasible:
+    """The accuracy that the instances proven infeasible (N,) leave within reach."""
+    rest = ~infeasible
+    return ProvenInfeasible(
+        n_proven=int(infeasible.sum()),
+        accuracy_upper_bound=float(rest.mean()),
+        accuracy_among_rest={
+            name: float(r.satisfied[rest].mean()) if rest.any() else float("nan")
+            for name, r in runs.items()
+        },
+    )
+
+
+def _arrays(
+    test: Instances, runs: dict[str, PolicyRollouts], infeasible: np.ndarray | None
+) -> dict[str, np.ndarray]:
+    """The content of ``evaluate.npz``: the test instances, and per policy ``<name>.X``,
+    ``.robustness``, ``.control_cost`` and ``.cluster``."""
+    arrays = {"index": test.index, "x0": test.x0, "params": test.params}
+    if infeasible is not None:
+        arrays["proven_infeasible"] = infeasible
+    for name, r in runs.items():
+        arrays[f"{name}.X"] = r.X
+        arrays[f"{name}.robustness"] = r.robustness
+        arrays[f"{name}.control_cost"] = r.control_cost
+        arrays[f"{name}.cluster"] = r.cluster
+    return arrays
+
+
+def describe(result: EvaluateResult, config: ExperimentConfig, rundir: RunDir) -> str:
+    """What the command line says of the evaluation: Table V."""
+    head = f"{result.n_test} test instances, gamma = {result.gamma}\n"
+    return head + table_metrics(result.metrics).rstrip("\n")
+
+
+STAGE = Stage(
+    name="evaluate",
+    help="evaluate single vs clustering-based controllers on test instances",
+    run=run,
+    describe=describe,
+    force_help="recompute",
+)

@@ -1,0 +1,95 @@
+"""The policies of a run folder rebuilt from the checkpoints where the run folder keeps
+them: each name, the former name "switching", the deprecated ``stlsynth.train`` entry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.checkpoints import save_module
+from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.models import ClassifierSwitch, RNNController, SimulateSelect, SinglePolicy
+from stlsynth.rundir import RunDir
+from stlsynth.stages import POLICIES, load_policy
+from stlsynth.stages.policies import round_controllers
+from stlsynth.train import ClassifierOptions, fit_classifier
+
+
+def _controller(seed):
+    torch.manual_seed(seed)
+    return RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=3)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """Checkpoints of every policy for 2 clusters, refine round 1 retraining cluster 2."""
+    rundir = RunDir(tmp_path_factory.mktemp("policies"))
+    rng = np.random.default_rng(1)
+    x0, params = rng.normal(size=(12, 5)), rng.uniform(0, 5, (12, 2, 3))
+    clf, _ = fit_classifier(x0, params, (x0[:, 0] > 0).astype(int), ClassifierOptions(epochs=1))
+    for policy in ("clustered", "refined"):
+        save_module(rundir.classifier(policy), clf, {"epoch": 1})
+    files = [rundir.controller("single"), rundir.controller("refined", 2, round=1)]
+    files += [rundir.controller(p, c) for p in ("clustered", "refined") for c in (1, 2)]
+    for seed, path in enumerate(files):
+        save_module(path, _controller(seed), {"epoch": 1})
+    return rundir, files
+
+
+def _weights(policy):
+    return [c.out.weight for c in policy.controllers]
+
+
+def test_each_policy_is_built_from_the_files_the_run_folder_names(folder):
+    rundir, files = folder
+    single = load_policy(rundir, "single")
+    assert type(single) is SinglePolicy
+    assert torch.equal(single.controller.out.weight, _controller(0).out.weight)
+    clustered = load_policy(rundir, "clustered")
+    refined = load_policy(rundir, "refined", "simulate")
+    assert type(clustered) is ClassifierSwitch and type(refined) is SimulateSelect
+    for got, seed in zip(_weights(clustered) + _weights(refined), [2, 3, 4, 5]):
+        assert torch.equal(got, _controller(seed).out.weight)
+    pool = load_policy(rundir, "refined_rounds", "simulate", rounds=1)
+    # The train stage's two controllers, then the one round 1 retrained.
+    assert len(pool.controllers) == 3
+    assert all(torch.equal(w, _controller(s).out.weight) for w, s in zip(_weights(pool), [2, 3, 1]))
+    assert round_controllers(rundir, 1) == [files[2], files[3], files[1]]
+    assert round_controllers(rundir, 0) == [files[2], files[3]]
+
+
+def test_the_former_name_switching_is_the_clustered_policy_with_a_warning(folder):
+    rundir, _ = folder
+    with pytest.warns(DeprecationWarning, match="policy 'switching' is deprecated"):
+        switching = load_policy(rundir, "switching")
+    for a, b in zip(_weights(switching), _weights(load_policy(rundir, "clustered"))):
+        assert torch.equal(a, b)
+
+
+def test_train_load_policy_is_a_deprecated_alias(folder):
+    from stlsynth.train import load_policy as former
+
+    with pytest.warns(DeprecationWarning, match="use stlsynth.stages.load_policy"):
+        policy = former(folder[0].path, "single")
+    assert torch.equal(policy.controller.out.weight, _controller(0).out.weight)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "match"),
+    [
+        (("best",), {}, r"unknown policy 'best' \(known: single, clustered, refined, refined_"),
+        (("clustered", "random"), {}, "select must be 'classifier' or 'simulate'"),
+        (("refined_rounds",), {"rounds": 1}, "has no classifier"),
+        (("refined_rounds", "simulate"), {}, "needs rounds >= 0, got None"),
+    ],
+)
+def test_a_policy_that_does_not_exist_is_refused_in_one_line(folder, args, kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        load_policy(folder[0], *args, **kwargs)
+
+
+def test_a_missing_checkpoint_is_named(tmp_path):
+    with pytest.raises(StlsynthError, match=r"single\.safetensors.*does not exist"):
+        load_policy(tmp_path, "single")
+    assert POLICIES == ("single", "clustered", "refined", "refined_rounds")

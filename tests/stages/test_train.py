@@ -1,0 +1,133 @@
+"""The train stage: a controller per cluster and the single one, skipping what is done,
+fine-tuning from the single controller, the same weights in worker processes as in one,
+progress bars that follow the epochs, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from stlsynth.config import config_from_dict
+from stlsynth.errors import StlsynthError
+from stlsynth.results import TrainResult
+from stlsynth.rundir import RunDir
+from stlsynth.stages import classify, cluster, load_policy, train
+
+from .tiny import STLSYNTH, TINY, copy_folder
+
+
+@pytest.fixture(scope="module")
+def run(solved, tmp_path_factory):
+    """A folder of TINY with the cluster and classify stages done."""
+    path = copy_folder(solved, tmp_path_factory.mktemp("train"))
+    cluster.run(config_from_dict(TINY), path)
+    classify.run(config_from_dict(TINY), path)
+    return path
+
+
+def test_train_stage_trains_every_controller_and_skips_when_done(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    cfg = config_from_dict(TINY)
+    n_clusters = cluster.run(cfg, copy).n_clusters
+    trained = train.run(cfg, copy)
+    rundir = RunDir(copy)
+    assert isinstance(trained, TrainResult)
+    assert sum(trained.cluster_sizes) == 24
+    names = {f"cluster-{c + 1}" for c in range(n_clusters)} | {"single"}
+    assert set(trained.controllers) == names
+    assert rundir.controller("single").is_file()
+    for c in range(1, n_clusters + 1):
+        assert rundir.controller("clustered", c).is_file()
+    for name in names:
+        assert len(rundir.log(name).read_text().splitlines()) == 2
+    assert trained.controllers["single"].n_instances == 24
+    assert json.loads(rundir.summary("train").read_text()) == trained.to_json()
+    # Done stages are skipped; policies rebuild from the run folder.
+    stamp = rundir.controller("single").stat().st_mtime_ns
+    assert train.run(cfg, copy).controllers == trained.controllers
+    assert rundir.controller("single").stat().st_mtime_ns == stamp
+    policy = load_policy(copy, "clustered")
+    assert len(policy.controllers) == n_clusters
+
+
+def test_cli_classify_and_train(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    for cmd in (["cluster"], ["classify"], ["train", "--controllers", "single"]):
+        proc = subprocess.run([*STLSYNTH, *cmd, "--run", str(copy)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+    assert "single: 24 instances, 2 epochs" in proc.stdout
+    assert list(json.loads(RunDir(copy).summary("train").read_text())["controllers"]) == ["single"]
+
+
+def test_train_stage_can_fine_tune_clusters_from_the_single_controller(run, tmp_path):
+    cfg = config_from_dict(
+        {**TINY, "train": {**TINY["train"], "init_from_single": True, "finetune_epochs": 1}}
+    )
+    copy = copy_folder(run, tmp_path)
+    cluster.run(cfg, copy)
+    classify.run(cfg, copy)
+    rows = train.run(cfg, copy, controllers="clustered").controllers
+    assert rows["single"].epochs == 2 and not rows["single"].fine_tuned_from_single
+    tuned = [r for k, r in rows.items() if k != "single"]
+    assert tuned and all(r.epochs == 1 and r.fine_tuned_from_single for r in tuned)
+
+
+class _Bars:
+    """A progress factory that records every bar's updates and whether it was closed."""
+
+    def __init__(self):
+        self.updates, self.closed = {}, set()
+
+    def __call__(self, name, unit):
+        assert unit == "epoch"
+        self.updates[name] = []
+        bars = self
+
+        class Bar:
+            def update(self, done, total, **info):
+                bars.updates[name].append((done, total))
+
+            def close(self):
+                bars.closed.add(name)
+
+        return Bar()
+
+
+def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
+    paths, bars = {}, {}
+    for workers in (1, 2):
+        cfg = config_from_dict({**TINY, "train": {**TINY["train"], "workers": workers}})
+        copy = copy_folder(run, tmp_path, f"w{workers}", without=("models", "train.json"))
+        cluster.run(cfg, copy)
+        classify.run(cfg, copy)
+        bars[workers] = _Bars()
+        train.run(cfg, copy, progress=bars[workers])
+        paths[workers] = copy / "models"
+    names = sorted(p.name for p in paths[1].glob("*.safetensors"))
+    assert names == sorted(p.name for p in paths[2].glob("*.safetensors")) and len(names) >= 3
+    for name in names:
+        a, b = load_file(str(paths[1] / name)), load_file(str(paths[2] / name))
+        assert a.keys() == b.keys()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    # One bar per controller trained, in either mode, closed, ending at the last epoch.
+    trained = {p.stem for p in paths[1].glob("*.safetensors")} - {"classifier"}
+    for recorded in bars.values():
+        assert set(recorded.updates) == recorded.closed == trained
+        assert all(u[-1] == (2, 2) for u in recorded.updates.values())
+    # In one process the bars move epoch by epoch.
+    assert all(u[:2] == [(1, 2), (2, 2)] for u in bars[1].updates.values())
+
+
+def test_train_stage_refuses_an_unknown_set_of_controllers_with_a_value_error(run):
+    with pytest.raises(ValueError, match="controllers must be one of all, clustered, single"):
+        train.run(config_from_dict(TINY), run, controllers="some")
+
+
+def test_train_stage_without_a_classifier_says_to_run_the_classify_stage(solved, tmp_path):
+    copy = copy_folder(solved, tmp_path)
+    with pytest.raises(StlsynthError, match=r"classifier\.safetensors does not exist: run the "):
+        train.run(config_from_dict(TINY), copy)
