@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # OpenMP threads that spin-wait make small kernels ~70x slower on 2-core machines.
 export OMP_WAIT_POLICY ?= passive
 
-.PHONY: install test test-slow bench demo lint format clean
+.PHONY: install test test-slow bench demo docs lint format clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,9 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_cluster.py
 	$(PY) benchmarks/bench_train.py
 
+docs: $(VENV)/.installed
+	$(VENV)/bin/mkdocs build --strict --quiet
+
 demo: $(VENV)/.installed
 	$(VENV)/bin/stlsynth run --config configs/quick.toml --out runs/quick
 
@@ -41,4 +44,4 @@ format: $(VENV)/.installed
 	$(VENV)/bin/ruff check --fix src tests benchmarks examples
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis site

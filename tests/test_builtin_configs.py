@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-import stlsynth.pipeline
+import stlsynth.stages
 from stlsynth.builtin_configs import config_names, config_path, config_summary, resolve_config
 from stlsynth.cli import main
 from stlsynth.config import load_config
@@ -50,7 +50,7 @@ def test_run_without_config_is_the_quick_experiment(tmp_path, monkeypatch):
         seen["config"] = config
         raise Stop
 
-    monkeypatch.setattr(stlsynth.pipeline, "run", fake_run)
+    monkeypatch.setattr(stlsynth.stages, "run", fake_run)
     with pytest.raises(Stop):
         main(["run", "--out", str(tmp_path / "r")])
     assert seen["config"] == load_config(ROOT / "configs" / "quick.toml")

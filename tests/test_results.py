@@ -18,7 +18,6 @@ from stlsynth.config import config_from_dict
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
-from stlsynth.pipeline import run as run_all
 from stlsynth.results import (
     Case,
     CaseCosts,
@@ -33,6 +32,7 @@ from stlsynth.results import (
     TrainResult,
 )
 from stlsynth.rundir import read_json_artifact
+from stlsynth.stages import run as run_all
 
 RESULTS = (ClusterResult, ClassifyResult, TrainResult, RefineResult, EvaluateResult, SolveSummary)
 

@@ -1,0 +1,27 @@
+site_name: stlsynth
+site_description: Neural-network controllers that satisfy Signal Temporal Logic specifications.
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: readthedocs
+nav:
+  - Getting started: index.md
+  - The method: method.md
+  - The paper's experiment: scenario.md
+  - Architecture: architecture.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            members_order: source
+            show_root_heading: true
+            show_if_no_docstring: false
+            filters: ["!^_"]

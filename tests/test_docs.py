@@ -1,0 +1,77 @@
+"""The API reference covers the public API: every public module is on the page, and every
+public class and function has a docstring to render."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+import re
+from pathlib import Path
+
+import stlsynth
+
+ROOT = Path(__file__).resolve().parents[1]
+API_PAGE = ROOT / "docs" / "api.md"
+
+
+def _public_modules() -> list[str]:
+    """``stlsynth`` and every module below it whose dotted name has no private part."""
+    names = ["stlsynth"]
+    for info in pkgutil.walk_packages(stlsynth.__path__, "stlsynth."):
+        if not any(part.startswith("_") for part in info.name.split(".")):
+            names.append(info.name)
+    return sorted(names)
+
+
+def _documented_modules() -> set[str]:
+    return set(re.findall(r"^::: (stlsynth[\w.]*)", API_PAGE.read_text(), re.MULTILINE))
+
+
+def _owner(name: str, documented: set[str]) -> str | None:
+    """The documented module or package that renders ``name`` (itself or a parent)."""
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        if ".".join(parts[:i]) in documented:
+            return ".".join(parts[:i])
+    return None
+
+
+def test_every_public_module_is_on_the_api_page():
+    documented = _documented_modules()
+    missing = []
+    for name in _public_modules():
+        module = importlib.import_module(name)
+        if module.__name__ != name:  # a deprecated alias of another module
+            continue
+        exported = getattr(module, "__all__", None)
+        # A module is covered by its own entry, or by a package entry that re-exports it all.
+        if name in documented:
+            continue
+        parent = _owner(name, documented)
+        if parent is None or not exported:
+            if exported:
+                missing.append(name)
+            continue
+        reexported = set(getattr(importlib.import_module(parent), "__all__", ()))
+        if not set(exported) <= reexported:
+            missing.append(f"{name} ({sorted(set(exported) - reexported)} not in {parent})")
+    assert missing == []
+
+
+def test_every_public_class_and_function_has_a_docstring():
+    undocumented = []
+    for name in _public_modules():
+        module = importlib.import_module(name)
+        for attr in getattr(module, "__all__", ()):
+            obj = getattr(module, attr)
+            if (inspect.isclass(obj) or inspect.isfunction(obj)) and not (
+                obj.__doc__ and obj.__doc__.strip()
+            ):
+                undocumented.append(f"{name}.{attr}")
+    assert undocumented == []
+
+
+def test_the_api_page_names_only_modules_that_exist():
+    for name in _documented_modules():
+        importlib.import_module(name)
