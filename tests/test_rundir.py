@@ -146,3 +146,14 @@ def test_reads_and_writes_go_through_the_ledger_by_path_or_name(tmp_path):
     with rundir.lock():
         assert rundir.lock_file.read_text().strip() == str(os.getpid())
     assert not rundir.lock_file.exists()
+
+
+def test_a_relative_run_folder_writes_its_files_inside_it_not_below_a_copy(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rundir = RunDir(Path("runs") / "q")
+    rundir.path.mkdir(parents=True)
+    rundir.write_json(rundir.summary("cluster"), {"a": 1}, key="k")
+    assert (tmp_path / "runs" / "q" / "clusters.json").is_file()
+    assert not (tmp_path / "runs" / "q" / "runs").exists()
+    assert RunDir("runs/q").read_json(RunDir("runs/q").summary("cluster"), key="k") == {"a": 1}
+    assert read_json_artifact("runs/q", "clusters.json", key="k") == {"a": 1}

@@ -122,7 +122,9 @@ class RunDir:
     path: Path
 
     def __init__(self, path: str | os.PathLike[str]):
-        object.__setattr__(self, "path", Path(path))
+        # Absolute, so that its paths name the same files whatever the working directory and
+        # the ledger (which spells names relative to the folder) can tell them apart.
+        object.__setattr__(self, "path", Path(path).absolute())
 
     def __fspath__(self) -> str:
         return os.fspath(self.path)
@@ -368,7 +370,7 @@ def _name(run_dir: Path, name: str | Path) -> str:
     """``name`` as the ledger spells it: a POSIX path relative to ``run_dir``."""
     path = Path(name)
     if path.is_absolute():
-        path = path.relative_to(run_dir)
+        path = path.relative_to(run_dir.absolute())
     return path.as_posix()
 
 
