@@ -295,7 +295,7 @@ def _refine(**changes) -> RefineResult:
         n_instances=32,
         classifier_val_accuracy=0.625,
         classifier_train_accuracy=0.875,
-        switching_satisfied=0.41,
+        clustered_satisfied=0.41,
         controllers_train_time_s=12.4,
         classifier_train_time_s=2.6,
         wall_time_s=20.0,

@@ -192,8 +192,8 @@ def test_from_json_refuses_a_row_that_is_not_an_object():
         TrainResult.from_json([])
 
 
-def test_refine_result_reads_its_rounds_in_order():
-    data = {
+def _refine_json() -> dict:
+    return {
         "config_hash": "k",
         "rounds": [
             {"round": 0, "label_counts": [3, 1], "best_satisfied": 0.5},
@@ -205,15 +205,30 @@ def test_refine_result_reads_its_rounds_in_order():
         "n_instances": 4,
         "classifier_val_accuracy": 1.0,
         "classifier_train_accuracy": 0.75,
-        "switching_satisfied": 0.5,
+        "clustered_satisfied": 0.5,
         "controllers_train_time_s": 0,
         "classifier_train_time_s": 0.25,
         "wall_time_s": 2.0,
     }
+
+
+def test_refine_result_reads_its_rounds_in_order():
+    data = _refine_json()
     result = RefineResult.from_json(data)
     assert result.rounds == (RefineRound(0, (3, 1), 0.5), RefineRound(1, (2, 2), 0.75))
     assert result.rounds[result.kept_round].best_satisfied == 0.75
     assert result.to_json() == data
+
+
+def test_refine_result_reads_the_former_key_switching_satisfied():
+    new = _refine_json()
+    old = {("switching_satisfied" if k == "clustered_satisfied" else k): v for k, v in new.items()}
+    result = RefineResult.from_json(old)
+    assert result.clustered_satisfied == 0.5
+    assert result == RefineResult.from_json(new)
+    assert result.to_json() == new  # written back under the new key only
+    with pytest.raises(StlsynthError, match=r"field 'switching_satisfied' is not one of"):
+        RefineResult.from_json({**new, "switching_satisfied": 0.5})
 
 
 def test_solve_summary_counts_satisfied_solutions_but_not_failed_ones():

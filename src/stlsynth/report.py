@@ -33,7 +33,7 @@ from stlsynth.results import (
     SolveSummary,
     TrainResult,
 )
-from stlsynth.rundir import read_json_artifact
+from stlsynth.rundir import RunDir
 
 if TYPE_CHECKING:
     from stlsynth.config import ExperimentConfig, RefineConfig
@@ -44,6 +44,7 @@ __all__ = [
     "LABELS",
     "RunResults",
     "draw_figures",
+    "figure_link",
     "plot_clusters",
     "plot_environment",
     "plot_training",
@@ -373,16 +374,17 @@ class RunResults:
     refine: RefineResult | None = None
 
 
-_NEEDED = ("clusters.json", "classify.json", "train.json", "evaluate.json", "evaluate.npz")
+_NEEDED = ("cluster", "classify", "train", "evaluate")
+"""The stages whose summaries the report needs (and the evaluate stage's rollouts)."""
 
 
-def read_results(run_dir: str | Path, *, refine: bool) -> RunResults:
+def read_results(run_dir: str | Path | RunDir, *, refine: bool) -> RunResults:
     """The verified results of every stage of ``run_dir``.
 
     Parameters
     ----------
     run_dir
-        The run folder.
+        The run folder (a path or a :class:`~stlsynth.rundir.RunDir`).
     refine
         Whether to read the refine stage's result (when it exists).
 
@@ -391,22 +393,30 @@ def read_results(run_dir: str | Path, *, refine: bool) -> RunResults:
     StlsynthError
         When a result is missing, is not the one recorded, or is malformed.
     """
-    run_dir = Path(run_dir)
-    missing = [n for n in _NEEDED if not (run_dir / n).is_file()]
+    rundir = RunDir(run_dir)
+    needed = [*(rundir.summary(stage) for stage in _NEEDED), rundir.rollouts]
+    missing = [p.name for p in needed if not p.is_file()]
     if missing:
-        raise StlsynthError(f"{run_dir} lacks {', '.join(missing)}: run the earlier stages first")
+        raise StlsynthError(f"{rundir} lacks {', '.join(missing)}: run the earlier stages first")
 
-    def read(cls: type[R]) -> R:
-        return cls.from_json(read_json_artifact(run_dir, cls.artifact))
+    def read(cls: type[R], stage: str) -> R:
+        return cls.from_json(rundir.read_json(rundir.summary(stage)))
 
+    has_refine = refine and rundir.summary("refine").is_file()
     return RunResults(
-        solve=SolveSummary.from_optimal(OptimalSet.load(run_dir / "optimal.npz")),
-        clusters=read(ClusterResult),
-        classify=read(ClassifyResult),
-        train=read(TrainResult),
-        evaluation=read(EvaluateResult),
-        refine=read(RefineResult) if refine and (run_dir / "refine.json").is_file() else None,
+        solve=SolveSummary.from_optimal(OptimalSet.load(rundir.optimal)),
+        clusters=read(ClusterResult, "cluster"),
+        classify=read(ClassifyResult, "classify"),
+        train=read(TrainResult, "train"),
+        evaluation=read(EvaluateResult, "evaluate"),
+        refine=read(RefineResult, "refine") if has_refine else None,
     )
+
+
+def figure_link(name: str) -> str:
+    """The report's link to the figure ``name`` (see :meth:`~stlsynth.rundir.RunDir.figure`):
+    its path relative to the run folder, where ``report.md`` lies."""
+    return RunDir(".").figure(name).as_posix()
 
 
 def render_header(title: str) -> str:
@@ -456,7 +466,7 @@ def render_split(train: TrainResult) -> str:
     """How the classifier splits the training instances (Algorithm 3), markdown."""
     return (
         f"Training instances per cluster (Algorithm 3): {_counts(train.cluster_sizes)}.\n\n"
-        "![optimal trajectories by cluster](fig_clusters.png)\n\n"
+        f"![optimal trajectories by cluster]({figure_link('clusters')})\n\n"
     )
 
 
@@ -493,7 +503,8 @@ def render_vs_single(evaluation: EvaluateResult) -> str:
     return (
         "Each policy against the single RNN alone (control over the instances both satisfy):\n\n"
         f"{table_vs_single(evaluation.vs_single)}\n"
-        "![clustering-based (red) and single (black) trajectories](fig_trajectories.png)\n\n"
+        "![clustering-based (red) and single (black) trajectories]"
+        f"({figure_link('trajectories')})\n\n"
     )
 
 
@@ -558,7 +569,7 @@ controller). The policy keeps the controllers after round {refine.kept_round} (`
 
 {table}
 Refined classifier: held out {refine.classifier_val_accuracy:.3f}, training
-{refine.classifier_train_accuracy:.3f}; its choice satisfies {refine.switching_satisfied:.3f} of
+{refine.classifier_train_accuracy:.3f}; its choice satisfies {refine.clustered_satisfied:.3f} of
 the training instances. Training time: {refine.controllers_train_time_s:.0f} s for the
 controllers of all rounds, {refine.classifier_train_time_s:.0f} s for the classifier.
 
@@ -585,17 +596,19 @@ def render_training(train: TrainResult, classify: ClassifyResult, n_train: int) 
     table = _table(["network", "instances", "epochs", "training time (s)"], rows)
     return (
         f"## Training time (the paper's Table IV)\n\n{table}\n"
-        "![training curves](fig_training.png)\n\n"
+        f"![training curves]({figure_link('training')})\n\n"
     )
 
 
-FIGURES = ("fig_environment.png", "fig_clusters.png", "fig_trajectories.png", "fig_training.png")
-"""The figures of a report, in the order it lists them."""
+FIGURES = ("environment", "clusters", "trajectories", "training")
+"""The figures of a report (names of :meth:`~stlsynth.rundir.RunDir.figure`), in the order
+it lists them."""
 
 
 def render_figures(figures: Sequence[str] = FIGURES) -> str:
-    """The list of the report's figures (markdown)."""
-    return "## Figures\n\n" + "".join(f"- [{f}]({f})\n" for f in figures)
+    """The list of the report's figures, ``figures`` their names (markdown)."""
+    links = map(figure_link, figures)
+    return "## Figures\n\n" + "".join(f"- [{link}]({link})\n" for link in links)
 
 
 def render_report(
@@ -626,23 +639,22 @@ def _read_jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def draw_figures(config: ExperimentConfig, scenario: Scenario, run_dir: Path) -> None:
+def draw_figures(
+    config: ExperimentConfig, scenario: Scenario, run_dir: str | Path | RunDir
+) -> None:
     """Draw the report's figures that the cluster stage has not: the environment, the test
     trajectories and the training curves, into ``run_dir``."""
-    optimal = OptimalSet.load(run_dir / "optimal.npz")
-    plot_environment(scenario, optimal.params[0], run_dir / "fig_environment.png")
-    with np.load(run_dir / "evaluate.npz") as data:
+    rundir = RunDir(run_dir)
+    optimal = OptimalSet.load(rundir.optimal)
+    plot_environment(scenario, optimal.params[0], rundir.figure("environment"))
+    with np.load(rundir.rollouts) as data:
         arrays = {k: data[k] for k in data.files}
-    plot_trajectories(scenario, arrays, run_dir / "fig_trajectories.png", config.evaluate.cases)
-    logs = {
-        p.stem: _read_jsonl(p)
-        for p in sorted((run_dir / "logs").glob("*.jsonl"))
-        if not p.stem.startswith("refine")
-    }
-    plot_training(logs, run_dir / "fig_training.png")
+    plot_trajectories(scenario, arrays, rundir.figure("trajectories"), config.evaluate.cases)
+    logs = {p.stem: _read_jsonl(p) for p in rundir.logs() if not p.stem.startswith("refine")}
+    plot_training(logs, rundir.figure("training"))
 
 
-def write_report(config: ExperimentConfig, run_dir: str | Path) -> Path:
+def write_report(config: ExperimentConfig, run_dir: str | Path | RunDir) -> Path:
     """``report.md`` and its figures, from the results of every stage of ``run_dir``.
 
     Returns
@@ -650,10 +662,9 @@ def write_report(config: ExperimentConfig, run_dir: str | Path) -> Path:
     Path
         The report.
     """
-    run_dir = Path(run_dir)
-    results = read_results(run_dir, refine=config.refine.enabled)
+    rundir = RunDir(run_dir)
+    results = read_results(rundir, refine=config.refine.enabled)
     scenario = config.scenario.build()
-    draw_figures(config, scenario, run_dir)
-    out = run_dir / "report.md"
-    atomic_write_text(out, render_report(config, scenario, results, run_dir.name))
-    return out
+    draw_figures(config, scenario, rundir)
+    atomic_write_text(rundir.report, render_report(config, scenario, results, rundir.path.name))
+    return rundir.report

@@ -328,9 +328,10 @@ class RefineResult(StageResult):
         Training instances.
     classifier_val_accuracy, classifier_train_accuracy
         The refined classifier's accuracy after its last epoch.
-    switching_satisfied
+    clustered_satisfied
         Fraction of training instances that the controller the refined classifier picks
-        satisfies.
+        satisfies (the refined clustered policy of eq. (18); read from the former key
+        ``switching_satisfied`` of files written before).
     controllers_train_time_s, classifier_train_time_s, wall_time_s
         Seconds spent fine-tuning controllers (all rounds), training the classifier, and
         in the whole stage.
@@ -345,10 +346,19 @@ class RefineResult(StageResult):
     n_instances: int
     classifier_val_accuracy: float
     classifier_train_accuracy: float
-    switching_satisfied: float
+    clustered_satisfied: float
     controllers_train_time_s: float
     classifier_train_time_s: float
     wall_time_s: float
+
+    @classmethod
+    def decode(cls, data: Any, source: str, where: str) -> RefineResult:
+        """Read the result found at ``where`` in ``source``; the key ``switching_satisfied``
+        of files written before is read as ``clustered_satisfied``."""
+        old, new = "switching_satisfied", "clustered_satisfied"
+        if isinstance(data, dict) and old in data and new not in data:
+            data = {(new if k == old else k): v for k, v in data.items()}
+        return super().decode(data, source, where)
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,9 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     copy = copy_folder(run, tmp_path)
     summary = refine.run(cfg, copy)
     assert isinstance(summary, RefineResult)
-    assert json.loads(RunDir(copy).summary("refine").read_text()) == summary.to_json()
+    written = json.loads(RunDir(copy).summary("refine").read_text())
+    assert written == summary.to_json()
+    assert "clustered_satisfied" in written and "switching_satisfied" not in written
     assert [r.round for r in summary.rounds] == [0, 1]
     round_files = sorted((copy / "models" / "refined").glob("round*-cluster-*.safetensors"))
     epochs_s = [e["wall_time"] for p in round_files for e in checkpoint_meta(p)["log"]]
@@ -89,6 +91,14 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     assert summary.rounds[-1].best_satisfied == pytest.approx(
         (rho.max(-1).values > 0).float().mean().item()
     )
+    # The refined clustered policy: the controller its classifier picks, by instance.
+    with torch.no_grad():
+        chosen = policy.classifier.predict(torch.as_tensor(inst.x0, dtype=torch.float32), p)
+    assert summary.clustered_satisfied == pytest.approx(
+        (rho[torch.arange(len(chosen)), chosen] > 0).float().mean().item()
+    )
+    line = refine.describe(summary, cfg, RunDir(copy)).splitlines()[-1]
+    assert f"its choice satisfies {summary.clustered_satisfied:.3f} of the training" in line
     # Refined controllers were fine-tuned: they differ from the train stage's.
     first = load_module(copy / "models" / "cluster-1.safetensors")[0]
     if summary.rounds[0].label_counts[0]:

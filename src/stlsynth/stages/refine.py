@@ -85,7 +85,7 @@ def _refine(
         n_instances=len(inst.x0),
         classifier_val_accuracy=log.epochs[-1].val_accuracy,
         classifier_train_accuracy=log.epochs[-1].train_accuracy,
-        switching_satisfied=_chosen_satisfied(classifier, inst, rho),
+        clustered_satisfied=_chosen_satisfied(classifier, inst, rho),
         # Summed from the epoch logs, so that rounds resumed or reused still count.
         controllers_train_time_s=float(
             sum(e["wall_time"] for p in trained for e in checkpoint_meta(p).get("log", []))
@@ -244,7 +244,7 @@ def describe(result: RefineResult | None, config: ExperimentConfig, rundir: RunD
     ]
     lines.append(
         f"refined classifier: held-out accuracy {result.classifier_val_accuracy:.3f}; "
-        f"its choice satisfies {result.switching_satisfied:.3f} of the training instances"
+        f"its choice satisfies {result.clustered_satisfied:.3f} of the training instances"
     )
     return "\n".join(lines)
 
