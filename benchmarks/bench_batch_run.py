@@ -60,7 +60,7 @@ def main() -> None:
     run = Path(args.run)
     config = load_config(run / "config.toml")
     scenario = config.scenario.build()
-    options = config.train.controller_options()
+    options = config.train.controller
     epochs = args.epochs or options.epochs
     n = len(args.batch)
     lrs = _per_setting(args.lr or [options.lr], n, "lr")
