@@ -7,13 +7,16 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.checkpoints import save_module
+from stlsynth.checkpoints import load_module, save_module
+from stlsynth.config import config_from_dict, stage_key
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import ClassifierSwitch, RNNController, SimulateSelect, SinglePolicy
 from stlsynth.rundir import RunDir
-from stlsynth.stages import POLICIES, load_policy
+from stlsynth.stages import POLICIES, evaluate, load_policy, train
 from stlsynth.stages.policies import round_controllers
 from stlsynth.train import ClassifierOptions, fit_classifier
+
+from .tiny import TINY
 
 
 def _controller(seed):
@@ -93,3 +96,45 @@ def test_a_missing_checkpoint_is_named(tmp_path):
     with pytest.raises(StlsynthError, match=r"single\.safetensors.*does not exist"):
         load_policy(tmp_path, "single")
     assert POLICIES == ("single", "clustered", "refined", "refined_rounds")
+
+
+def _classifier(folder):
+    return load_module(folder[0].classifier("clustered"))[0]
+
+
+def test_evaluate_refuses_a_controller_trained_for_another_configuration(folder, tmp_path):
+    cfg = config_from_dict(TINY)
+    rundir = RunDir(tmp_path / "run")
+    rundir.path.mkdir()
+    save_module(
+        rundir.classifier("clustered"),
+        _classifier(folder),
+        {"config_hash": stage_key(cfg, "classify")},
+    )
+    mine = {"config_hash": stage_key(cfg, "train")}
+    save_module(rundir.controller("single"), _controller(0), mine)
+    save_module(rundir.controller("clustered", 2), _controller(2), mine)
+    # A controller of another run (another architecture and configuration) copied in.
+    foreign = RNNController(5, 2, (-1.0, -1.0), (1.0, 1.0), hidden=7)
+    save_module(rundir.controller("clustered", 1), foreign, {"config_hash": "another run"})
+    with pytest.raises(
+        StlsynthError,
+        match=r"cluster-1\.safetensors was trained for another "
+        r"configuration: recompute the train stage or delete the file",
+    ):
+        evaluate.run(cfg, rundir.path, force=True)
+
+
+def test_train_refuses_a_classifier_trained_for_another_configuration(folder, tmp_path):
+    rundir = RunDir(tmp_path / "run")
+    rundir.path.mkdir()
+    other = {
+        "config_hash": stage_key(config_from_dict({**TINY, "scenario": {"gamma": 0.5}}), "classify")
+    }
+    save_module(rundir.classifier("clustered"), _classifier(folder), other)
+    with pytest.raises(
+        StlsynthError,
+        match=r"classifier\.safetensors was trained for another "
+        r"configuration: recompute the classify stage or delete the file",
+    ):
+        train.run(config_from_dict(TINY), rundir.path)

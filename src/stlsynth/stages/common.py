@@ -4,6 +4,7 @@ folder already holds, and checkpoints of another configuration."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Collection
 from pathlib import Path
 from typing import TypeVar
 
@@ -11,6 +12,7 @@ from stlsynth.checkpoints import load_module
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
+from stlsynth.models import Model
 from stlsynth.results import StageResult
 from stlsynth.rundir import RunDir
 
@@ -18,6 +20,7 @@ __all__ = [
     "current_result",
     "drop_stale",
     "is_current",
+    "load_trained",
     "previous_result",
     "read_optimal",
     "require",
@@ -69,6 +72,28 @@ def previous_result(rundir: RunDir, stage: str, cls: type[R], *, force: bool) ->
 def is_current(path: Path, key: str) -> bool:
     """Whether the checkpoint ``path`` exists and was written for ``key`` (verified)."""
     return path.is_file() and load_module(path)[1].get("config_hash") == key
+
+
+def load_trained(
+    path: Path, kind: type[Model], keys: str | Collection[str] | None, stage: str
+) -> Model:
+    """The module of the checkpoint ``path`` (verified), which ``stage`` wrote for one of
+    ``keys`` (None: any configuration).
+
+    Raises
+    ------
+    StlsynthError
+        One line naming the file when it is missing, not the one written, or was trained
+        for another configuration.
+    """
+    module, meta, _ = load_module(path, kind=kind)
+    wanted = {keys} if isinstance(keys, str) else keys
+    if wanted is not None and meta.get("config_hash") not in wanted:
+        raise StlsynthError(
+            f"{path} was trained for another configuration: recompute the {stage} stage "
+            "or delete the file"
+        )
+    return module
 
 
 def drop_stale(path: Path, key: str, *, force: bool = False) -> None:

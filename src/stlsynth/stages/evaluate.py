@@ -14,7 +14,7 @@ from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result
-from stlsynth.stages.policies import load_policy
+from stlsynth.stages.policies import load_policy, policy_keys
 
 __all__ = ["STAGE", "describe", "policies", "run"]
 
@@ -72,20 +72,26 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
     ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``
     and ``"clustered_refined_simulate"``."""
     cfg = config.evaluate
-    out = {"single": load_policy(rundir, "single"), "clustered": load_policy(rundir, "clustered")}
+    keys = policy_keys(config)
+    out = {
+        "single": load_policy(rundir, "single", keys=keys),
+        "clustered": load_policy(rundir, "clustered", keys=keys),
+    }
     rule = selection_rule(cfg.simulate_rule, scenario.gamma, scenario.control_cost)
     if cfg.simulate:
-        out["clustered_simulate"] = load_policy(rundir, "clustered", "simulate", rule=rule)
+        out["clustered_simulate"] = load_policy(
+            rundir, "clustered", "simulate", rule=rule, keys=keys
+        )
     if config.refine.enabled:
-        out["clustered_refined"] = load_policy(rundir, "refined")
+        out["clustered_refined"] = load_policy(rundir, "refined", keys=keys)
         if cfg.simulate and cfg.simulate_pool == "rounds":
             pool = load_policy(
-                rundir, "refined_rounds", "simulate", config.refine.rounds, rule=rule
+                rundir, "refined_rounds", "simulate", config.refine.rounds, rule=rule, keys=keys
             )
             out["clustered_refined_simulate"] = pool
         elif cfg.simulate:
             out["clustered_refined_simulate"] = load_policy(
-                rundir, "refined", "simulate", rule=rule
+                rundir, "refined", "simulate", rule=rule, keys=keys
             )
     return out
 

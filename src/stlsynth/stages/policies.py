@@ -10,12 +10,12 @@ only).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import torch
 
-from stlsynth.checkpoints import load_module
+from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.errors import ConfigError
 from stlsynth.models import (
     ClassifierSwitch,
@@ -29,22 +29,51 @@ from stlsynth.models import (
 )
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Folder
+from stlsynth.stages.common import load_trained
 
-__all__ = ["POLICIES", "cluster_count", "load_controllers", "load_policy", "round_controllers"]
+__all__ = [
+    "POLICIES",
+    "cluster_count",
+    "load_controllers",
+    "load_policy",
+    "policy_keys",
+    "round_controllers",
+]
 
 POLICIES = ("single", "clustered", "refined", "refined_rounds")
 """The names :func:`load_policy` knows."""
 
 
-def cluster_count(rundir: RunDir, policy: str = "clustered") -> int:
-    """The number of clusters the classifier of ``policy`` tells apart (verified file)."""
+_WRITERS = {"clustered": "classify", "refined": "refine"}
+"""The stage that writes the classifier of each policy that has one."""
+
+
+def policy_keys(config: ExperimentConfig) -> dict[str, str]:
+    """The keys, by stage, of the checkpoints of ``config``'s policies: the argument
+    ``keys`` of :func:`load_policy`, :func:`cluster_count` and :func:`load_controllers`."""
+    return {s: stage_key(config, s) for s in ("classify", "train", "refine_round", "refine")}
+
+
+def _key(keys: Mapping[str, str] | None, *stages: str) -> set[str] | None:
+    return None if keys is None else {keys[s] for s in stages}
+
+
+def cluster_count(
+    rundir: RunDir, policy: str = "clustered", keys: Mapping[str, str] | None = None
+) -> int:
+    """The number of clusters the classifier of ``policy`` tells apart (verified file;
+    with ``keys`` (:func:`policy_keys`), written for that configuration)."""
+    stage = _WRITERS[policy]
     path = rundir.classifier(policy)
-    return load_module(path, kind=DeepSetsClassifier)[0].n_classes
+    return load_trained(path, DeepSetsClassifier, _key(keys, stage), stage).n_classes
 
 
-def load_controllers(paths: list[Path]) -> list[Controller]:
-    """The controllers of the checkpoints ``paths`` (any registered kind), verified."""
-    return [load_module(p, kind=Controller)[0] for p in paths]
+def load_controllers(
+    paths: list[Path], keys: set[str] | None = None, stage: str = "train"
+) -> list[Controller]:
+    """The controllers of the checkpoints ``paths`` (any registered kind), verified; with
+    ``keys``, each trained for one of them (else refused, naming ``stage``)."""
+    return [load_trained(p, Controller, keys, stage) for p in paths]
 
 
 def round_controllers(rundir: RunDir, rounds: int) -> list[Path]:
@@ -67,6 +96,7 @@ def load_policy(
     rule: SelectionRule | str = "robustness",
     control_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
     gamma: float = 0.0,
+    keys: Mapping[str, str] | None = None,
 ) -> Policy:
     """Rebuild a trained policy from a run folder.
 
@@ -91,13 +121,17 @@ def load_policy(
         A :class:`~stlsynth.models.Robustness` or :class:`~stlsynth.models.Objective`, or
         the name of one, built by :func:`~stlsynth.models.selection_rule` with ``gamma``
         and ``control_cost``.
+    keys
+        The keys of the configuration the checkpoints must have been trained for
+        (:func:`policy_keys`); None: any configuration.
 
     Raises
     ------
     ConfigError
         For an unknown name or selection, or a combination that has no policy.
     StlsynthError
-        When a checkpoint is missing or is not the one written.
+        When a checkpoint is missing, is not the one written, or (with ``keys``) was
+        trained for another configuration.
     """
     if select not in ("classifier", "simulate"):
         raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
@@ -117,20 +151,36 @@ def load_policy(
             raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
         if rounds is None or rounds < 0:
             raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
-    return _build(RunDir(rundir), name, select, rounds, rule)
+    return _build(RunDir(rundir), name, select, rounds, rule, keys)
 
 
 def _build(
-    rundir: RunDir, name: str, select: str, rounds: int | None, rule: SelectionRule
+    rundir: RunDir,
+    name: str,
+    select: str,
+    rounds: int | None,
+    rule: SelectionRule,
+    keys: Mapping[str, str] | None,
 ) -> Policy:
     """The policy ``name`` of ``rundir`` (arguments checked by :func:`load_policy`)."""
+    train = _key(keys, "train")
     if name == "single":
-        return SinglePolicy(load_controllers([rundir.controller("single")])[0])
+        return SinglePolicy(load_controllers([rundir.controller("single")], train)[0])
     if name == "refined_rounds":
-        return SimulateSelect(load_controllers(round_controllers(rundir, rounds or 0)), rule)
-    classifier = load_module(rundir.classifier(name), kind=DeepSetsClassifier)[0]
+        n_c = cluster_count(rundir, "clustered", keys)
+        paths = round_controllers(rundir, rounds or 0)
+        controllers = load_controllers(paths[:n_c], train)
+        controllers += load_controllers(paths[n_c:], _key(keys, "refine_round"), "refine")
+        return SimulateSelect(controllers, rule)
+    stage = _WRITERS[name]
+    path = rundir.classifier(name)
+    classifier = load_trained(path, DeepSetsClassifier, _key(keys, stage), stage)
     n_c = classifier.n_classes
-    controllers = load_controllers([rundir.controller(name, c) for c in range(1, n_c + 1)])
+    paths = [rundir.controller(name, c) for c in range(1, n_c + 1)]
+    if name == "clustered":
+        controllers = load_controllers(paths, train)
+    else:  # the refine stage copies a round's controllers, or the train stage's
+        controllers = load_controllers(paths, _key(keys, "train", "refine_round"), "refine")
     if select == "simulate":
         return SimulateSelect(controllers, rule)
     return ClassifierSwitch(classifier, controllers)

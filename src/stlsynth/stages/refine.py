@@ -21,13 +21,13 @@ from stlsynth.checkpoints import checkpoint_meta
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import Instances
 from stlsynth.errors import StlsynthError
-from stlsynth.models import DeepSetsClassifier, best_controllers
+from stlsynth.models import Controller, DeepSetsClassifier, best_controllers
 from stlsynth.results import RefineResult, RefineRound
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
-from stlsynth.stages.common import current_result, drop_stale, require
-from stlsynth.stages.policies import cluster_count, load_controllers
+from stlsynth.stages.common import current_result, drop_stale, load_trained, require
+from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
 from stlsynth.stages.robustness import robustness_matrix
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.train import TrainLog, fit_classifier
@@ -65,7 +65,7 @@ def _refine(
     if not force and rundir.classifier("refined").is_file():
         if done := current_result(rundir, "refine", RefineResult, key):
             return done
-    paths = _train_stage_controllers(rundir)
+    paths = _train_stage_controllers(config, rundir)
     scenario = config.scenario.build()
     inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
     t0 = time.perf_counter()
@@ -98,13 +98,16 @@ def _refine(
     return result
 
 
-def _train_stage_controllers(rundir: RunDir) -> list[Path]:
-    """The checkpoints of the train stage's cluster controllers, all present."""
+def _train_stage_controllers(config: ExperimentConfig, rundir: RunDir) -> list[Path]:
+    """The checkpoints of the train stage's cluster controllers, all present and trained
+    for ``config`` (as is the classifier that numbers them)."""
     require(rundir.classifier("clustered"), "classify and train")
-    paths = [rundir.controller("clustered", c) for c in range(1, cluster_count(rundir) + 1)]
+    n_c = cluster_count(rundir, keys=policy_keys(config))
+    paths = [rundir.controller("clustered", c) for c in range(1, n_c + 1)]
     for path in paths:
         if checkpoint_meta(path).get("epoch") is None:
             raise StlsynthError(f"{path} does not exist: run the train stage first")
+        load_trained(path, Controller, stage_key(config, "train"), "train")
     return paths
 
 

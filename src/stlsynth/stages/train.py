@@ -7,14 +7,13 @@ import logging
 
 import numpy as np
 
-from stlsynth.checkpoints import load_module
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import Instances
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Argument, Bars, Folder, Stage
-from stlsynth.stages.common import drop_stale, previous_result, require
+from stlsynth.stages.common import drop_stale, load_trained, previous_result, require
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.train import split_by_cluster
 
@@ -69,7 +68,8 @@ def run(
         )
     rundir = RunDir(rundir)
     require(rundir.classifier("clustered"), "classify")
-    classifier = load_module(rundir.classifier("clustered"), kind=DeepSetsClassifier)[0]
+    path = rundir.classifier("clustered")
+    classifier = load_trained(path, DeepSetsClassifier, stage_key(config, "classify"), "classify")
     cfg = config.train
     inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
