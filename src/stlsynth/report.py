@@ -416,7 +416,8 @@ def read_results(run_dir: str | Path | RunDir, *, refine: bool) -> RunResults:
 def figure_link(name: str) -> str:
     """The report's link to the figure ``name`` (see :meth:`~stlsynth.rundir.RunDir.figure`):
     its path relative to the run folder, where ``report.md`` lies."""
-    return RunDir(".").figure(name).as_posix()
+    rundir = RunDir(".")
+    return rundir.figure(name).relative_to(rundir.path).as_posix()
 
 
 def render_header(title: str) -> str:

@@ -37,6 +37,9 @@ __all__ = [
     "separability",
 ]
 
+Split = tuple[np.ndarray, np.ndarray]
+"""A clustering of some points: their labels (R,) and the cluster centres (k, M)."""
+
 
 def _sse(X: np.ndarray, labels: np.ndarray, centers: np.ndarray) -> float:
     return float(((X - centers[labels]) ** 2).sum())
@@ -124,12 +127,7 @@ class Criterion(ABC):
     def score(self, X: np.ndarray, labels: np.ndarray, centers: np.ndarray) -> float:
         """The criterion of ``X`` (R, M) clustered by ``labels`` around ``centers``."""
 
-    def split_scores(
-        self,
-        X: np.ndarray,
-        parent: tuple[np.ndarray, np.ndarray],
-        children: tuple[np.ndarray, np.ndarray],
-    ) -> tuple[float, float]:
+    def split_scores(self, X: np.ndarray, parent: Split, children: Split) -> tuple[float, float]:
         """Scores ``(parent, children)`` of a candidate split of the points ``X``."""
         return self.score(X, *parent), self.score(X, *children)
 
@@ -215,12 +213,7 @@ class MIC(Criterion):
         gamma = self.gamma if self.gamma is not None else separability(X, labels, centers)
         return self.score_with(X, labels, centers, gamma)
 
-    def split_scores(
-        self,
-        X: np.ndarray,
-        parent: tuple[np.ndarray, np.ndarray],
-        children: tuple[np.ndarray, np.ndarray],
-    ) -> tuple[float, float]:
+    def split_scores(self, X: np.ndarray, parent: Split, children: Split) -> tuple[float, float]:
         gamma = self.gamma if self.gamma is not None else separability(X, *children)
         return self.score_with(X, *parent, gamma), self.score_with(X, *children, gamma)
 
