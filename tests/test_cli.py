@@ -215,3 +215,14 @@ def test_check_spec_signal_path_that_cannot_be_read_is_one_error_line(
         "unreadable": "cannot be read: Permission denied",
     }[kind]
     assert out == "" and err == f"stlsynth: error: signal file {str(path)!r} {expected}\n"
+
+
+@pytest.mark.parametrize(
+    "argv", [["solve", "--out", "", "--n", "1"], ["run", "--out", "  "], ["train", "--run", ""]]
+)
+def test_an_empty_run_folder_is_one_line_with_status_2(argv, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "must name a run folder" in err[0]
+    assert not any(tmp_path.iterdir())

@@ -574,3 +574,10 @@ def test_fuzz_signal_file_gives_the_values_written_or_one_clean_error(name, tmp_
 @pytest.mark.parametrize("name", sorted(_FUZZ_CHECKS))
 def test_fuzz_signal_file_long_run(name, tmp_path, capsys):
     _fuzz(name, tmp_path, capsys, examples=3000)
+
+
+@pytest.mark.parametrize("first", ["\u22121", "\uff11", "-1_0", "- 1", "1\u00a0"])
+def test_csv_first_cell_of_a_non_ascii_or_malformed_number_is_refused_not_a_header(tmp_path, first):
+    path = _write(tmp_path, "m.csv", f"{first}\n5\n5\n")
+    with pytest.raises(SignalError, match=r"line 1, column 1: .* is not a number"):
+        load_signal(path)

@@ -109,10 +109,20 @@ def _stage_config(stage: Stage, args: argparse.Namespace) -> ExperimentConfig:
     return config_from_dict(data)
 
 
+def _check_folder(value: str, flag: str) -> None:
+    """Refuse an empty or blank run folder (it would mean the current directory)."""
+    if not value.strip():
+        raise StlsynthError(f"{flag} must name a run folder, got {value!r}")
+
+
 def _run_stage(stage: Stage, args: argparse.Namespace) -> int:
     """A stage's sub-command: run it on the folder, print what it says of its result."""
     from stlsynth.progress import TqdmProgress
 
+    if stage.creates_folder:
+        _check_folder(args.out, "--out")
+    else:
+        _check_folder(args.run, "--run")
     config = _stage_config(stage, args)
     rundir = RunDir(args.out if stage.creates_folder else args.run)
     options = {a.dest: getattr(args, a.dest) for a in stage.arguments if not a.overrides}
@@ -130,6 +140,7 @@ def _run(args: argparse.Namespace) -> int:
     from stlsynth.progress import TqdmProgress
     from stlsynth.report import table_metrics
 
+    _check_folder(args.out, "--out")
     config = load_config(resolve_config(args.config))
     results = stages.run(config, args.out, force=args.force, progress=TqdmProgress)
     print(table_metrics(results["evaluate"].metrics), end="")

@@ -10,9 +10,11 @@ steps of ``n`` real components. Nothing in a file is taken on trust:
   read past its end.
 * ``.csv``: UTF-8 text (a leading byte-order mark is ignored), a row per step and a
   comma-separated column per component. The first row is a header only when every cell of it
-  is a non-empty name and none is a number; every other row must hold a decimal number in
-  every cell. Lines starting with ``#`` are skipped, and so are blank lines before the first
-  row and after the last (a blank line between rows could be a missing value: it is refused).
+  is a plain ASCII name (an ASCII letter or ``_``, then letters, digits, ``_ . [ ] ( ) -`` or
+  spaces) and none is a number; every other row, the first included, must hold a decimal
+  number in every cell. Lines starting with ``#`` are skipped, and so are blank lines before
+  the first row and after the last (a blank line between rows could be a missing value: it
+  is refused).
 
 Every value must be finite. Whatever is wrong is a :class:`~stlsynth.errors.SignalError`
 naming the file and, for a CSV, the line and column.
@@ -40,6 +42,8 @@ __all__ = ["load_signal"]
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
 _NONFINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
 _CELL_SPACE = " \t"
+# A header cell: a plain ASCII name, so that a number in another script is never taken for one.
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.\[\]() -]*", re.ASCII)
 _ZIP_MAGIC = b"PK\x03\x04"
 _SHOWN_CHARS = 24
 # What numpy's header reader raises on a header of corrupt text (tokenizer included).
@@ -237,8 +241,8 @@ def _is_number(cell: str) -> bool:
 
 
 def _is_header(cells: list[str]) -> bool:
-    """A header row: every cell a non-empty printable name, none of them a number."""
-    return all(cell and cell.isprintable() and not _is_number(cell) for cell in cells)
+    """A header row: every cell a plain ASCII name (see ``_NAME``), none of them a number."""
+    return all(_NAME.fullmatch(cell) and not _is_number(cell) for cell in cells)
 
 
 def _csv_value(cell: str, name: str, line: int, column: int) -> float:
