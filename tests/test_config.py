@@ -670,3 +670,30 @@ def test_cli_solve_refuses_the_probes_config_files_in_one_line(tmp_path, capsys,
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("stlsynth: error: ")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"solve": {"workers": 2147483647}}, "solve.workers"),
+        ({"train": {"threads": 2**62}}, "train.threads"),
+        ({"classify": {"threads": 2**62}}, "classify.threads"),
+        ({"train": {"hidden": 100000}}, "train.hidden"),
+        ({"train": {"hidden": 2**62}}, "train.hidden"),
+        ({"classify": {"hidden_a": [2**62]}}, "classify.hidden_a[0]"),
+        ({"scenario": {"n_obstacles": 2**62}}, "scenario.n_obstacles"),
+        ({"scenario": {"mass": 5e-324}}, "scenario.mass"),
+        ({"scenario": {"inertia": 1e308}}, "scenario.inertia"),
+        ({"scenario": {"init_theta": [-1e308, 1e308]}}, "scenario.init_theta[0]"),
+        ({"scenario": {"R": [1e308, 1]}}, "scenario.R[0]"),
+        ({"scenario": {"gamma": 1e308}}, "scenario.gamma"),
+        ({"scenario": {"u_max": [1e308, 10]}}, "scenario.u_max[0]"),
+        ({"cluster": {"weights": [1e308, 1]}}, "cluster.weights[0]"),
+        ({"solve": {"batched": {"lr": 1e308}}}, "solve.batched.lr"),
+        ({"solve": {"ipopt": {"temperature": 1e308}}}, "solve.ipopt.temperature"),
+    ],
+)
+def test_extreme_finite_values_are_refused_at_load_naming_the_key(data, key):
+    with pytest.raises(ConfigError, match="^" + re.escape(key) + " must be ") as info:
+        config_from_dict(data)
+    assert "\n" not in str(info.value) and "--" not in str(info.value)

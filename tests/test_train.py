@@ -331,3 +331,25 @@ def test_load_policy_builds_the_policy_each_selection_names(tmp_path):
     assert not torch.equal(switch.controllers[0].out.weight, switch.controllers[1].out.weight)
     with pytest.raises(ConfigError, match="select must be 'classifier' or 'simulate'"):
         load_policy(tmp_path, "switching", select="random")
+
+
+def test_classifier_refuses_a_val_fraction_that_holds_out_every_instance():
+    x0, params = ReachBox().sample(6, 0)
+    labels = np.array([0, 1, 0, 1, 0, 1])
+    with pytest.raises(StlsynthError, match=r"no instance is left to train on.*6 of the 6"):
+        fit_classifier(x0, params, labels, ClassifierOptions(epochs=1, val_fraction=0.95))
+
+
+def test_training_refuses_a_non_finite_loss_before_saving_it(tmp_path):
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    ckpt = tmp_path / "c.safetensors"
+    options = ClassifierOptions(epochs=3, batch_size=2)
+    object.__setattr__(options, "lr", 1e308)  # past any configured cap: the loss must guard
+    with pytest.raises(StlsynthError, match=r"training diverged: the .* not finite"):
+        fit_classifier(x0, params, np.array([0, 1] * 4), options, checkpoint=ckpt)
+    assert not ckpt.exists()
+    opts = ControllerOptions(epochs=3, batch_size=4, hidden=4)
+    with pytest.raises(StlsynthError, match=r"the loss is not finite at epoch 1"):
+        _fit(replace(sc, gamma=float("inf")), x0, params, opts, checkpoint=ckpt)
+    assert not ckpt.exists()

@@ -44,6 +44,7 @@ from stlsynth.validation import (
     FieldError,
     Interval,
     at_least,
+    at_most,
     check_fields,
     each,
     field_key_role,
@@ -148,7 +149,7 @@ class SolveConfig:
     seed: int = seed_option()
     solver: Literal["ipopt", "batched", "hybrid"] = "ipopt"
     executor: Literal["local", "ray"] = option("local", affects_results=False)
-    workers: int = option(0, at_least(0), affects_results=False)
+    workers: int = option(0, at_least(0), at_most(1024), affects_results=False)
     ray_address: str = option("", affects_results=False)
     shard_size: int = option(0, at_least(0), effective="resolved_shard_size")
     polish: int = option(2, at_least(1), used_if=("solver", "hybrid"))
@@ -213,7 +214,7 @@ class ClusterConfig:
     seed: int = seed_option()
     n_landmarks: int = option(200, at_least(2))
     mds_dims: int = option(20, at_least(1))
-    weights: tuple[float, ...] = option((), each(at_least(0)))
+    weights: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)))
     max_samples: int = option(1000, Interval(lo=2, also=(0,)))
 
     def __post_init__(self) -> None:
@@ -261,7 +262,7 @@ class TrainConfig:
     init_from_single: bool = False
     finetune_epochs: int = option(10, at_least(1))
     finetune_lr: float = option(1e-3, positive())
-    workers: int = option(0, at_least(0), affects_results=False)
+    workers: int = option(0, at_least(0), at_most(1024), affects_results=False)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")

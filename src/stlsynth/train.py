@@ -37,6 +37,7 @@ from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.validation import (
     FieldError,
     at_least,
+    at_most,
     between,
     check_fields,
     each,
@@ -110,14 +111,14 @@ class TrainLog:
 class ClassifierOptions:
     """Algorithm 2 (paper Table II): Adam, cross-entropy, a held-out split."""
 
-    lr: float = option(1e-3, positive())
+    lr: float = option(1e-3, positive(), at_most(1e6))
     epochs: int = option(500, at_least(1))
     batch_size: int = option(32, at_least(1))
     val_fraction: float = option(0.2, between(0, 1, hi_open=True))
-    hidden_a: tuple[int, ...] = option((128, 128), non_empty(), each(at_least(1)))
-    hidden_b: tuple[int, ...] = option((64, 64), each(at_least(1)))
+    hidden_a: tuple[int, ...] = option((128, 128), non_empty(), each(at_least(1), at_most(65536)))
+    hidden_b: tuple[int, ...] = option((64, 64), each(at_least(1), at_most(65536)))
     seed: int = seed_option()
-    threads: int | None = option(1, at_least(1))
+    threads: int | None = option(1, at_least(1), at_most(1024))
 
     def __post_init__(self) -> None:
         check_fields(self, "classify")
@@ -136,18 +137,18 @@ class ControllerOptions:
     ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
     """
 
-    lr: float = option(1e-2, positive())
+    lr: float = option(1e-2, positive(), at_most(1e6))
     epochs: int = option(30, at_least(1))
     batch_size: int = option(8, at_least(1))
-    hidden: int = option(32, at_least(1))
+    hidden: int = option(32, at_least(1), at_most(65536))
     cell: Literal["lstm", "gru", "rnn"] = "lstm"
     grad_clip: float = option(1.0, positive())
-    temperature_start: float = option(5.0, positive())
-    temperature_end: float = option(20.0, positive())
+    temperature_start: float = option(5.0, positive(), at_most(1e6))
+    temperature_end: float = option(20.0, positive(), at_most(1e6))
     control_eps: float = option(1e-4, positive())
     seed: int = seed_option()
     lr_schedule: Literal["constant", "cosine"] = "constant"
-    threads: int | None = option(1, at_least(1))
+    threads: int | None = option(1, at_least(1), at_most(1024))
     warmup_epochs: float = option(0.0, at_least(0))
 
     def __post_init__(self) -> None:
@@ -231,6 +232,7 @@ def _train_epochs(
     t0 = time.perf_counter()
     for epoch in range(start, epochs):
         entry = run_epoch(epoch)
+        _check_finite(model, entry, epoch)
         log.append(entry)
         if saving.path is not None:
             meta = {"epoch": epoch + 1, "config_hash": saving.config_hash, **saving.meta}
@@ -239,6 +241,28 @@ def _train_epochs(
             key, attribute = saving.shown
             saving.progress(epoch + 1, epochs, {key: getattr(entry, attribute)})
     return TrainLog(tuple(log), time.perf_counter() - t0)
+
+
+_DIVERGED_HINT = "a smaller learning rate may help"
+
+
+def _check_loss(loss: torch.Tensor | float, epoch: int) -> None:
+    """Refuse a batch or epoch loss that is not finite, before the step or save it would feed."""
+    if not math.isfinite(float(loss)):
+        raise StlsynthError(
+            f"training diverged: the loss is not finite at epoch {epoch + 1}; {_DIVERGED_HINT}"
+        )
+
+
+def _check_finite(model: torch.nn.Module, entry: EpochLog, epoch: int) -> None:
+    """Refuse an epoch whose loss or resulting weights are not finite (before it is saved)."""
+    hint = _DIVERGED_HINT
+    _check_loss(entry.loss, epoch)
+    with torch.no_grad():
+        if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
+            raise StlsynthError(
+                f"training diverged: the weights are not finite after epoch {epoch + 1}; {hint}"
+            )
 
 
 def fit_classifier(
@@ -277,6 +301,11 @@ def fit_classifier(
         raise StlsynthError(f"need at least 2 labelled instances with labels >= 0, got {n}")
     order = np.random.default_rng(options.seed).permutation(n)
     n_val = round(options.val_fraction * n)
+    if n_val >= n:
+        raise StlsynthError(
+            f"no instance is left to train on: val_fraction {options.val_fraction} holds out "
+            f"{n_val} of the {n} labelled instances"
+        )
     X0 = torch.as_tensor(x0, dtype=torch.float32)
     P = torch.as_tensor(params, dtype=torch.float32)
     saving = _Checkpointing(checkpoint, config_hash, {}, progress, ("val_acc", "val_accuracy"))
@@ -316,6 +345,7 @@ def _classifier_epoch(
     for lo in range(0, len(perm), options.batch_size):
         b = torch.as_tensor(perm[lo : lo + options.batch_size])
         loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
+        _check_loss(loss.detach(), epoch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -484,6 +514,7 @@ def _controller_epoch(
         rho = robustness(scenario.spec(P[b]), X, sem)
         cost = scenario.control_cost(U, options.control_eps)
         loss = -rho.mean() + scenario.gamma * cost.mean()
+        _check_loss(loss.detach(), epoch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)

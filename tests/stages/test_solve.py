@@ -268,3 +268,24 @@ def test_solve_reverifies_the_shards_of_an_older_folder(ref_dir, reference, tmp_
     assert [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))] == stamps
     upgraded = json.loads((run / "solve" / "manifest.json").read_text())["shards"]
     assert all(len(entry["sha256"]) == 64 for entry in upgraded.values())
+
+
+def test_solve_raises_when_every_instance_failed_after_writing_the_results(tmp_path):
+    data = {"solve": {**TINY["solve"], "n": 2}}
+    config = config_from_dict(data)
+    from stlsynth.trajopt import run as trajopt_run
+
+    def failing(scenario, options, items):
+        arrays = trajopt_run.solve_shard(scenario, options, items)
+        arrays["failed"] = np.ones_like(arrays["failed"])
+        arrays["status"] = np.array(["error: boom"] * len(arrays["failed"]))
+        return arrays
+
+    class _Exec(LocalExecutor):
+        def map_unordered(self, fn, tasks):
+            return super().map_unordered(failing, tasks)
+
+    with pytest.raises(StlsynthError, match=r"every one of the 2 instances failed.*error: boom"):
+        solve.run(config, tmp_path, executor=_Exec(1))
+    written = OptimalSet.load(RunDir(tmp_path).optimal)
+    assert len(written) == 2 and written.failed.all()

@@ -24,6 +24,8 @@ from stlsynth.systems import Vehicle
 from stlsynth.validation import (
     FieldError,
     at_least,
+    at_most,
+    between,
     box,
     check_fields,
     each,
@@ -91,26 +93,28 @@ class ReachViaTransit(Scenario):
     """
 
     horizon: int = option(25, at_least(1))
-    gamma: float = option(0.01, at_least(0))
-    R: tuple[float, float] = option((10.0, 1.0), each(positive()))
+    gamma: float = option(0.01, at_least(0), at_most(1e3))
+    R: tuple[float, float] = option((10.0, 1.0), each(positive(), at_most(1e6)))
     init_position: _Rect = option(((2.0, 1.0), (12.0, 2.0)), box())  # noqa: RUF009
-    init_theta: tuple[float, float] = option((-math.pi, math.pi), ordered())
+    init_theta: tuple[float, float] = option(
+        (-math.pi, math.pi), each(between(-10 * math.pi, 10 * math.pi)), ordered()
+    )
     init_speed: tuple[float, float] = option((0.5, 1.0), ordered())
     goal: _Rect = option(((6.0, 14.0), (10.0, 16.0)), box())  # noqa: RUF009
     transits: tuple[_Rect, ...] = option(
         (((0.0, 7.0), (3.0, 10.0)), ((13.0, 7.0), (16.0, 10.0))), non_empty(), each(box())
     )
-    n_obstacles: int = option(2, at_least(0))
+    n_obstacles: int = option(2, at_least(0), at_most(1000))
     obstacle_region: _Rect = option(((2.0, 3.0), (14.0, 14.0)), box())  # noqa: RUF009
     obstacle_radius: tuple[float, float] = option((1.5, 2.0), each(positive()), ordered())
     clearance: float = option(0.25, at_least(0))
     reject_infeasible: bool = True
     max_tries: int = option(10_000, at_least(1))
     workspace: _Rect = option(((0.0, 0.0), (16.0, 16.0)), box())  # noqa: RUF009
-    mass: float = option(10.0, positive())
-    inertia: float = option(100.0, positive())
-    u_min: tuple[float, float] = (-2.0, -10.0)
-    u_max: tuple[float, float] = (2.0, 10.0)
+    mass: float = option(10.0, positive(), at_least(1e-6), at_most(1e6))
+    inertia: float = option(100.0, positive(), at_least(1e-6), at_most(1e6))
+    u_min: tuple[float, float] = option((-2.0, -10.0), each(between(-1e6, 1e6)))
+    u_max: tuple[float, float] = option((2.0, 10.0), each(between(-1e6, 1e6)))
 
     name: ClassVar[str] = "reach_via_transit"
 

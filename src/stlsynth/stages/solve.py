@@ -16,6 +16,7 @@ import numpy as np
 
 from stlsynth.config import ExperimentConfig, dump_config, stage_key
 from stlsynth.data import OptimalSet, ShardStore, atomic_write_text
+from stlsynth.errors import ConfigError
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.rundir import RunDir, locked
@@ -77,7 +78,19 @@ def run(
         _solve_pending(config, store, counts, bar, executor)
     result = _gathered(store, cfg.n)
     rundir.write_npz(rundir.optimal, result.to_arrays(), stage_key(config, "solve"))
+    _check_not_all_failed(result, rundir)
     return result
+
+
+def _check_not_all_failed(result: OptimalSet, rundir: RunDir) -> None:
+    """Raise when every instance failed (what was computed is already written)."""
+    if len(result) and bool(result.failed.all()):
+        first = str(result.status[0])
+        raise ConfigError(
+            f"solve: every one of the {len(result)} instances failed "
+            f"(first: {first!r}); check the scenario and solver options "
+            f"(results written to {rundir.optimal})"
+        )
 
 
 def _n_satisfied(arrays: dict[str, np.ndarray]) -> int:

@@ -24,7 +24,7 @@ from stlsynth.systems import trajectory
 from stlsynth.trajopt.common import Solver, StartOptions, random_controls
 from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
 from stlsynth.trajopt.result import SolveResult, StartResult, best_result, failed_result
-from stlsynth.validation import at_least, check_fields, option, positive
+from stlsynth.validation import at_least, at_most, check_fields, option, positive
 
 __all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver", "Screening"]
 
@@ -55,9 +55,9 @@ class BatchedOptions(StartOptions):
     """
 
     iterations: int = option(1000, at_least(1))
-    lr: float = option(0.05, positive())
-    temperature_start: float = option(3.0, positive())
-    temperature_end: float = option(30.0, positive())
+    lr: float = option(0.05, positive(), at_most(1e6))
+    temperature_start: float = option(3.0, positive(), at_most(1e6))
+    temperature_end: float = option(30.0, positive(), at_most(1e6))
     control_eps: float = option(1e-4, positive())
     random_starts: int = option(2, at_least(0))
     check_every: int = option(25, at_least(1))
