@@ -133,25 +133,32 @@ def load_policy(
         When a checkpoint is missing, is not the one written, or (with ``keys``) was
         trained for another configuration.
     """
+    name = _checked_name(name, select, rounds)
+    if isinstance(rule, str):
+        rule = selection_rule(rule, gamma, control_cost)
+    return _build(RunDir(rundir), name, select, rounds, rule, keys)
+
+
+def _checked_name(name: str, select: str, rounds: int | None) -> str:
+    """The policy's name (``"switching"`` read as ``"clustered"``), once the arguments of
+    :func:`load_policy` are known to fit it."""
     if select not in ("classifier", "simulate"):
         raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
     if name == "switching":
         warnings.warn(
             "policy 'switching' is deprecated: it is named 'clustered'",
             DeprecationWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         name = "clustered"
     if name not in POLICIES:
         raise ConfigError(f"unknown policy {name!r} (known: {', '.join(POLICIES)})")
-    if isinstance(rule, str):
-        rule = selection_rule(rule, gamma, control_cost)
     if name == "refined_rounds":
         if select != "simulate":
             raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
         if rounds is None or rounds < 0:
             raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
-    return _build(RunDir(rundir), name, select, rounds, rule, keys)
+    return name
 
 
 def _build(
