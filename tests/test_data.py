@@ -249,6 +249,21 @@ def test_shard_store_refuses_a_damaged_manifest_naming_it(tmp_path, content, pro
     assert "\n" not in message and "delete the file" in message
 
 
+def test_shard_store_refuses_a_folder_in_place_of_its_manifest_before_any_work(tmp_path):
+    (tmp_path / "manifest.json").mkdir()
+    with pytest.raises(StlsynthError, match=r"manifest.json is not a file") as err:
+        ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+    assert "\n" not in str(err.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
+
+
+def test_atomic_write_refuses_a_folder_in_its_place_naming_it(tmp_path):
+    (tmp_path / "a.json" / "inner").mkdir(parents=True)
+    with pytest.raises(StlsynthError, match=r"a.json is not a file but must become one"):
+        atomic_write_text(tmp_path / "a.json", "{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
 def test_another_configuration_message_names_no_command_line_flag(tmp_path):
     ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
     with pytest.raises(ConfigError) as err:

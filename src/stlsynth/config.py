@@ -219,6 +219,9 @@ class ClusterConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, "cluster")
+        if self.weights and not any(self.weights):
+            problem = f"must be weights with a positive entry, got {show(list(self.weights))}"
+            raise FieldError("weights", problem, "cluster")
         if self.k_init > self.kmax:
             raise FieldError(
                 "k_init", f"must be <= kmax ({self.kmax}), got {self.k_init}", "cluster"
@@ -261,7 +264,7 @@ class TrainConfig:
     )
     init_from_single: bool = False
     finetune_epochs: int = option(10, at_least(1))
-    finetune_lr: float = option(1e-3, positive())
+    finetune_lr: float = option(1e-3, positive(), at_most(1e6))
     workers: int = option(0, at_least(0), at_most(1024), affects_results=False)
 
     def __post_init__(self) -> None:
@@ -379,7 +382,7 @@ class RefineConfig:
     enabled: bool = False
     rounds: int = option(2, at_least(0), first_stage="refine")
     epochs: int = option(10, at_least(1))
-    lr: float = option(1e-3, positive())
+    lr: float = option(1e-3, positive(), at_most(1e6))
     batch_size: int = option(64, at_least(1))
     classifier_epochs: int = option(100, at_least(1), first_stage="refine")
     classifier_batch_size: int = option(128, at_least(1), first_stage="refine")

@@ -72,6 +72,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     The file is created with mode ``0o666`` less the process's umask, as ``open`` would.
     """
     path = Path(path)
+    _check_writable_place(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = _new_temporary(path)
     try:
@@ -83,6 +84,12 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _check_writable_place(path: Path) -> None:
+    """Refuse, naming it, a folder (or other non-file) where the file ``path`` is to go."""
+    if path.exists() and not path.is_file():
+        raise StlsynthError(f"{path} is not a file but must become one: move or delete it")
 
 
 def _new_temporary(path: Path) -> tuple[int, Path]:
@@ -451,6 +458,7 @@ class ShardStore:
 
     def _read_manifest(self) -> dict | None:
         path = self.manifest_path
+        _check_writable_place(path)
         if not path.is_file():
             return None
         try:

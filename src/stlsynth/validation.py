@@ -12,10 +12,10 @@ A field states its constraints where it is declared::
             check_fields(self, "train")
 
 :func:`check_fields` checks every field against its type hint first (an ``int`` field takes
-an integer and not a bool; a ``float`` field takes any real number and stores it as a
-``float``, always finite; a ``tuple`` takes a list or tuple of the right length; a
-``Literal`` one of its choices), then against the declared rules, and stores the
-normalised value. The first failure raises a :class:`FieldError`, a
+an integer of magnitude at most :data:`MAX_INTEGER` and not a bool; a ``float`` field takes
+any real number and stores it as a ``float``, always finite; a ``tuple`` takes a list or
+tuple of the right length; a ``Literal`` one of its choices), then against the declared
+rules, and stores the normalised value. The first failure raises a :class:`FieldError`, a
 :class:`~stlsynth.errors.ConfigError` (hence a ``ValueError``) of one line naming
 ``section.key``, e.g. ``solve.seed must be >= 0, got -1``; a configuration reader names the
 key by where it read it (:meth:`FieldError.readdressed`).
@@ -49,6 +49,8 @@ from typing import Any, Literal
 from stlsynth.errors import ConfigError
 
 __all__ = [
+    "MAX_C_INT",
+    "MAX_INTEGER",
     "MAX_SEED",
     "Box",
     "Each",
@@ -79,6 +81,13 @@ __all__ = [
 
 #: The largest seed: every random generator the project seeds takes it.
 MAX_SEED = 2**32 - 1
+
+#: The largest magnitude of any integer field (a count, a size, a seed): larger values
+#: would overflow the fixed-width integers of the libraries they reach.
+MAX_INTEGER = MAX_SEED
+
+#: The largest value of a field handed to a C ``int`` (an IPOPT iteration limit).
+MAX_C_INT = 2**31 - 1
 
 _RULES = "stlsynth.rules"
 _KEY_ROLE = "stlsynth.key_role"
@@ -457,6 +466,10 @@ def _bool(value: Any, key: str) -> bool:
 def _int(value: Any, key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise FieldError(key, f"must be an integer, got {show(value)}")
+    if value > MAX_INTEGER:
+        raise FieldError(key, f"must be <= {MAX_INTEGER}, got {value}")
+    if value < -MAX_INTEGER:
+        raise FieldError(key, f"must be >= {-MAX_INTEGER}, got {value}")
     return int(value)
 
 

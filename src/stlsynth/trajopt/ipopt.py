@@ -30,7 +30,7 @@ from stlsynth.systems import System, trajectory
 from stlsynth.trajopt.common import Solver, StartOptions, random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, best_result, error_status
-from stlsynth.validation import at_least, at_most, option, positive
+from stlsynth.validation import MAX_C_INT, at_least, at_most, option, positive
 
 __all__ = ["IpoptOptions", "IpoptSolver", "Nlp"]
 
@@ -61,7 +61,7 @@ class IpoptOptions(StartOptions):
     formulation: Literal["smooth", "epigraph"] = "smooth"
     temperature: float = option(10.0, positive(), at_most(1e6))
     control_eps: float = option(1e-4, positive())
-    max_iter: int = option(500, at_least(1))
+    max_iter: int = option(500, at_least(1), at_most(MAX_C_INT))
     tol: float = option(1e-6, positive())
     acceptable_tol: float = option(1e-4, positive())
     max_starts: int = option(12, at_least(1))
