@@ -60,6 +60,10 @@ LATER = {
 NO_RESULTS = {"solve.executor", "solve.workers", "solve.ray_address", "train.workers"}
 
 
+#: Valid other values of string fields that take names (any text is another ray address).
+OTHER_STRINGS = {"controller_class": ["stlsynth.models:RNNController"]}
+
+
 class Leaf(NamedTuple):
     path: tuple[str, ...]  # the key as a configuration file nests it
     tp: Any
@@ -129,7 +133,7 @@ def _others(tp: Any, value: Any, f: dataclasses.Field | None) -> list[Any]:
     if tp is float:
         return [value * 1.5 if value else 0.25, value + 0.25]
     if tp is str:
-        return [value + "x"]
+        return [*OTHER_STRINGS.get(f.name if f else "", ()), value + "x"]
     if origin is tuple:
         entry = args[0]
         if not value:

@@ -661,6 +661,8 @@ def _counted(options: Any, stage: str, first: str) -> dict[str, Any]:
         if not role.counts(options):
             continue
         value = getattr(options, role.effective or f.name)
+        if role.omit_default and value == f.default:
+            continue
         entry = role.first_stage or first
         if entry not in STAGES:
             raise ValueError(f"{type(options).__name__}.{f.name}: unknown stage {entry!r}")

@@ -31,6 +31,7 @@ from stlsynth.models import (
     DeepSetsClassifier,
     Policy,
     RNNController,
+    controller_class,
     rollout,
 )
 from stlsynth.stl import Exact, Smooth, robustness
@@ -135,6 +136,9 @@ class ControllerOptions:
     ``warmup_epochs``: the schedule's rate is multiplied by a ramp rising linearly (per
     batch) from 0 to 1 over this many epochs (0: no warm-up; see :func:`lr_scale`).
     ``threads``: torch threads while training (default 1, see :func:`torch_threads`).
+    ``controller_class``: the :class:`~stlsynth.models.Controller` a new controller is built
+    as (:meth:`~stlsynth.models.Controller.for_system`), by registered kind or
+    ``"package.module:Class"`` (see :func:`~stlsynth.models.controller_class`).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -150,9 +154,14 @@ class ControllerOptions:
     lr_schedule: Literal["constant", "cosine"] = "constant"
     threads: int | None = option(1, at_least(1), at_most(1024))
     warmup_epochs: float = option(0.0, at_least(0))
+    controller_class: str = option("RNNController", omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
+        try:
+            controller_class(self.controller_class)
+        except ValueError as exc:
+            raise FieldError("controller_class", str(exc), "train", colon=True) from None
         if self.warmup_epochs > self.epochs:
             raise FieldError(
                 "warmup_epochs",

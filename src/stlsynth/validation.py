@@ -304,12 +304,16 @@ class KeyRole:
     effective
         The attribute of the options that holds the value the field takes in effect (a 0
         that means "the default" resolved), which the key holds instead; ``""``: the field.
+    omit_default
+        Whether the field enters no key while it holds its default: for a field added after
+        results were computed with what is now its default, so they stay valid.
     """
 
     affects_results: bool = True
     first_stage: str = ""
     used_if: tuple[str, ...] = ()
     effective: str = ""
+    omit_default: bool = False
 
     def __post_init__(self) -> None:
         if self.used_if and len(self.used_if) < 2:
@@ -329,9 +333,10 @@ def option(
     first_stage: str = "",
     used_if: tuple[str, ...] = (),
     effective: str = "",
+    omit_default: bool = False,
 ) -> Any:
     """A dataclass field with ``default``, the declared ``rules`` and its :class:`KeyRole`."""
-    role = KeyRole(affects_results, first_stage, used_if, effective)
+    role = KeyRole(affects_results, first_stage, used_if, effective, omit_default)
     return dataclasses.field(default=default, metadata={_RULES: rules, _KEY_ROLE: role})
 
 

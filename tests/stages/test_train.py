@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from safetensors.torch import load_file
 
-from stlsynth.config import config_from_dict
-from stlsynth.errors import StlsynthError
+from stlsynth.checkpoints import load_module
+from stlsynth.config import config_from_dict, stage_key
+from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train
@@ -131,3 +132,78 @@ def test_train_stage_without_a_classifier_says_to_run_the_classify_stage(solved,
     copy = copy_folder(solved, tmp_path)
     with pytest.raises(StlsynthError, match=r"classifier\.safetensors does not exist: run the "):
         train.run(config_from_dict(TINY), copy)
+
+
+LINEAR_FEEDBACK = '''
+import torch
+from torch import nn
+
+from stlsynth.models import Controller, Normalizer
+
+
+class LinearFeedback(Controller):
+    """u = bounded affine function of the normalised state (no memory, no environment)."""
+
+    def __init__(self, n_x, n_u, u_min, u_max):
+        super().__init__()
+        self.n_x, self.n_u = n_x, n_u
+        self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
+        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
+        self.norm = Normalizer(n_x)
+        self.gain = nn.Linear(n_x, n_u)
+
+    @classmethod
+    def for_system(cls, system, options, n_param):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(options.seed)
+            return cls(system.n_x, system.n_u, system.u_min, system.u_max)
+
+    def fit_normalization(self, x0, params):
+        self.norm.fit(x0)
+
+    def initial_state(self, x0, params):
+        return ()
+
+    def step(self, x, params, state):
+        lo, hi = self.u_min.to(x), self.u_max.to(x)
+        return (hi - lo) / 2 * torch.tanh(self.gain(self.norm(x))) + (hi + lo) / 2, ()
+
+    def architecture(self):
+        return {"kind": self.kind, "n_x": self.n_x, "n_u": self.n_u,
+                "u_min": self.u_min.tolist(), "u_max": self.u_max.tolist()}
+'''
+
+
+def test_a_configuration_trains_a_controller_class_of_its_own_by_module_path(
+    run, tmp_path, monkeypatch
+):
+    (tmp_path / "user_controllers_for_train.py").write_text(LINEAR_FEEDBACK)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    own = {**TINY, "train": {**TINY["train"]}}
+    own["train"]["controller_class"] = "user_controllers_for_train:LinearFeedback"
+    cfg, default = config_from_dict(own), config_from_dict(TINY)
+    assert stage_key(cfg, "cluster") == stage_key(default, "cluster")
+    assert stage_key(cfg, "train") != stage_key(default, "train")
+    named = {**TINY, "train": {**TINY["train"], "controller_class": "RNNController"}}
+    assert stage_key(config_from_dict(named), "train") == stage_key(default, "train")
+    copy = copy_folder(run, tmp_path)
+    train.run(cfg, copy, controllers="single")
+    model = load_module(RunDir(copy).controller("single"))[0]
+    assert type(model).__name__ == "LinearFeedback" and model.kind == "LinearFeedback"
+    assert isinstance(load_policy(copy, "single").controller, type(model))
+
+
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [
+        ("NoSuchController", "train.controller_class: unknown controller 'NoSuchController'"),
+        ("DeepSetsClassifier", "train.controller_class: 'DeepSetsClassifier' is not a Cont"),
+        ("no_such_module_xyz:C", "train.controller_class: cannot import module 'no_such_mod"),
+        ("stlsynth.models:Nothing", "train.controller_class: module 'stlsynth.models' has no"),
+        ("stlsynth.models:Controller", "train.controller_class: 'stlsynth.models:Controller' is"),
+    ],
+)
+def test_an_unknown_controller_class_is_one_line_naming_the_key(name, message):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"train": {"controller_class": name}})
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)

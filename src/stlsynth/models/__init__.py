@@ -7,7 +7,7 @@ see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.trai
 :mod:`stlsynth.checkpoints` accepts it.
 """
 
-from stlsynth.models.base import KINDS, Controller, Model
+from stlsynth.models.base import KINDS, Controller, Model, controller_class
 from stlsynth.models.controller import RNNController
 from stlsynth.models.deepsets import DeepSetsClassifier, Normalizer
 from stlsynth.models.policy import (
@@ -42,6 +42,7 @@ __all__ = [
     "SinglePolicy",
     "SwitchingPolicy",
     "best_controllers",
+    "controller_class",
     "rollout",
     "selection_rule",
 ]

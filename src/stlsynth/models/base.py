@@ -15,10 +15,14 @@ Adding a controller is one class::
         def architecture(self): return {"kind": self.kind, ...}
         @classmethod
         def for_system(cls, system, options, n_param): ...
+
+and a configuration trains it by naming it (:func:`controller_class`): its kind, once the
+module defining it is imported, or ``"package.module:MyController"``.
 """
 
 from __future__ import annotations
 
+import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from types import MappingProxyType
@@ -31,7 +35,7 @@ if TYPE_CHECKING:
     from stlsynth.systems import System
     from stlsynth.train import ControllerOptions
 
-__all__ = ["KINDS", "Controller", "Model"]
+__all__ = ["KINDS", "Controller", "Model", "controller_class"]
 
 _REGISTRY: dict[str, type[Model]] = {}
 
@@ -170,3 +174,43 @@ class Controller(Model, abstract=True):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """Same as :meth:`step`."""
         return self.step(x, params, state)
+
+
+def controller_class(name: str) -> type[Controller]:
+    """The controller class that ``name`` stands for.
+
+    Parameters
+    ----------
+    name
+        A registered kind (:data:`KINDS`, e.g. ``"RNNController"``), or
+        ``"package.module:Class"``: the module is imported (which registers its classes)
+        and ``Class`` taken from it.
+
+    Raises
+    ------
+    ValueError
+        One line naming what is wrong: an unknown kind, a module that cannot be imported, a
+        missing attribute, or a class that is not a concrete :class:`Controller`.
+    """
+    if ":" in name:
+        module_name, _, attribute = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ValueError(f"cannot import module {module_name!r} ({exc})") from None
+        target = getattr(module, attribute, None)
+        if target is None:
+            raise ValueError(f"module {module_name!r} has no attribute {attribute!r}")
+    else:
+        target = _REGISTRY.get(name)
+        if target is None:
+            known = ", ".join(k for k, c in _REGISTRY.items() if issubclass(c, Controller))
+            raise ValueError(
+                f"unknown controller {name!r} (registered: {known}; or give 'package.module:Class')"
+            )
+    if not (isinstance(target, type) and issubclass(target, Controller)):
+        raise ValueError(f"{name!r} is not a Controller class")
+    if getattr(target, "__abstractmethods__", None):
+        missing = ", ".join(sorted(target.__abstractmethods__))
+        raise ValueError(f"{name!r} is abstract (it does not define {missing})")
+    return target

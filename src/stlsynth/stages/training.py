@@ -18,7 +18,7 @@ import numpy as np
 
 from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import ScenarioConfig
-from stlsynth.models import Controller, RNNController
+from stlsynth.models import Controller, controller_class
 from stlsynth.parallel import LocalExecutor
 from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
@@ -50,7 +50,7 @@ class ControllerJob:
         The configuration hash its checkpoint must carry.
     init
         The checkpoint of a trained controller to fine-tune a copy of (None: a new
-        :class:`~stlsynth.models.RNNController`, its input statistics fitted to ``x0``).
+        controller of ``options.controller_class``, its input statistics fitted to ``x0``).
     """
 
     name: str
@@ -77,7 +77,8 @@ def train_controller(
     if job.init is not None:
         model = load_module(job.init, kind=Controller)[0]
     else:
-        model = RNNController.for_system(scenario.system, job.options, job.params.shape[2])
+        kind = controller_class(job.options.controller_class)
+        model = kind.for_system(scenario.system, job.options, job.params.shape[2])
     _, log = fit_controller(
         model,
         scenario,
