@@ -1,35 +1,11 @@
-"""Trajectory features (paper Algorithm 1) and X-means clustering with BIC, AIC and MIC."""
+"""Trajectory features (paper Algorithm 1) and X-means clustering with BIC, AIC and MIC.
 
-from stlsynth.cluster.features import (
-    classical_mds,
-    distance_features,
-    landmark_mds,
-    weight_factor,
-)
-from stlsynth.cluster.xmeans import (
-    AIC,
-    BIC,
-    MIC,
-    Criterion,
-    PyclusteringBIC,
-    XMeans,
-    criterion_from_name,
-    log_likelihood,
-    separability,
-)
+The package exports the public names of its two modules, as each module's ``__all__``
+lists them.
+"""
 
-__all__ = [
-    "AIC",
-    "BIC",
-    "MIC",
-    "Criterion",
-    "PyclusteringBIC",
-    "XMeans",
-    "classical_mds",
-    "criterion_from_name",
-    "distance_features",
-    "landmark_mds",
-    "log_likelihood",
-    "separability",
-    "weight_factor",
-]
+from stlsynth.cluster import features, xmeans
+from stlsynth.cluster.features import *  # noqa: F403 - the module's __all__, re-exported
+from stlsynth.cluster.xmeans import *  # noqa: F403 - the module's __all__, re-exported
+
+__all__ = [*features.__all__, *xmeans.__all__]

@@ -33,7 +33,9 @@ __all__ = [
     "Criterion",
     "PyclusteringBIC",
     "XMeans",
+    "criterion_from_name",
     "log_likelihood",
+    "n_parameters",
     "separability",
 ]
 

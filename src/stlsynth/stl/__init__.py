@@ -29,7 +29,7 @@ from stlsynth.stl.formula import (
 from stlsynth.stl.parse import MAX_LENGTH, parse
 from stlsynth.stl.predicates import Box, Circle, FunctionPredicate, Halfspace, comparison
 from stlsynth.stl.robustness import check_signal, robustness, robustness_trace, satisfied
-from stlsynth.stl.semantics import Exact, Semantics, Smooth
+from stlsynth.stl.semantics import Exact, Semantics, Smooth, check_evaluation
 
 __all__ = [
     "MAX_DEPTH",
@@ -52,6 +52,7 @@ __all__ = [
     "Semantics",
     "Smooth",
     "Until",
+    "check_evaluation",
     "check_length",
     "check_signal",
     "comparison",

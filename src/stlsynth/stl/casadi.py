@@ -22,19 +22,9 @@ import casadi
 import numpy as np
 
 from stlsynth.errors import SignalError, SpecError
-from stlsynth.stl.formula import (
-    Always,
-    And,
-    Eventually,
-    Formula,
-    Implies,
-    Not,
-    Or,
-    Predicate,
-    Until,
-    check_length,
-)
-from stlsynth.stl.semantics import Exact, Semantics, Smooth
+from stlsynth.stl import formula as nodes
+from stlsynth.stl.formula import Formula, Predicate, check_length, check_width, real_float64
+from stlsynth.stl.semantics import Exact, Semantics, Smooth, check_evaluation
 
 __all__ = ["MinMaxNode", "robustness_tree", "to_casadi", "to_casadi_trace"]
 
@@ -65,17 +55,7 @@ def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
     if isinstance(trajectory, (casadi.SX, casadi.MX, casadi.DM)):
         traj = trajectory
     else:
-        try:
-            arr = np.asarray(trajectory)
-            real = arr.dtype.kind != "c"
-            if real:
-                arr = arr.astype(np.float64)
-        except (TypeError, ValueError) as exc:
-            raise SignalError(
-                f"trajectory must be a CasADi matrix or numeric array, got {type(trajectory)}"
-            ) from exc
-        if not real:
-            raise SignalError(f"trajectory must be real, got complex values ({arr.dtype})")
+        arr = real_float64(trajectory, "trajectory", SignalError)
         if arr.ndim != 2:
             raise SignalError(f"trajectory must have shape (T+1, n), got {arr.shape}")
         traj = casadi.DM(arr)
@@ -84,23 +64,9 @@ def _as_casadi_matrix(trajectory: Any, formula: Formula) -> Any:
     rows, cols = traj.shape
     if rows == 0 or cols == 0:
         raise SignalError(f"trajectory has an empty axis: shape {traj.shape}")
-    for node in formula.walk():
-        if isinstance(node, Predicate) and node.required_width > cols:
-            raise SignalError(
-                f"trajectory has {cols} columns but predicate {node} reads component "
-                f"{node.required_width - 1}"
-            )
+    check_width(formula, cols, "trajectory")
     check_length(formula, rows)
     return traj
-
-
-def _check(formula: Any, semantics: Any) -> None:
-    if not isinstance(formula, Formula):
-        raise SpecError(f"formula must be an STL Formula, got {type(formula).__name__}")
-    if not isinstance(semantics, (Exact, Smooth)):
-        raise SpecError(
-            f"semantics must be Exact() or Smooth(temperature), got {type(semantics).__name__}"
-        )
 
 
 def to_casadi(formula: Formula, trajectory: Any, semantics: Semantics = Exact()) -> Any:
@@ -126,14 +92,14 @@ def to_casadi(formula: Formula, trajectory: Any, semantics: Semantics = Exact())
     SignalError
         A bad or too short trajectory, or a non-finite numeric parameter or predicate value.
     """
-    _check(formula, semantics)
+    check_evaluation(formula, semantics)
     traj = _as_casadi_matrix(trajectory, formula)
     return _to_expr(_evaluate(formula, traj, 0, 0, semantics)[0], traj)
 
 
 def to_casadi_trace(formula: Formula, trajectory: Any, semantics: Semantics = Exact()) -> Any:
     """Robustness of ``formula`` at every step ``t = 0..T`` as a CasADi column (T+1, 1)."""
-    _check(formula, semantics)
+    check_evaluation(formula, semantics)
     traj = _as_casadi_matrix(trajectory, formula)
     entries = _evaluate(formula, traj, 0, traj.shape[0] - 1, semantics)
     return casadi.vertcat(*[_to_expr(e, traj) for e in entries])
@@ -149,7 +115,7 @@ def robustness_tree(formula: Formula, trajectory: Any) -> Any:
     MinMaxNode or casadi.SX or float
         The root: a node, a single predicate value, or +-inf.
     """
-    _check(formula, Exact())
+    check_evaluation(formula, Exact())
     traj = _as_casadi_matrix(trajectory, formula)
     return _evaluate(formula, traj, 0, 0, _Tree())[0]
 
@@ -260,18 +226,18 @@ def _evaluate(phi: Formula, traj: Any, lo: int, hi: int, sem: Semantics) -> list
         if isinstance(col, _Columns):
             return [_reduce_min([c[i] for c in col.cols], sem) for i in range(hi - lo + 1)]
         return [col[i] for i in range(hi - lo + 1)]
-    if isinstance(phi, Not):
+    if isinstance(phi, nodes.Not):
         return [_neg(e) for e in _evaluate(phi.arg, traj, lo, hi, sem)]
-    if isinstance(phi, (And, Or)):
+    if isinstance(phi, (nodes.And, nodes.Or)):
         parts = [_evaluate(a, traj, lo, hi, sem) for a in phi.args]
-        op = _reduce_min if isinstance(phi, And) else _reduce_max
+        op = _reduce_min if isinstance(phi, nodes.And) else _reduce_max
         return [op(list(vals), sem) for vals in zip(*parts)]
-    if isinstance(phi, Implies):
+    if isinstance(phi, nodes.Implies):
         left = _evaluate(phi.left, traj, lo, hi, sem)
         right = _evaluate(phi.right, traj, lo, hi, sem)
         return [_reduce_max([_neg(x), y], sem) for x, y in zip(left, right)]
-    if isinstance(phi, (Eventually, Always)):
-        is_f = isinstance(phi, Eventually)
+    if isinstance(phi, (nodes.Eventually, nodes.Always)):
+        is_f = isinstance(phi, nodes.Eventually)
         a, b = phi.interval.window(last - lo)
         if a > b:
             return [-math.inf if is_f else math.inf] * (hi - lo + 1)
@@ -283,7 +249,7 @@ def _evaluate(phi: Formula, traj: Any, lo: int, hi: int, sem: Semantics) -> list
             window = child[t + a - clo : min(t + b, last) - clo + 1]
             out.append(op(window, sem))
         return out
-    if isinstance(phi, Until):
+    if isinstance(phi, nodes.Until):
         a, b = phi.interval.window(last - lo)
         if a > b:
             return [-math.inf] * (hi - lo + 1)

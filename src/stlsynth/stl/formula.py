@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+
 from stlsynth.errors import SignalError, SpecError
 
 __all__ = [
@@ -43,6 +45,8 @@ __all__ = [
     "Until",
     "as_interval",
     "check_length",
+    "check_width",
+    "real_float64",
 ]
 
 #: The deepest a formula may nest: nodes on its longest root-to-leaf path, the predicate
@@ -63,13 +67,8 @@ _NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 def _check_int(value: Any, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        try:
-            import numpy as np
-
-            if isinstance(value, np.integer):
-                return int(value)
-        except ImportError:  # pragma: no cover - numpy is a dependency
-            pass
+        if isinstance(value, np.integer):
+            return int(value)
         raise SpecError(f"{what} must be an integer number of steps, got {value!r}")
     return value
 
@@ -284,6 +283,56 @@ def check_length(formula: Formula, steps: int) -> None:
     )
 
 
+def check_width(formula: Formula, width: int, what: str) -> None:
+    """Refuse a signal with fewer components than a predicate of ``formula`` reads.
+
+    Parameters
+    ----------
+    formula
+        The formula to evaluate.
+    width
+        The number of components of the signal.
+    what
+        The signal in the message, as its noun phrase (``"signal"``, ``"trajectory"``).
+
+    Raises
+    ------
+    SignalError
+        Naming the first predicate that reads past the last component.
+    """
+    for node in formula.walk():
+        if isinstance(node, Predicate) and node.required_width > width:
+            raise SignalError(
+                f"{what} has {width} components but predicate {node} reads component "
+                f"{node.required_width - 1}"
+            )
+
+
+def real_float64(value: Any, what: str, error: type[Exception]) -> np.ndarray:
+    """``value`` as a float64 array; complex values are refused, not cut to their real part.
+
+    Parameters
+    ----------
+    value
+        Numbers, nested sequences or an array.
+    what
+        What ``value`` is, for the message (``"signal"``, ``"Circle.center"``).
+    error
+        The error to raise (:class:`SignalError` for signals, :class:`SpecError` for the
+        parameters of a formula).
+    """
+    try:
+        arr = np.asarray(value)
+        real = arr.dtype.kind != "c"
+        if real:
+            arr = arr.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{what} must be a numeric array, got {type(value).__name__}") from exc
+    if not real:
+        raise error(f"{what} must be real, got complex values ({arr.dtype})")
+    return arr
+
+
 class Predicate(Formula):
     """An atomic proposition ``h(x) > 0`` (abstract; see :mod:`stlsynth.stl.predicates`).
 
@@ -340,8 +389,6 @@ class Predicate(Formula):
 def _values_equal(a: Any, b: Any) -> bool:
     if a is b:
         return True
-    import numpy as np
-
     try:
         import torch
 

@@ -34,19 +34,8 @@ from typing import Any
 import lark
 
 from stlsynth.errors import SpecError
-from stlsynth.stl.formula import (
-    MAX_DEPTH,
-    Always,
-    And,
-    Eventually,
-    Formula,
-    Implies,
-    Interval,
-    Not,
-    Or,
-    Predicate,
-    Until,
-)
+from stlsynth.stl import formula as nodes
+from stlsynth.stl.formula import MAX_DEPTH, Formula, Predicate
 from stlsynth.stl.predicates import comparison
 
 __all__ = ["MAX_DEPTH", "MAX_LENGTH", "parse"]
@@ -174,29 +163,29 @@ class _ToFormula:
         return items[0]
 
     def implies(self, items):
-        return Implies(items[0], items[-1])
+        return nodes.Implies(items[0], items[-1])
 
     def or_(self, items):
-        return Or(*[i for i in items if isinstance(i, Formula)])
+        return nodes.Or(*[i for i in items if isinstance(i, Formula)])
 
     def and_(self, items):
-        return And(*[i for i in items if isinstance(i, Formula)])
+        return nodes.And(*[i for i in items if isinstance(i, Formula)])
 
     def until(self, items):
         left, *rest = items
-        interval = rest[0] if len(rest) == 2 else Interval(0, None)
-        return Until(left, rest[-1], interval)
+        interval = rest[0] if len(rest) == 2 else nodes.Interval(0, None)
+        return nodes.Until(left, rest[-1], interval)
 
     def not_(self, items):
-        return Not(items[-1])
+        return nodes.Not(items[-1])
 
     def eventually(self, items):
-        interval = items[0] if len(items) == 2 else Interval(0, None)
-        return Eventually(items[-1], interval)
+        interval = items[0] if len(items) == 2 else nodes.Interval(0, None)
+        return nodes.Eventually(items[-1], interval)
 
     def always(self, items):
-        interval = items[0] if len(items) == 2 else Interval(0, None)
-        return Always(items[-1], interval)
+        interval = items[0] if len(items) == 2 else nodes.Interval(0, None)
+        return nodes.Always(items[-1], interval)
 
     def named(self, items):
         token = items[0]
@@ -229,7 +218,7 @@ class _ToFormula:
     def interval(self, items):
         start, end = items[0], items[-1]
         try:
-            return Interval(_int(start, "interval start"), end)
+            return nodes.Interval(_int(start, "interval start"), end)
         except SpecError as exc:
             raise SpecError(str(exc), start.line, start.column) from None
 

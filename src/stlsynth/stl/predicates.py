@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from stlsynth.errors import SignalError, SpecError
-from stlsynth.stl.formula import Predicate
+from stlsynth.stl.formula import Predicate, real_float64
 
 __all__ = ["Box", "Circle", "FunctionPredicate", "Halfspace", "comparison"]
 
@@ -41,15 +41,7 @@ def _static_param(value: Any, what: str) -> Any:
         if value.is_complex() or not bool(torch.isfinite(value.detach()).all()):
             raise SpecError(f"{what} must be real and finite, got {_brief(value)} that is not")
         return value
-    try:
-        arr = np.asarray(value)
-        real = arr.dtype.kind != "c"
-        if real:
-            arr = arr.astype(np.float64)
-    except (TypeError, ValueError) as exc:
-        raise SpecError(f"{what} must be numeric, got {_brief(value)}") from exc
-    if not real:
-        raise SpecError(f"{what} must be real, got {_brief(value)}")
+    arr = real_float64(value, what, SpecError)
     if not np.all(np.isfinite(arr)):
         raise SpecError(f"{what} must be finite, got {_brief(value)}")
     return arr

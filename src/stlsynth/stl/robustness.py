@@ -31,23 +31,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 import torch
 
 from stlsynth.errors import SignalError, SpecError
-from stlsynth.stl.formula import (
-    Always,
-    And,
-    Eventually,
-    Formula,
-    Implies,
-    Not,
-    Or,
-    Predicate,
-    Until,
-    check_length,
-)
-from stlsynth.stl.semantics import Exact, Semantics, Smooth
+from stlsynth.stl import formula as nodes
+from stlsynth.stl.formula import Formula, Predicate, check_length, check_width, real_float64
+from stlsynth.stl.semantics import Exact, Semantics, Smooth, check_evaluation
 
 __all__ = ["check_signal", "robustness", "robustness_trace", "satisfied"]
 
@@ -79,7 +68,7 @@ def check_signal(signal: Any, formula: Formula | None = None) -> torch.Tensor:
         or too few components.
     """
     if not isinstance(signal, torch.Tensor):
-        signal = torch.as_tensor(_float_array(signal))
+        signal = torch.as_tensor(real_float64(signal, "signal", SignalError))
     if not torch.is_floating_point(signal):
         raise SignalError(f"signal must have a floating-point dtype, got {signal.dtype}")
     if signal.dtype in (torch.float16, torch.bfloat16):
@@ -96,37 +85,8 @@ def check_signal(signal: Any, formula: Formula | None = None) -> torch.Tensor:
         idx = tuple(int(i) for i in torch.nonzero(bad)[0])
         raise SignalError(f"signal has a non-finite value {signal[idx].item()} at index {idx}")
     if formula is not None:
-        n = signal.shape[2]
-        for node in formula.walk():
-            if isinstance(node, Predicate) and node.required_width > n:
-                raise SignalError(
-                    f"signal has {n} components (last axis) but predicate {node} reads "
-                    f"component {node.required_width - 1}"
-                )
+        check_width(formula, signal.shape[2], "signal")
     return signal
-
-
-def _float_array(signal: Any) -> np.ndarray:
-    """``signal`` as a float64 array; complex values are refused, not cut to their real part."""
-    try:
-        arr = np.asarray(signal)
-        real = arr.dtype.kind != "c"
-        if real:
-            arr = arr.astype(np.float64)
-    except (TypeError, ValueError) as exc:
-        raise SignalError(f"signal must be a numeric array, got {type(signal).__name__}") from exc
-    if not real:
-        raise SignalError(f"signal must be real, got complex values ({arr.dtype})")
-    return arr
-
-
-def _check_inputs(formula: Any, semantics: Any) -> None:
-    if not isinstance(formula, Formula):
-        raise SpecError(f"formula must be an STL Formula, got {type(formula).__name__}")
-    if not isinstance(semantics, (Exact, Smooth)):
-        raise SpecError(
-            f"semantics must be Exact() or Smooth(temperature), got {type(semantics).__name__}"
-        )
 
 
 def robustness(formula: Formula, signal: Any, semantics: Semantics = Exact()) -> torch.Tensor:
@@ -157,7 +117,7 @@ def robustness(formula: Formula, signal: Any, semantics: Semantics = Exact()) ->
     SpecError
         ``formula`` or ``semantics`` of the wrong type.
     """
-    _check_inputs(formula, semantics)
+    check_evaluation(formula, semantics)
     signal = check_signal(signal, formula)
     check_length(formula, signal.shape[1])
     return _Evaluator(signal, semantics).run(formula, 0, 0)[:, 0]
@@ -182,7 +142,7 @@ def robustness_trace(formula: Formula, signal: Any, semantics: Semantics = Exact
     SignalError, SpecError
         As :func:`robustness`.
     """
-    _check_inputs(formula, semantics)
+    check_evaluation(formula, semantics)
     signal = check_signal(signal, formula)
     check_length(formula, signal.shape[1])
     return _Evaluator(signal, semantics).run(formula, 0, signal.shape[1] - 1)
@@ -298,22 +258,22 @@ class _Evaluator:
             values = phi.evaluate(self.signal[:, lo : hi + 1], lambda v, d: _min(v, d, sem, True))
             self.leaves.append((phi, lo, values))
             return values, True  # non-finite values are refused by check_leaves
-        if isinstance(phi, Not):
+        if isinstance(phi, nodes.Not):
             values, finite = self.eval(phi.arg, lo, hi)
             return -values, finite
-        if isinstance(phi, (And, Or)):
+        if isinstance(phi, (nodes.And, nodes.Or)):
             parts = [self.eval(a, lo, hi) for a in phi.args]
             vals = torch.stack([p[0] for p in parts], dim=-1)
             finite = all(p[1] for p in parts)
-            op = _min if isinstance(phi, And) else _max
+            op = _min if isinstance(phi, nodes.And) else _max
             return op(vals, -1, sem, finite), finite
-        if isinstance(phi, Implies):
+        if isinstance(phi, nodes.Implies):
             left, f1 = self.eval(phi.left, lo, hi)
             right, f2 = self.eval(phi.right, lo, hi)
             return _max(torch.stack([-left, right], dim=-1), -1, sem, f1 and f2), f1 and f2
-        if isinstance(phi, (Eventually, Always)):
+        if isinstance(phi, (nodes.Eventually, nodes.Always)):
             return self.temporal(phi, lo, hi)
-        if isinstance(phi, Until):
+        if isinstance(phi, nodes.Until):
             return self.until(phi, lo, hi)
         raise SpecError(f"unknown formula node {type(phi).__name__}")
 
@@ -322,9 +282,11 @@ class _Evaluator:
         s = self.signal
         return torch.full((s.shape[0], length), fill, dtype=s.dtype, device=s.device), False
 
-    def temporal(self, phi: Eventually | Always, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
+    def temporal(
+        self, phi: nodes.Eventually | nodes.Always, lo: int, hi: int
+    ) -> tuple[torch.Tensor, bool]:
         """F and G over sliding windows of the operand."""
-        is_f = isinstance(phi, Eventually)
+        is_f = isinstance(phi, nodes.Eventually)
         fill = -torch.inf if is_f else torch.inf
         a, b = phi.interval.window(self.last - lo)
         length = hi - lo + 1
@@ -336,7 +298,7 @@ class _Evaluator:
         op = _max if is_f else _min
         return op(win, -1, self.sem, finite), finite
 
-    def until(self, phi: Until, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
+    def until(self, phi: nodes.Until, lo: int, hi: int) -> tuple[torch.Tensor, bool]:
         """``left U[a,b] right`` with a running minimum of the left operand."""
         sem = self.sem
         a, b = phi.interval.window(self.last - lo)

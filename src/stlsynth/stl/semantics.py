@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
-from stlsynth.errors import ConfigError
+from stlsynth.errors import ConfigError, SpecError
+from stlsynth.stl.formula import Formula
 
-__all__ = ["Exact", "Semantics", "Smooth"]
+__all__ = ["Exact", "Semantics", "Smooth", "check_evaluation"]
 
 
 @dataclass(frozen=True)
@@ -42,3 +44,15 @@ class Smooth:
 
 
 Semantics = Exact | Smooth
+
+
+def check_evaluation(formula: Any, semantics: Any) -> None:
+    """Refuse (:class:`~stlsynth.errors.SpecError`) a ``formula`` that is not a
+    :class:`~stlsynth.stl.formula.Formula`, or ``semantics`` that are neither
+    :class:`Exact` nor :class:`Smooth`."""
+    if not isinstance(formula, Formula):
+        raise SpecError(f"formula must be an STL Formula, got {type(formula).__name__}")
+    if not isinstance(semantics, (Exact, Smooth)):
+        raise SpecError(
+            f"semantics must be Exact() or Smooth(temperature), got {type(semantics).__name__}"
+        )
