@@ -1,6 +1,6 @@
 """A naive STL evaluator, a direct transcription of the paper's definitions (section II), and
-random formula generators. Used only by the tests, as the reference the vectorised code must
-match.
+random formula generators (numpy and hypothesis). Used only by the tests, as the reference
+the vectorised code must match.
 """
 
 from __future__ import annotations
@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import strategies as st
 
 from stlsynth.stl import (
     Always,
@@ -213,3 +214,37 @@ def smooth_error_bound(phi: Formula, horizon: int, k: float) -> float:
         a, b = phi.interval.window(horizon)
         return child + (math.log(b + 2) + math.log(max(b - a + 1, 1))) / k
     return child
+
+
+def formula_trees(max_start: int, max_children: int):
+    """The extension step of ``st.recursive(atoms, formula_trees(...), max_leaves=...)``:
+    every operator over ``children``, with n-ary operators of 2 to ``max_children`` operands
+    and intervals ``[a, a + b]`` or ``[a, inf)`` with ``a, b <= max_start``."""
+    intervals = st.tuples(st.integers(0, max_start), st.integers(0, max_start) | st.none()).map(
+        lambda ab: (ab[0], None if ab[1] is None else ab[0] + ab[1])
+    )
+
+    def extend(children):
+        pairs = st.lists(children, min_size=2, max_size=max_children)
+        return st.one_of(
+            st.builds(Not, children),
+            pairs.map(lambda a: And(*a)),
+            pairs.map(lambda a: Or(*a)),
+            st.builds(Implies, children, children),
+            st.builds(Eventually, children, intervals),
+            st.builds(Always, children, intervals),
+            st.builds(Until, children, children, intervals),
+        )
+
+    return extend
+
+
+def comparison_atoms(named, width: int):
+    """A strategy of predicates: one of ``named`` or a comparison ``x[i] > c`` / ``< c`` with
+    ``i <= width`` and any finite ``c``."""
+    return st.sampled_from(list(named)) | st.builds(
+        comparison,
+        st.integers(0, width),
+        st.sampled_from([">", "<"]),
+        st.floats(allow_nan=False, allow_infinity=False, width=64),
+    )

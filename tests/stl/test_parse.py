@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from stl_reference import random_formula
+from stl_reference import comparison_atoms, formula_trees, random_formula
 
 from stlsynth.errors import SpecError
 from stlsynth.stl import (
@@ -32,31 +32,7 @@ PREDICATES = {
 }
 NAMED = {k: v.__class__(**{**v.__dict__, "name": k}) for k, v in PREDICATES.items()}
 
-intervals = st.tuples(st.integers(0, 30), st.integers(0, 30) | st.none()).map(
-    lambda ab: (ab[0], None if ab[1] is None else ab[0] + ab[1])
-)
-atoms = st.sampled_from(list(NAMED.values())) | st.builds(
-    comparison,
-    st.integers(0, 6),
-    st.sampled_from([">", "<"]),
-    st.floats(allow_nan=False, allow_infinity=False, width=64),
-)
-
-
-def _extend(children):
-    pairs = st.lists(children, min_size=2, max_size=4)
-    return st.one_of(
-        st.builds(Not, children),
-        pairs.map(lambda a: And(*a)),
-        pairs.map(lambda a: Or(*a)),
-        st.builds(Implies, children, children),
-        st.builds(Eventually, children, intervals),
-        st.builds(Always, children, intervals),
-        st.builds(Until, children, children, intervals),
-    )
-
-
-formulas = st.recursive(atoms, _extend, max_leaves=12)
+formulas = st.recursive(comparison_atoms(NAMED.values(), 6), formula_trees(30, 4), max_leaves=12)
 
 
 @settings(max_examples=300, deadline=None)

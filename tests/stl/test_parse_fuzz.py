@@ -17,24 +17,19 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from stl_reference import naive_robustness
+from stl_reference import comparison_atoms, formula_trees, naive_robustness
 
 from stlsynth.errors import SignalError, SpecError
 from stlsynth.stl import (
     MAX_LENGTH,
     Always,
-    And,
     Box,
     Circle,
     Eventually,
     Formula,
-    Implies,
-    Not,
-    Or,
     Predicate,
     Smooth,
     Until,
-    comparison,
     parse,
     robustness,
     robustness_trace,
@@ -117,28 +112,8 @@ TEXTS = st.one_of(
     ),
 )
 
-INTERVALS = st.tuples(st.integers(0, 12), st.integers(0, 12) | st.none()).map(
-    lambda ab: (ab[0], None if ab[1] is None else ab[0] + ab[1])
-)
-ATOMS = st.sampled_from(list(NAMED.values())) | st.builds(
-    comparison,
-    st.integers(0, WIDTH + 1),
-    st.sampled_from([">", "<"]),
-    st.floats(allow_nan=False, allow_infinity=False, width=64),
-)
-
-
-def _extend(children):
-    pairs = st.lists(children, min_size=2, max_size=3)
-    return st.one_of(
-        st.builds(Not, children),
-        pairs.map(lambda a: And(*a)),
-        pairs.map(lambda a: Or(*a)),
-        st.builds(Implies, children, children),
-        st.builds(Eventually, children, INTERVALS),
-        st.builds(Always, children, INTERVALS),
-        st.builds(Until, children, children, INTERVALS),
-    )
+ATOMS = comparison_atoms(NAMED.values(), WIDTH + 1)
+EXTEND = formula_trees(12, 3)
 
 
 WRAPS = {
@@ -165,9 +140,9 @@ def wrapped(base: Formula, wraps: list[str]) -> Formula | None:
     return phi
 
 
-TREES = st.recursive(ATOMS, _extend, max_leaves=10) | st.builds(
+TREES = st.recursive(ATOMS, EXTEND, max_leaves=10) | st.builds(
     wrapped,
-    st.recursive(ATOMS, _extend, max_leaves=4),
+    st.recursive(ATOMS, EXTEND, max_leaves=4),
     st.lists(st.sampled_from(sorted(WRAPS)), min_size=80, max_size=120),
 )
 SEEDS = st.integers(0, 2**32 - 1)
