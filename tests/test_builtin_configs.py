@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib.metadata
 import subprocess
 from pathlib import Path
 
 import pytest
 
+import stlsynth
 import stlsynth.stages
 from stlsynth.builtin_configs import config_names, config_path, config_summary, resolve_config
 from stlsynth.cli import main
@@ -61,6 +64,47 @@ def test_bad_config_name_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "built-in: " in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_configs_lists_every_built_in_configuration_with_its_summary(capsys):
+    assert main(["configs"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == config_names()
+    for line, name in zip(lines, config_names(), strict=True):
+        assert line.endswith(config_summary(name))
+
+
+def test_configs_show_prints_the_file_so_that_it_loads_back(tmp_path, capsys):
+    for name in config_names():
+        assert main(["configs", "show", name]) == 0
+        text = capsys.readouterr().out
+        assert text == config_path(name).read_text(encoding="utf-8")
+        copy = tmp_path / f"{name}.toml"
+        copy.write_text(text, encoding="utf-8")
+        assert load_config(copy) == load_config(config_path(name))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["configs", "show", "nonesuch"], "built-in: paper"),
+        (["configs", "show"], "needs the NAME"),
+        (["configs", "remove", "quick"], "invalid choice"),
+    ],
+)
+def test_configs_with_a_bad_name_or_action_is_one_line_and_exit_2(argv, message, capsys):
+    with pytest.raises(SystemExit) if argv[1] == "remove" else contextlib.nullcontext():
+        assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_version_is_the_installed_distributions(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"stlsynth {importlib.metadata.version('stlsynth')}"
+    assert importlib.metadata.version("stlsynth") == stlsynth.__version__
 
 
 def _tracked_files() -> list[Path]:

@@ -30,6 +30,7 @@ from stlsynth.config import (
     dump_config,
     load_config,
     table_keys,
+    with_overrides,
 )
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import SCENARIOS, ReachViaTransit
@@ -706,3 +707,68 @@ def test_extreme_finite_values_are_refused_at_load_naming_the_key(data, key):
     with pytest.raises(ConfigError, match="^" + re.escape(key) + " must be ") as info:
         config_from_dict(data)
     assert "\n" not in str(info.value) and "--" not in str(info.value)
+
+
+TOML_VALUES = st.recursive(
+    st.integers(-(2**63), 2**63 - 1)
+    | st.floats(allow_nan=False)
+    | st.booleans()
+    | st.text(st.characters(codec="utf-8", exclude_categories=["Cs"]), max_size=8),
+    lambda inner: st.lists(inner, max_size=3),
+    max_leaves=6,
+)
+
+
+@given(
+    st.sampled_from(["solve", "train", "cluster", "scenario"]),
+    st.lists(st.from_regex(r"k_[a-z0-9_]{0,8}", fullmatch=True), min_size=1, max_size=3),
+    TOML_VALUES,
+)
+def test_an_override_sets_the_value_that_toml_text_of_it_reads_as(section, path, value):
+    data = {"solve": {"n": 3, "ipopt": {"tol": 1e-6}}, "train": {"epochs": 2}}
+    text = tomli_w.dumps({"v": value})[len("v = ") :].strip()
+    out = with_overrides(data, [f"{section}.{'.'.join(path)}={text}"])
+    table = out[section]
+    for key in path[:-1]:
+        table = table[key]
+    assert table[path[-1]] == value and type(table[path[-1]]) is type(value)
+    assert data == {"solve": {"n": 3, "ipopt": {"tol": 1e-6}}, "train": {"epochs": 2}}
+    untouched = {k: v for k, v in out.items() if k != section}
+    assert untouched == {k: v for k, v in data.items() if k != section}
+
+
+def test_overrides_apply_in_order_and_a_bare_word_is_a_string():
+    out = with_overrides({}, ["solve.n=3", "solve.n = 5", "scenario.name=reach_via_transit"])
+    assert out == {"solve": {"n": 5}, "scenario": {"name": "reach_via_transit"}}
+    assert with_overrides({}, ["train.hidden=[16, 16]"]) == {"train": {"hidden": [16, 16]}}
+
+
+@pytest.mark.parametrize(
+    ("assignment", "message"),
+    [
+        ("solve.n", "override 'solve.n' must be section.key=value"),
+        ("solve=3", "override 'solve=3' must be section.key=value"),
+        ("solve..n=3", "override 'solve..n=3' must be section.key=value"),
+        ("solve.n.x=3", "override 'solve.n.x=3': solve.n is not a table"),
+        ("nope.x=3", "nope: unknown section"),
+    ],
+)
+def test_a_malformed_override_is_one_line_naming_it(assignment, message):
+    with pytest.raises(ConfigError) as info:
+        with_overrides({"solve": {"n": 3}}, [assignment])
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+def test_cli_set_overrides_the_configuration_that_the_run_folder_records(tmp_path, capsys):
+    out = tmp_path / "r"
+    argv = ["solve", "--out", str(out), "--set", "solve.n=2", "--set", "solve.solver=batched"]
+    argv += ["--set", "solve.batched.iterations=5", "--set", "solve.workers=1"]
+    assert main(argv) == 0
+    recorded = load_config(out / "config.toml")
+    assert (recorded.solve.n, recorded.solve.solver) == (2, "batched")
+    assert recorded.solve.batched.iterations == 5
+    capsys.readouterr()
+    assert main(["solve", "--out", str(tmp_path / "s"), "--set", "solve.n=-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["stlsynth: error: solve.n must be >= 1, got -1"]
+    assert not (tmp_path / "s").exists()

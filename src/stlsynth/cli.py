@@ -1,7 +1,8 @@
 """The ``stlsynth`` command line.
 
-Its sub-commands: ``check-spec``; one per stage of :data:`stlsynth.stages.PIPELINE`, built
-from the stage's declaration (:class:`~stlsynth.stages.Stage`); and ``run``, every stage.
+Its sub-commands: ``check-spec``; ``configs``, the built-in configurations; one per stage
+of :data:`stlsynth.stages.PIPELINE`, built from the stage's declaration
+(:class:`~stlsynth.stages.Stage`); and ``run``, every stage.
 
 Errors caused by the user's input (:class:`~stlsynth.errors.StlsynthError`, a missing or
 unreadable file, a bad option) are printed as one line on stderr, and the exit status is 2.
@@ -87,9 +88,9 @@ def _check_spec(args: argparse.Namespace) -> int:
 def _stage_config(stage: Stage, args: argparse.Namespace) -> ExperimentConfig:
     """The configuration a stage's sub-command runs with: ``--config`` (default: the
     built-in quick one for the first stage, the run folder's own for the others), with the
-    keys its options override."""
+    ``--set`` assignments and the keys its options override."""
     from stlsynth.builtin_configs import resolve_config
-    from stlsynth.config import config_from_dict, read_config_dict
+    from stlsynth.config import config_from_dict, read_config_dict, with_overrides
 
     if stage.creates_folder or args.config:
         path = resolve_config(args.config)
@@ -100,7 +101,7 @@ def _stage_config(stage: Stage, args: argparse.Namespace) -> ExperimentConfig:
             raise StlsynthError(
                 f"{path} does not exist: run 'stlsynth {first} --out {args.run}' first"
             )
-    data = read_config_dict(path)
+    data = with_overrides(read_config_dict(path), args.set)
     for argument in stage.arguments:
         value = getattr(args, argument.dest)
         if argument.overrides and value is not None:
@@ -136,12 +137,13 @@ def _run(args: argparse.Namespace) -> int:
     """``stlsynth run``: every stage; Table V and where the report is."""
     from stlsynth import stages
     from stlsynth.builtin_configs import resolve_config
-    from stlsynth.config import load_config
+    from stlsynth.config import config_from_dict, read_config_dict, with_overrides
     from stlsynth.progress import TqdmProgress
     from stlsynth.report import table_metrics
 
     _check_folder(args.out, "--out")
-    config = load_config(resolve_config(args.config))
+    data = with_overrides(read_config_dict(resolve_config(args.config)), args.set)
+    config = config_from_dict(data)
     results = stages.run(config, args.out, force=args.force, progress=TqdmProgress)
     print(table_metrics(results["evaluate"].metrics), end="")
     print(f"report: {results['report']}")
@@ -183,6 +185,45 @@ def _add_check_spec(sub: argparse._SubParsersAction) -> None:
 _CONFIG_HELP = "TOML file or built-in configuration name (default: quick)"
 
 
+def _add_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one key of the configuration (a TOML value, or plain text for a "
+        "string), e.g. --set solve.n=20 --set train.hidden_a=[16,16]; repeatable",
+    )
+
+
+def _configs(args: argparse.Namespace) -> int:
+    """``stlsynth configs [show NAME]``: the built-in configurations, or one's text."""
+    from stlsynth.builtin_configs import config_names, config_path, config_summary
+
+    if args.action == "show":
+        if args.name is None:
+            raise StlsynthError("configs show needs the NAME of a built-in configuration")
+        print(config_path(args.name).read_text(encoding="utf-8"), end="")
+        return 0
+    names = config_names()
+    width = max(map(len, names))
+    for name in names:
+        print(f"{name:<{width}}  {config_summary(name)}")
+    return 0
+
+
+def _add_configs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "configs",
+        help="list the built-in configurations, or print one",
+        description="List the built-in configurations (each usable as --config NAME), or "
+        "print one with 'configs show NAME' to copy and edit it.",
+    )
+    p.add_argument("action", nargs="?", choices=["list", "show"], default="list")
+    p.add_argument("name", nargs="?", help="the configuration to show")
+    p.set_defaults(handler=_configs)
+
+
 def _add_stage(sub: argparse._SubParsersAction, stage: Stage) -> None:
     """The sub-command of ``stage``: its folder, configuration, ``--force`` and options."""
     description = stage.description or stage.help[0].upper() + stage.help[1:] + "."
@@ -197,6 +238,7 @@ def _add_stage(sub: argparse._SubParsersAction, stage: Stage) -> None:
         p.add_argument(
             a.flag, dest=a.dest, type=a.type, choices=a.choices, default=a.default, help=a.help
         )
+    _add_set(p)
     if stage.force_help is not None:
         p.add_argument("--force", action="store_true", help=stage.force_help)
     p.set_defaults(handler=functools.partial(_run_stage, stage))
@@ -212,6 +254,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )
     runp.add_argument("--config", help=_CONFIG_HELP)
     runp.add_argument("--out", default="runs/quick", help="run folder (default: runs/quick)")
+    _add_set(runp)
     runp.add_argument("--force", action="store_true", help="recompute every stage")
     runp.set_defaults(handler=_run)
 
@@ -219,9 +262,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``stlsynth`` command: ``check-spec``, one sub-command
     per stage of :data:`stlsynth.stages.PIPELINE`, and ``run``."""
+    from stlsynth import __version__
+
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"stlsynth {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_check_spec(sub)
+    _add_configs(sub)
     for stage in PIPELINE:
         _add_stage(sub, stage)
     _add_run(sub)

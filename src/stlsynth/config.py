@@ -22,12 +22,14 @@ in use. Thread counts do count: torch's floating-point results depend on them.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import os
 import tomllib
 import typing
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -72,6 +74,7 @@ __all__ = [
     "read_config_dict",
     "stage_key",
     "table_keys",
+    "with_overrides",
 ]
 
 
@@ -575,6 +578,54 @@ def read_config_dict(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: nested deeper than {MAX_DEPTH} levels") from None
     _check_layout(data)
     return data
+
+
+def with_overrides(data: dict[str, Any], assignments: Sequence[str]) -> dict[str, Any]:
+    """``data`` (the nested dicts of a configuration) with ``key=value`` assignments applied.
+
+    Parameters
+    ----------
+    data
+        As :func:`read_config_dict` returns it; not changed.
+    assignments
+        Each ``section.key=value`` (``solve.n=20``, ``solve.ipopt.max_iter=100``,
+        ``train.hidden_a=[16, 16]``): the key is a dotted path through the tables, the
+        value a TOML value, or, where it is not one, the text itself (``scenario.name=x``).
+
+    Returns
+    -------
+    dict
+        A new nested dict; its values are checked by :func:`config_from_dict`.
+
+    Raises
+    ------
+    ConfigError
+        For an assignment without ``=`` or a dotted key, or one whose path passes through
+        a value that is not a table.
+    """
+    out = copy.deepcopy(data)
+    for text in assignments:
+        key, sep, raw = text.partition("=")
+        path = [part.strip() for part in key.split(".")]
+        if not sep or len(path) < 2 or not all(path):
+            raise ConfigError(f"override {text!r} must be section.key=value")
+        table = out
+        for depth, part in enumerate(path[:-1]):
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                where = ".".join(path[: depth + 1])
+                raise ConfigError(f"override {text!r}: {where} is not a table")
+        table[path[-1]] = _toml_value(raw.strip())
+    _check_layout(out)
+    return out
+
+
+def _toml_value(text: str) -> Any:
+    """The TOML value ``text`` stands for, else ``text`` itself (a bare word is a string)."""
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return text
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
