@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # OpenMP threads that spin-wait make small kernels ~70x slower on 2-core machines.
 export OMP_WAIT_POLICY ?= passive
 
-.PHONY: install test test-slow bench demo docs lint format clean
+.PHONY: install test test-slow test-wheel bench demo docs lint format clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ test: $(VENV)/.installed
 
 test-slow: $(VENV)/.installed
 	$(PY) -m pytest -m slow -q || [ $$? -eq 5 ]  # exit 5: no test is marked slow yet
+
+# The wheel in a fresh virtual environment outside the repository (one slow test).
+test-wheel: $(VENV)/.installed
+	$(PY) -m pytest -m slow -q tests/test_wheel.py
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_robustness.py
