@@ -16,8 +16,8 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 install: $(VENV)/.installed
 
 test: $(VENV)/.installed
-	$(VENV)/bin/ruff check src tests benchmarks examples
-	$(VENV)/bin/ruff format --check src tests benchmarks examples
+	$(VENV)/bin/ruff check src tests benchmarks examples docs
+	$(VENV)/bin/ruff format --check src tests benchmarks examples docs
 	$(PY) -m pytest -m "not slow" -q
 
 test-slow: $(VENV)/.installed
@@ -40,12 +40,12 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/stlsynth run --config configs/quick.toml --out runs/quick
 
 lint: $(VENV)/.installed
-	$(VENV)/bin/ruff check src tests benchmarks examples
-	$(VENV)/bin/ruff format --check src tests benchmarks examples
+	$(VENV)/bin/ruff check src tests benchmarks examples docs
+	$(VENV)/bin/ruff format --check src tests benchmarks examples docs
 
 format: $(VENV)/.installed
-	$(VENV)/bin/ruff format src tests benchmarks examples
-	$(VENV)/bin/ruff check --fix src tests benchmarks examples
+	$(VENV)/bin/ruff format src tests benchmarks examples docs
+	$(VENV)/bin/ruff check --fix src tests benchmarks examples docs
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis site

@@ -9,8 +9,11 @@ nav:
   - Getting started: index.md
   - The method: method.md
   - The paper's experiment: scenario.md
+  - Results: results.md
   - Architecture: architecture.md
   - API reference: api.md
+hooks:
+  - docs/hooks.py
 plugins:
   - search
   - mkdocstrings:

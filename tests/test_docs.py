@@ -4,6 +4,7 @@ public class and function has a docstring to render."""
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 import re
@@ -75,3 +76,29 @@ def test_every_public_class_and_function_has_a_docstring():
 def test_the_api_page_names_only_modules_that_exist():
     for name in _documented_modules():
         importlib.import_module(name)
+
+
+def _hooks():
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_recorded_run_renders_its_own_metrics_on_the_results_page():
+    hooks = _hooks()
+    records = hooks.records()
+    assert "quick" in records
+    page = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+    assert hooks.MARKER in page
+    rendered = hooks.on_page_markdown(page, _Page("results.md"), None, None)
+    for record in records.values():
+        for name, row in record["evaluate"]["metrics"].items():
+            assert f"{row['accuracy']:.3f} [{row['accuracy_ci_low']:.3f}" in rendered, name
+        assert record["command"] in rendered and record["commit"] in rendered
+    assert hooks.on_page_markdown(page, _Page("index.md"), None, None) == page
+
+
+class _Page:
+    def __init__(self, src_path):
+        self.file = type("File", (), {"src_path": src_path})()

@@ -1,0 +1,53 @@
+"""MkDocs hook: the results page, rendered from the recorded runs (``docs/results/*.json``,
+written by ``docs/record_run.py``) with the report's own table renderers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from stlsynth.report import table_metrics, table_vs_single
+from stlsynth.results import EvaluateResult
+
+RESULTS = Path(__file__).parent / "results"
+MARKER = "<!-- recorded runs -->"
+
+
+def records() -> dict[str, dict]:
+    """Every recorded run by name, in name order."""
+    return {
+        p.stem: json.loads(p.read_text(encoding="utf-8")) for p in sorted(RESULTS.glob("*.json"))
+    }
+
+
+def metrics_table(record: dict) -> str:
+    """Table V of a recorded run (markdown), as its report shows it."""
+    return table_metrics(EvaluateResult.from_json(record["evaluate"]).metrics)
+
+
+def render(record: dict) -> str:
+    """A recorded run's section of the results page."""
+    evaluate = EvaluateResult.from_json(record["evaluate"])
+    lines = [
+        f"## {record['title']}",
+        "",
+        f"`{record['command']}` at commit `{record['commit']}`, {record['wall']}, on "
+        f"{record['machine']}; {evaluate.n_test} test instances, gamma = {evaluate.gamma}.",
+        "",
+    ]
+    clusters = record.get("clusters")
+    if clusters:
+        sizes = " / ".join(str(s) for s in clusters["sizes"])
+        lines += [f"{clusters['n_trajectories']} optimal trajectories in "
+                  f"{clusters['n_clusters']} clusters ({sizes}).", ""]  # fmt: skip
+    lines += [table_metrics(evaluate.metrics), "", "Each policy against the single RNN alone:"]
+    lines += ["", table_vs_single(evaluate.vs_single), "", "Its configuration:", ""]
+    lines += ["```toml", record["config_toml"].rstrip(), "```", ""]
+    return "\n".join(lines)
+
+
+def on_page_markdown(markdown: str, page, config, files) -> str:
+    """Replace the marker of ``results.md`` by every recorded run."""
+    if page.file.src_path != "results.md":
+        return markdown
+    return markdown.replace(MARKER, "\n".join(render(r) for r in records().values()))
