@@ -37,7 +37,7 @@ docs: $(VENV)/.installed
 	$(VENV)/bin/mkdocs build --strict --quiet
 
 demo: $(VENV)/.installed
-	$(VENV)/bin/stlsynth run --config configs/quick.toml --out runs/quick
+	$(VENV)/bin/stlsynth run --config quick --out runs/quick
 
 lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check src tests benchmarks examples docs

@@ -7,10 +7,15 @@ theme:
   name: readthedocs
 nav:
   - Getting started: index.md
+  - The STL toolkit: stl.md
+  - Command line: cli.md
+  - Configuration: configuration.md
   - The method: method.md
   - The paper's experiment: scenario.md
   - Results: results.md
+  - Benchmarks: benchmarks.md
   - Architecture: architecture.md
+  - Development: development.md
   - API reference: api.md
 hooks:
   - docs/hooks.py

@@ -102,3 +102,12 @@ def test_every_recorded_run_renders_its_own_metrics_on_the_results_page():
 class _Page:
     def __init__(self, src_path):
         self.file = type("File", (), {"src_path": src_path})()
+
+
+def test_the_readme_headline_table_is_the_recorded_quick_run():
+    hooks = _hooks()
+    record = hooks.records()["quick"]
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert hooks.metrics_table(record) in readme
+    for how in ("command", "commit", "wall"):
+        assert record[how] in readme
