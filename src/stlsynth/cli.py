@@ -192,7 +192,7 @@ def _add_set(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="SECTION.KEY=VALUE",
         help="override one key of the configuration (a TOML value, or plain text for a "
-        "string), e.g. --set solve.n=20 --set train.hidden_a=[16,16]; repeatable",
+        "string), e.g. --set solve.n=20 --set classify.hidden_a=[16,16]; repeatable",
     )
 
 
@@ -210,6 +210,31 @@ def _configs(args: argparse.Namespace) -> int:
     for name in names:
         print(f"{name:<{width}}  {config_summary(name)}")
     return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    """``stlsynth export``: a trained policy of a run folder as one ONNX file."""
+    from stlsynth.export import export_run
+
+    _check_folder(args.run, "--run")
+    print(export_run(args.run, args.policy, args.out))
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a trained policy as one ONNX file (classifier and every controller)",
+        description="Write a trained policy of a run folder as one ONNX model that runs with "
+        "onnxruntime alone: inputs x, environment and the recurrent state (zeros at the first "
+        "step), outputs u and the next state; the specification, horizon, control bounds and "
+        "configuration hash are in its metadata.",
+    )
+    p.add_argument("--run", required=True, help="the run folder")
+    p.add_argument("--policy", choices=["single", "clustered", "refined"], default="clustered")
+    p.add_argument("--format", choices=["onnx"], default="onnx")
+    p.add_argument("--out", default=None, help="the file to write (default: RUN/POLICY.onnx)")
+    p.set_defaults(handler=_export)
 
 
 def _add_configs(sub: argparse._SubParsersAction) -> None:
@@ -272,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     for stage in PIPELINE:
         _add_stage(sub, stage)
     _add_run(sub)
+    _add_export(sub)
     return parser
 
 

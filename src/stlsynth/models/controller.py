@@ -176,7 +176,7 @@ class RNNController(Controller):
     def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
         ``(h,)`` otherwise."""
-        h = x0.new_zeros(len(x0), self.hidden)
+        h = x0.new_zeros(x0.shape[0], self.hidden)  # not len(): export keeps B symbolic
         return (h, h.clone()) if self.cell_type == "lstm" else (h,)
 
     def step(

@@ -32,6 +32,10 @@ def canonical_order(params: torch.Tensor) -> torch.Tensor:
     are more than two; summing in a canonical order makes the outputs exactly equal under
     any permutation.
     """
+    if torch.onnx.is_in_onnx_export():
+        # ONNX has no stable sort: an exported model sums in the order given, which
+        # changes the sums only by rounding.
+        return params
     out = params
     for j in reversed(range(params.shape[-1])):  # stable sorts, last key first
         idx = torch.sort(out[..., j], dim=-1, stable=True).indices

@@ -51,6 +51,12 @@ class Scenario(ABC):
             shape (N_obs, 3), or a CasADi matrix (N_obs, 3) of symbols for an NLP.
         """
 
+    def spec_text(self) -> str:
+        """The specification as text in stlsynth's syntax (for reports and exported
+        models). The default prints the formula of one sampled instance; scenarios whose
+        predicates have names return the text over those names."""
+        return str(self.spec(self.sample(1, np.random.default_rng(0)).params[0]))
+
     @abstractmethod
     def stage_cost(self, u: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
         """``g(x_k, u_k)`` for controls (..., n_u) -> (...); ``eps`` smooths it at 0."""

@@ -1,0 +1,154 @@
+"""ONNX export: the exported policy gives torch's controls, step by step, on 1 000 random
+instances over the whole horizon (onnxruntime), keeps the classifier's first choice, and
+carries its metadata; what cannot be exported is refused in one line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.errors import StlsynthError
+from stlsynth.models import (
+    ClassifierSwitch,
+    DeepSetsClassifier,
+    RNNController,
+    Robustness,
+    SimulateSelect,
+    SinglePolicy,
+    rollout,
+)
+from stlsynth.scenarios import make_scenario
+from stlsynth.train import ControllerOptions
+
+ort = pytest.importorskip("onnxruntime")
+export = pytest.importorskip("stlsynth.export")
+
+SCENARIO = make_scenario("reach_via_transit")
+
+
+def _instances(n, seed):
+    inst = SCENARIO.sample(n, np.random.default_rng(seed))
+    return torch.as_tensor(inst.x0, dtype=torch.float32), torch.as_tensor(
+        inst.params, dtype=torch.float32
+    )
+
+
+def _controller(seed, cell, x0, params):
+    options = ControllerOptions(seed=seed, hidden=12, cell=cell)
+    controller = RNNController.for_system(SCENARIO.system, options, params.shape[2])
+    controller.fit_normalization(x0, params)
+    return controller.eval()
+
+
+@pytest.fixture(scope="module")
+def switch(tmp_path_factory):
+    """A classifier over an LSTM, a GRU and a plain RNN controller (untrained: the
+    arithmetic, not the training, is under test), exported."""
+    x0, params = _instances(200, 0)
+    controllers = [
+        _controller(k, cell, x0, params) for k, cell in enumerate(["lstm", "gru", "rnn"])
+    ]
+    torch.manual_seed(0)
+    classifier = DeepSetsClassifier(SCENARIO.system.n_x, 3, params.shape[2], hidden_a=(16,))
+    classifier.fit_normalization(x0, params)
+    policy = ClassifierSwitch(classifier.eval(), controllers)
+    path = tmp_path_factory.mktemp("export") / "policy.onnx"
+    meta = {"spec": SCENARIO.spec_text(), "horizon": SCENARIO.horizon}
+    export.to_onnx(policy, path, n_x=SCENARIO.system.n_x, n_param=3, metadata=meta)
+    return policy, path
+
+
+def _onnx_controls(path, X, params):
+    """Controls (B, T, n_u) of the ONNX model fed the states ``X`` (B, T+1, n_x)."""
+    session = ort.InferenceSession(str(path))
+    size = int(export.read_metadata(path)["state_size"])
+    state = np.zeros((len(X), size), np.float32)
+    controls = []
+    for k in range(X.shape[1] - 1):
+        feed = {"x": X[:, k].numpy(), "environment": params.numpy(), "state": state}
+        u, state = session.run(None, feed)
+        controls.append(u)
+    return np.stack(controls, 1)
+
+
+def test_exported_switch_gives_torchs_controls_on_1000_instances_over_the_horizon(switch):
+    policy, path = switch
+    x0, params = _instances(1000, 1)
+    with torch.no_grad():
+        X, U = rollout(policy, SCENARIO.system, x0, params, SCENARIO.horizon)
+    assert len(set(policy.choose(x0, params).tolist())) == 3  # every controller is used
+    np.testing.assert_allclose(_onnx_controls(path, X, params), U.numpy(), rtol=0, atol=1e-5)
+
+
+def test_exported_model_runs_closed_loop_like_the_rollout(switch):
+    policy, path = switch
+    x0, params = _instances(100, 2)
+    with torch.no_grad():
+        X, _ = rollout(policy, SCENARIO.system, x0, params, SCENARIO.horizon)
+    session = ort.InferenceSession(str(path))
+    state = np.zeros((100, int(export.read_metadata(path)["state_size"])), np.float32)
+    x = x0
+    for _ in range(SCENARIO.horizon):
+        feed = {"x": x.numpy(), "environment": params.numpy(), "state": state}
+        u, state = session.run(None, feed)
+        with torch.no_grad():
+            x = SCENARIO.system.step(x, torch.as_tensor(u))
+    np.testing.assert_allclose(x.numpy(), X[:, -1].numpy(), rtol=0, atol=1e-3)
+
+
+def test_the_first_step_choice_is_kept_whatever_the_environment_says_later(switch):
+    policy, path = switch
+    x0, params = _instances(300, 3)
+    session = ort.InferenceSession(str(path))
+    state = np.zeros((300, int(export.read_metadata(path)["state_size"])), np.float32)
+    _, state = session.run(None, {"x": x0.numpy(), "environment": params.numpy(), "state": state})
+    chosen = state[:, 1:4].argmax(1)
+    np.testing.assert_array_equal(chosen, policy.choose(x0, params).numpy())
+    assert set(np.unique(state[:, 1:4])) <= {0.0, 1.0} and (state[:, 1:4].sum(1) == 1).all()
+    other = params[torch.randperm(300)]
+    _, later = session.run(None, {"x": x0.numpy(), "environment": other.numpy(), "state": state})
+    np.testing.assert_array_equal(later[:, :4], state[:, :4])
+
+
+def test_exported_controls_do_not_depend_on_the_order_of_the_obstacles(switch):
+    _, path = switch
+    x0, params = _instances(200, 4)
+    session = ort.InferenceSession(str(path))
+    state = np.zeros((200, int(export.read_metadata(path)["state_size"])), np.float32)
+    u, _ = session.run(None, {"x": x0.numpy(), "environment": params.numpy(), "state": state})
+    flipped = params.flip(1).numpy()
+    v, _ = session.run(None, {"x": x0.numpy(), "environment": flipped, "state": state})
+    np.testing.assert_allclose(u, v, rtol=0, atol=1e-5)
+
+
+def test_metadata_holds_what_a_deployment_needs(switch):
+    from stlsynth import __version__
+
+    meta = export.read_metadata(switch[1])
+    assert meta["spec"] == SCENARIO.spec_text() and meta["horizon"] == str(SCENARIO.horizon)
+    assert meta["stlsynth_version"] == __version__ and meta["n_controllers"] == "3"
+    states = 12 * 2 + 12 + 12  # LSTM (h, c), GRU h, RNN h
+    assert int(meta["state_size"]) == 1 + 3 + states
+
+
+def test_a_single_policy_exports_and_a_simulate_select_is_refused(tmp_path):
+    x0, params = _instances(64, 5)
+    controller = _controller(7, "lstm", x0, params)
+    path = export.to_onnx(SinglePolicy(controller), tmp_path / "single.onnx", n_x=5, n_param=3)
+    with torch.no_grad():
+        X, U = rollout(SinglePolicy(controller), SCENARIO.system, x0, params, SCENARIO.horizon)
+    np.testing.assert_allclose(_onnx_controls(path, X, params), U.numpy(), rtol=0, atol=1e-5)
+    select = SimulateSelect([controller, controller], Robustness())
+    with pytest.raises(TypeError, match="a SimulateSelect cannot be exported"):
+        export.to_onnx(select, tmp_path / "x.onnx", n_x=5, n_param=3)
+    assert not (tmp_path / "x.onnx").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"not onnx at all", b"\x08\x07" * 10])
+def test_reading_a_file_that_is_not_an_exported_policy_is_one_line(tmp_path, content):
+    path = tmp_path / "bad.onnx"
+    path.write_bytes(content)
+    with pytest.raises(StlsynthError, match=r"bad\.onnx") as info:
+        export.read_metadata(path)
+    assert "\n" not in str(info.value)
