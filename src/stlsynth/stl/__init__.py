@@ -26,6 +26,7 @@ from stlsynth.stl.formula import (
     Until,
     check_length,
 )
+from stlsynth.stl.monitor import OnlineMonitor, Verdict
 from stlsynth.stl.parse import MAX_LENGTH, parse
 from stlsynth.stl.predicates import Box, Circle, FunctionPredicate, Halfspace, comparison
 from stlsynth.stl.robustness import check_signal, robustness, robustness_trace, satisfied
@@ -47,11 +48,13 @@ __all__ = [
     "Implies",
     "Interval",
     "Not",
+    "OnlineMonitor",
     "Or",
     "Predicate",
     "Semantics",
     "Smooth",
     "Until",
+    "Verdict",
     "check_evaluation",
     "check_length",
     "check_signal",
