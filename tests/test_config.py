@@ -208,7 +208,7 @@ def test_an_inline_field_whose_keys_collide_with_its_holder_is_refused():
 
 
 # Free text, or a name looked up in a registry that plugins extend.
-OPEN_STRINGS = {"solve.ray_address", "scenario.name"}
+OPEN_STRINGS = {"solve.ray_address", "scenario.name", "train.controller_class"}
 
 
 def test_every_string_key_with_a_closed_set_of_values_is_a_literal_checked_at_load():
@@ -604,7 +604,8 @@ def _out_of_range(rule: Any, tp: Any, default: Any) -> st.SearchStrategy | None:
         entry_tp = typing.get_args(tp)[0]
         inner = [_out_of_range(r, entry_tp, None) for r in rule.rules]
         bad = st.one_of([s for s in inner if s is not None])
-        entries = list(default) or [None]
+        shape = [a for a in typing.get_args(tp) if a is not Ellipsis]
+        entries = (list(default) if default is not None else _default_of(tuple(shape))) or [None]
         return st.tuples(st.integers(0, len(entries) - 1), bad).map(
             lambda iv: _with(_thaw(entries), *iv)
         )
@@ -693,6 +694,15 @@ def test_cli_solve_refuses_the_probes_config_files_in_one_line(tmp_path, capsys,
         ({"solve": {"batched": {"lr": 1e308}}}, "solve.batched.lr"),
         ({"solve": {"ipopt": {"temperature": 1e308}}}, "solve.ipopt.temperature"),
         ({"refine": {"lr": 1e308}}, "refine.lr"),
+        ({"scenario": {"clearance": 1e308}}, "scenario.clearance"),
+        ({"scenario": {"horizon": 2**31}}, "scenario.horizon"),
+        ({"scenario": {"init_speed": [-1e308, 1.0]}}, "scenario.init_speed[0]"),
+        (
+            {"scenario": {"workspace": [[-1e308, -1e308], [1e308, 1e308]]}},
+            "scenario.workspace[0][0]",
+        ),
+        ({"scenario": {"max_tries": 2**40}}, "scenario.max_tries"),
+        ({"scenario": {"obstacle_radius": [1.0, 1e308]}}, "scenario.obstacle_radius[1]"),
         ({"train": {"finetune_lr": 1e308}}, "train.finetune_lr"),
         ({"cluster": {"weights": [0, 0, 0, 0, 0]}}, "cluster.weights"),
         ({"cluster": {"kmax": 2**62}}, "cluster.kmax"),

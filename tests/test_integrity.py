@@ -250,3 +250,37 @@ def test_a_stale_lock_file_of_a_dead_pid_is_taken_over(tmp_path):
     (tmp_path / LOCK).write_bytes(b"\x00garbage")
     with run_lock(tmp_path):
         assert (tmp_path / LOCK).read_text().strip() == str(os.getpid())
+
+
+def test_a_folder_in_place_of_the_lock_file_is_one_line_naming_it(tmp_path):
+    (tmp_path / LOCK).mkdir()
+    with pytest.raises(StlsynthError, match=r"\.lock is not a file but must become one"):
+        with run_lock(tmp_path):
+            pass
+
+
+def test_a_refused_command_in_a_new_folder_leaves_no_folder_behind(tmp_path):
+    target = tmp_path / "new" / "run"
+    with pytest.raises(ValueError, match="refused"):
+        with run_lock(target, create=True):
+            raise ValueError("refused")
+    assert not target.exists()
+    with run_lock(target, create=True):
+        (target / "kept.txt").write_text("x")
+    assert (target / "kept.txt").is_file()
+
+
+def test_a_file_in_place_of_the_shard_folder_is_one_line_naming_it(tmp_path):
+    from stlsynth.data import ShardStore
+
+    (tmp_path / "solve").write_text("")
+    with pytest.raises(StlsynthError, match=r"solve is not a folder but must be one"):
+        ShardStore(tmp_path / "solve", "abc", n_items=4, shard_size=2)
+
+
+def test_a_folder_in_place_of_a_model_file_says_so(tmp_path):
+    from stlsynth.checkpoints import load_module
+
+    (tmp_path / "single.safetensors").mkdir()
+    with pytest.raises(StlsynthError, match="is not a file"):
+        load_module(tmp_path / "single.safetensors")

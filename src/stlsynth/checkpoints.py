@@ -305,7 +305,8 @@ def load_module(path: str | Path, kind: type[Model] | None = None) -> tuple[Mode
         )
     path = Path(path)
     if not path.is_file():
-        raise StlsynthError(f"model file {str(path)!r} does not exist")
+        what = "is not a file" if path.exists() else "does not exist"
+        raise StlsynthError(f"model file {str(path)!r} {what}")
     try:
         arch, meta, tensors = _read_verified(path)
         _check_tensors(_build(arch, kind, "meta"), tensors)

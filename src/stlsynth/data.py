@@ -356,6 +356,8 @@ class ShardStore:
         self.config_hash = config_hash
         self.n_items = n_items
         self.shard_size = shard_size
+        if self.folder.exists() and not self.folder.is_dir():
+            raise StlsynthError(f"{self.folder} is not a folder but must be one: move or delete it")
         self.folder.mkdir(parents=True, exist_ok=True)
         manifest = self._read_manifest()
         if manifest is None:

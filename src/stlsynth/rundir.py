@@ -466,7 +466,8 @@ def _verified(run_dir: Path, name: str) -> tuple[bytes, str | None]:
     """The content of ``run_dir/name`` and its recorded key, once checked."""
     path, stage = run_dir / name, stage_of(name)
     if not path.is_file():
-        raise StlsynthError(f"{path} does not exist: run the {stage} stage first")
+        what = "is not a file" if path.exists() else "does not exist"
+        raise StlsynthError(f"{path} {what}: run the {stage} stage first")
     data = path.read_bytes()
     versions = _read_ledger(run_dir).get(name)
     if not versions:
@@ -532,18 +533,25 @@ def run_lock(run_dir: str | Path, *, create: bool = False) -> Iterator[None]:
         does not exist and ``create`` is false.
     """
     run_dir = Path(run_dir)
+    created = create and not run_dir.exists()
     if create:
         run_dir.mkdir(parents=True, exist_ok=True)
     elif not run_dir.is_dir():
         raise StlsynthError(f"run folder {run_dir} does not exist: run the solve stage first")
     path = (run_dir / LOCK).resolve()
+    if path.exists() and not path.is_file():
+        raise StlsynthError(f"{path} is not a file but must become one: move or delete it")
     if path in _held:
         fd, depth = _held[path]
         _held[path] = (fd, depth + 1)
     else:
         _held[path] = (_acquire(path), 1)
+    failed = False
     try:
         yield
+    except BaseException:
+        failed = True
+        raise
     finally:
         fd, depth = _held.pop(path)
         if depth > 1:
@@ -551,6 +559,8 @@ def run_lock(run_dir: str | Path, *, create: bool = False) -> Iterator[None]:
         else:
             path.unlink(missing_ok=True)  # before unlocking: see _acquire
             os.close(fd)
+            if created and failed and not any(run_dir.iterdir()):
+                run_dir.rmdir()  # a refused command leaves no empty folder behind
 
 
 def locked(create: bool = False) -> Callable[[F], F]:

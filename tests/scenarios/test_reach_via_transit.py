@@ -13,7 +13,7 @@ import torch
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import ReachViaTransit, make_scenario
 from stlsynth.stl import Smooth, parse, robustness, to_casadi
-from stlsynth.systems import rollout
+from stlsynth.systems import trajectory
 
 matplotlib.use("Agg")
 
@@ -208,7 +208,8 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
         [rng.uniform(lo, hi, size=(200, 8, 2)), np.where(rng.random((200, 8, 2)) < 0.5, lo, hi)]
     )
     for i in np.nonzero(steps)[0]:
-        X = rollout(sc.system, torch.from_numpy(np.tile(inst.x0[i], (400, 1))), torch.from_numpy(u))
+        x0 = torch.from_numpy(np.tile(inst.x0[i], (400, 1)))
+        X = trajectory(sc.system, x0, torch.from_numpy(u))
         p = X[:, steps[i], :2].numpy()
         dist = np.linalg.norm(p[:, None, :] - inst.params[i, None, :, :2], axis=-1)
         assert (dist < inst.params[i, None, :, 2]).any(1).all()

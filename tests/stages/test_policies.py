@@ -138,3 +138,55 @@ def test_train_refuses_a_classifier_trained_for_another_configuration(folder, tm
         r"configuration: recompute the classify stage or delete the file",
     ):
         train.run(config_from_dict(TINY), rundir.path)
+
+
+@pytest.fixture
+def named(folder, tmp_path):
+    """The folder's checkpoints, each recording the name its stage trains it under."""
+    rundir = RunDir(tmp_path / "named")
+    for policy in ("clustered", "refined"):
+        save_module(rundir.classifier(policy), load_module(folder[0].classifier(policy))[0], {})
+    names = {
+        rundir.controller("single"): "single",
+        rundir.controller("clustered", 1): "cluster-1",
+        rundir.controller("clustered", 2): "cluster-2",
+        rundir.controller("refined", 1): "cluster-1",  # kept from the train stage
+        rundir.controller("refined", 2): "refine1-cluster-2",
+        rundir.controller("refined", 2, round=1): "refine1-cluster-2",
+    }
+    for seed, (path, name) in enumerate(names.items()):
+        save_module(path, _controller(seed), {"epoch": 1, "name": name})
+    return rundir
+
+
+def test_checkpoints_under_the_names_their_stages_give_them_load(named):
+    for name in ("single", "clustered", "refined"):
+        load_policy(named, name)
+    assert len(load_policy(named, "refined_rounds", "simulate", rounds=1).controllers) == 3
+
+
+@pytest.mark.parametrize(
+    ("source", "target", "policy"),
+    [
+        (("clustered", 1), ("clustered", 2), "clustered"),
+        (("clustered", 2), ("clustered", 1), "clustered"),
+        (("refined", 2), ("refined", 1), "refined"),
+        (("clustered", 1), ("single",), "single"),
+        (("single",), ("refined", 2), "refined"),
+    ],
+)
+def test_a_controller_copied_over_another_is_refused_naming_the_file(named, source, target, policy):
+    src, dst = named.controller(*source), named.controller(*target)
+    dst.write_bytes(src.read_bytes())
+    with pytest.raises(StlsynthError) as info:
+        load_policy(named, policy)
+    message = str(info.value)
+    assert message.startswith(str(dst)) and "holds the controller trained as" in message
+    assert "\n" not in message
+
+
+def test_a_round_checkpoint_of_another_round_is_refused(named):
+    path = named.controller("refined", 2, round=2)
+    path.write_bytes(named.controller("refined", 2, round=1).read_bytes())
+    with pytest.raises(StlsynthError, match="trained as 'refine1-cluster-2'"):
+        load_policy(named, "refined_rounds", "simulate", rounds=2)

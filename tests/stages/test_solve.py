@@ -289,3 +289,18 @@ def test_solve_raises_when_every_instance_failed_after_writing_the_results(tmp_p
         solve.run(config, tmp_path, executor=_Exec(1))
     written = OptimalSet.load(RunDir(tmp_path).optimal)
     assert len(written) == 2 and written.failed.all()
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [{"n_obstacles": 1000}, {"clearance": 1e6}, {"max_tries": 1, "n_obstacles": 8}],
+)
+def test_a_scenario_that_cannot_draw_an_instance_is_refused_before_anything_is_written(
+    tmp_path, scenario
+):
+    config = config_from_dict({**TINY, "scenario": scenario})
+    out = tmp_path / "run"
+    with pytest.raises(ConfigError, match="could not place") as info:
+        solve.run(config, out)
+    assert "\n" not in str(info.value)
+    assert not out.exists()

@@ -42,6 +42,9 @@ __all__ = ["ReachViaTransit"]
 # safe dataclass defaults, which RUF009 cannot tell through the alias).
 _Rect = tuple[tuple[float, float], tuple[float, float]]
 
+#: Coordinates, speeds and distances stay within +-10**6 (squares of them stay finite).
+_PLACE = between(-1e6, 1e6)
+
 
 def _box_distance(points: np.ndarray, rect: _Rect) -> np.ndarray:
     """Euclidean distance from points (..., 2) to a box (0 inside)."""
@@ -83,8 +86,8 @@ class ReachViaTransit(Scenario):
         docs/scenario.md rejects a disc on the goal. ``False`` is the paper's sampler as
         docs/scenario.md fixes it; the other draws are the same either way.
     max_tries
-        Rejection-sampling draws allowed per instance (>= 1) before giving up with a
-        ConfigError.
+        Rejection-sampling draws allowed per instance (>= 1): initial states, and discs
+        over all of them together, before giving up with a ConfigError.
     workspace
         The box the plots show and the obstacle radius must fit in.
     mass, inertia, u_min, u_max
@@ -92,25 +95,29 @@ class ReachViaTransit(Scenario):
         ``u_min`` entry below its ``u_max`` entry).
     """
 
-    horizon: int = option(25, at_least(1))
+    horizon: int = option(25, at_least(1), at_most(10_000))
     gamma: float = option(0.01, at_least(0), at_most(1e3))
     R: tuple[float, float] = option((10.0, 1.0), each(positive(), at_most(1e6)))
-    init_position: _Rect = option(((2.0, 1.0), (12.0, 2.0)), box())  # noqa: RUF009
+    init_position: _Rect = option(((2.0, 1.0), (12.0, 2.0)), box(), each(each(_PLACE)))  # noqa: RUF009
     init_theta: tuple[float, float] = option(
         (-math.pi, math.pi), each(between(-10 * math.pi, 10 * math.pi)), ordered()
     )
-    init_speed: tuple[float, float] = option((0.5, 1.0), ordered())
-    goal: _Rect = option(((6.0, 14.0), (10.0, 16.0)), box())  # noqa: RUF009
+    init_speed: tuple[float, float] = option((0.5, 1.0), ordered(), each(_PLACE))
+    goal: _Rect = option(((6.0, 14.0), (10.0, 16.0)), box(), each(each(_PLACE)))  # noqa: RUF009
     transits: tuple[_Rect, ...] = option(
-        (((0.0, 7.0), (3.0, 10.0)), ((13.0, 7.0), (16.0, 10.0))), non_empty(), each(box())
+        (((0.0, 7.0), (3.0, 10.0)), ((13.0, 7.0), (16.0, 10.0))),
+        non_empty(),
+        each(box(), each(each(_PLACE))),
     )
     n_obstacles: int = option(2, at_least(0), at_most(1000))
-    obstacle_region: _Rect = option(((2.0, 3.0), (14.0, 14.0)), box())  # noqa: RUF009
-    obstacle_radius: tuple[float, float] = option((1.5, 2.0), each(positive()), ordered())
-    clearance: float = option(0.25, at_least(0))
+    obstacle_region: _Rect = option(((2.0, 3.0), (14.0, 14.0)), box(), each(each(_PLACE)))  # noqa: RUF009
+    obstacle_radius: tuple[float, float] = option(
+        (1.5, 2.0), each(positive(), at_most(1e6)), ordered()
+    )
+    clearance: float = option(0.25, at_least(0), at_most(1e6))
     reject_infeasible: bool = True
-    max_tries: int = option(10_000, at_least(1))
-    workspace: _Rect = option(((0.0, 0.0), (16.0, 16.0)), box())  # noqa: RUF009
+    max_tries: int = option(10_000, at_least(1), at_most(1_000_000))
+    workspace: _Rect = option(((0.0, 0.0), (16.0, 16.0)), box(), each(each(_PLACE)))  # noqa: RUF009
     mass: float = option(10.0, positive(), at_least(1e-6), at_most(1e6))
     inertia: float = option(100.0, positive(), at_least(1e-6), at_most(1e6))
     u_min: tuple[float, float] = option((-2.0, -10.0), each(between(-1e6, 1e6)))
@@ -170,14 +177,14 @@ class ReachViaTransit(Scenario):
         (cx0, cy0), (cx1, cy1) = self.obstacle_region
         rmin, rmax = self.obstacle_radius
         regions = (*self.transits, self.goal)
+        budget = self.max_tries  # disc draws, over every attempt of this instance
         for _ in range(self.max_tries):
             p = np.array([rng.uniform(px0, px1), rng.uniform(py0, py1)])
             theta = rng.uniform(*self.init_theta)
             speed = rng.uniform(*self.init_speed)
             discs: list[np.ndarray] = []
-            tries_left = self.max_tries
-            while len(discs) < self.n_obstacles and tries_left > 0:
-                tries_left -= 1
+            while len(discs) < self.n_obstacles and budget > 0:
+                budget -= 1
                 c = np.array([rng.uniform(cx0, cx1), rng.uniform(cy0, cy1)])
                 r = rng.uniform(rmin, rmax)
                 if np.linalg.norm(p - c) < r + self.clearance:
@@ -187,6 +194,8 @@ class ReachViaTransit(Scenario):
                 if any(np.linalg.norm(c - d[:2]) <= r + d[2] for d in discs):
                     continue
                 discs.append(np.array([c[0], c[1], r]))
+            if len(discs) < self.n_obstacles:
+                break
             if len(discs) == self.n_obstacles:
                 x0 = np.array([p[0], p[1], theta, speed, 0.0])
                 params = np.array(discs).reshape(self.n_obstacles, 3)

@@ -4,6 +4,7 @@ folder already holds, and checkpoints of another configuration."""
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Collection
 from pathlib import Path
 from typing import TypeVar
@@ -75,16 +76,21 @@ def is_current(path: Path, key: str) -> bool:
 
 
 def load_trained(
-    path: Path, kind: type[Model], keys: str | Collection[str] | None, stage: str
+    path: Path,
+    kind: type[Model],
+    keys: str | Collection[str] | None,
+    stage: str,
+    name: str | None = None,
 ) -> Model:
     """The module of the checkpoint ``path`` (verified), which ``stage`` wrote for one of
-    ``keys`` (None: any configuration).
+    ``keys`` (None: any configuration), under a name that matches the regular expression
+    ``name`` (None: any name; a checkpoint that records no name passes).
 
     Raises
     ------
     StlsynthError
-        One line naming the file when it is missing, not the one written, or was trained
-        for another configuration.
+        One line naming the file when it is missing, not the one written, was trained
+        for another configuration, or holds another controller (one copied over it).
     """
     module, meta, _ = load_module(path, kind=kind)
     wanted = {keys} if isinstance(keys, str) else keys
@@ -92,6 +98,12 @@ def load_trained(
         raise StlsynthError(
             f"{path} was trained for another configuration: recompute the {stage} stage "
             "or delete the file"
+        )
+    recorded = meta.get("name")
+    if name is not None and recorded is not None and not re.fullmatch(name, str(recorded)):
+        raise StlsynthError(
+            f"{path} holds the controller trained as {recorded!r}, not this file's: "
+            f"recompute the {stage} stage or delete the file"
         )
     return module
 
@@ -115,4 +127,5 @@ def require(path: Path, stage: str) -> None:
         When ``path`` does not exist.
     """
     if not path.is_file():
-        raise StlsynthError(f"{path} does not exist: run the {stage} stage first")
+        what = "is not a file" if path.exists() else "does not exist"
+        raise StlsynthError(f"{path} {what}: run the {stage} stage first")

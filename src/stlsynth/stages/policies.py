@@ -9,6 +9,7 @@ only).
 
 from __future__ import annotations
 
+import re
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -72,8 +73,20 @@ def load_controllers(
     paths: list[Path], keys: set[str] | None = None, stage: str = "train"
 ) -> list[Controller]:
     """The controllers of the checkpoints ``paths`` (any registered kind), verified; with
-    ``keys``, each trained for one of them (else refused, naming ``stage``)."""
-    return [load_trained(p, Controller, keys, stage) for p in paths]
+    ``keys``, each trained for one of them (else refused, naming ``stage``); each must hold
+    the controller its file name says (``single``, ``cluster-<c>``, a round's)."""
+    return [load_trained(p, Controller, keys, stage, _trained_as(p)) for p in paths]
+
+
+def _trained_as(path: Path) -> str | None:
+    """The names (a regular expression) the controller of file ``path`` was trained
+    under: ``cluster-<c>`` by the train stage, ``refine<r>-cluster-<c>`` by round ``r``
+    (a kept refined controller is either)."""
+    match = re.fullmatch(r"(?:round(\d+)-)?(single|cluster-\d+)", path.stem)
+    if match is None:
+        return None
+    number, role = match.groups()
+    return rf"refine{number}-{role}" if number else rf"(?:refine\d+-)?{role}"
 
 
 def round_controllers(rundir: RunDir, rounds: int) -> list[Path]:

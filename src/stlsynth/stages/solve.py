@@ -67,6 +67,8 @@ def run(
     """
     rundir = RunDir(rundir)
     cfg = config.solve
+    # An instance that cannot be drawn is refused before anything is written.
+    config.scenario.build().instances(cfg.seed, "solve", [0])
     if force and rundir.shards.exists():
         shutil.rmtree(rundir.shards)
     store = ShardStore(
