@@ -174,6 +174,29 @@ class SimulateSelect(Policy):
         self.controllers = _checked_controllers(controllers, "SimulateSelect")
         self.rule = rule
 
+    def pick(
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula
+    ) -> Tensor:
+        """The controller (B,) each instance keeps, by simulating every one on ``system``.
+
+        Parameters
+        ----------
+        system, x0, params, horizon
+            As :meth:`rollout`.
+        spec
+            The batched formula of ``params``.
+        """
+        with torch.no_grad():
+            return self._runs_and_pick(system, x0, params, horizon, spec)[1]
+
+    def _runs_and_pick(
+        self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None
+    ) -> tuple[list, Tensor]:
+        if spec is None:
+            raise ValueError("SimulateSelect needs the specification to select (spec=...)")
+        runs = [_closed_loop(c, system, x0, params, horizon) for c in self.controllers]
+        return runs, torch.as_tensor(self._pick(runs, spec), device=x0.device)
+
     def _pick(self, runs: list, spec: Formula) -> np.ndarray:
         """The index (B,) of the controller each instance keeps."""
         with torch.no_grad():
@@ -189,10 +212,7 @@ class SimulateSelect(Policy):
     ) -> tuple[Tensor, Tensor]:
         """States (B, T+1, n_x) and controls (B, T, n_u) of the selected controllers;
         ``spec`` (the batched formula of ``params``) is needed."""
-        if spec is None:
-            raise ValueError("SimulateSelect needs the specification to select (spec=...)")
-        runs = [_closed_loop(c, system, x0, params, horizon) for c in self.controllers]
-        pick = torch.as_tensor(self._pick(runs, spec), device=x0.device)
+        runs, pick = self._runs_and_pick(system, x0, params, horizon, spec)
         rows = torch.arange(len(x0), device=x0.device)
         X = torch.stack([r[0] for r in runs], 0)[pick, rows]
         U = torch.stack([r[1] for r in runs], 0)[pick, rows]

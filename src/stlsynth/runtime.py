@@ -1,0 +1,203 @@
+"""A policy in a control loop: one control per call, a live STL monitor, and a backup.
+
+::
+
+    ctl = Runtime(policy, scenario, environment, x0, backup=Backup())
+    for k in range(scenario.horizon):
+        u = ctl.step(x)              # the state measured now -> the control to apply
+        x = plant(x, u)
+        ctl.monitor.verdict()        # "satisfied" / "violated" / "undecided" so far
+    ctl.finish(x)                    # the last state, for the monitor
+
+Without a backup the controls are those of the batched closed-loop rollout
+(:func:`stlsynth.models.rollout`) fed the same states. With one, before each control the
+runtime simulates, on the scenario's model, the active controller from the current state
+to the end of the horizon; when the predicted trajectory's robustness (the states so far,
+then the prediction) is at most ``Backup.margin``, it switches at this step to the
+policy's controller whose prediction is the most robust, if that one is more robust. Every
+controller of the policy steps in the background on the measured states, so a controller
+switched to continues from a recurrent state of the trajectory actually flown.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from stlsynth.errors import SignalError
+from stlsynth.models import ClassifierSwitch, Controller, Policy, SimulateSelect, SinglePolicy
+from stlsynth.scenarios import Scenario
+from stlsynth.stl import OnlineMonitor, robustness
+from stlsynth.validation import check_fields, option
+
+__all__ = ["Backup", "Runtime", "Switch"]
+
+
+@dataclass(frozen=True)
+class Backup:
+    """When and how the runtime switches controllers.
+
+    Parameters
+    ----------
+    margin
+        Switch when the active controller's predicted robustness is at most this.
+    """
+
+    margin: float = option(0.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self, "backup")
+
+
+@dataclass(frozen=True)
+class Switch:
+    """A switch of controller: at ``step``, from controller ``old`` to ``new``, whose
+    predicted robustnesses were ``old_prediction`` and ``new_prediction``."""
+
+    step: int
+    old: int
+    new: int
+    old_prediction: float
+    new_prediction: float
+
+
+class Runtime:
+    """One instance of a policy, run step by step.
+
+    Parameters
+    ----------
+    policy
+        A :class:`~stlsynth.models.SinglePolicy`, :class:`~stlsynth.models.ClassifierSwitch`
+        or :class:`~stlsynth.models.SimulateSelect` (which simulates from ``x0`` to choose).
+    scenario
+        Gives the system (the model the backup simulates), the horizon and the
+        specification of ``environment``.
+    environment
+        The instance's parameters (N_obs, n_param).
+    x0
+        The initial state (n_x,).
+    backup
+        ``None``: never switch; else when to (:class:`Backup`).
+
+    Attributes
+    ----------
+    monitor
+        The :class:`~stlsynth.stl.OnlineMonitor` of the specification over the states given
+        to :meth:`step` so far.
+    active
+        The index of the controller in use.
+    switches
+        Every :class:`Switch` so far.
+    step_seconds
+        The wall time of each call of :meth:`step`.
+    """
+
+    def __init__(
+        self,
+        policy: Policy,
+        scenario: Scenario,
+        environment: Any,
+        x0: Any,
+        *,
+        backup: Backup | None = None,
+    ):
+        self.controllers = _controllers(policy)
+        like = next(self.controllers[0].parameters())
+        self._params = torch.as_tensor(np.asarray(environment), dtype=like.dtype)[None]
+        x0 = torch.as_tensor(np.asarray(x0), dtype=like.dtype)[None]
+        if self._params.ndim != 3 or x0.shape[1] != scenario.system.n_x:
+            raise SignalError(
+                f"environment must be (N_obs, n_param) and x0 ({scenario.system.n_x},), got "
+                f"{tuple(self._params.shape[1:])} and {tuple(x0.shape[1:])}"
+            )
+        self.scenario, self.backup = scenario, backup
+        self.spec = scenario.spec(self._params)
+        self.monitor = OnlineMonitor(self.spec, scenario.horizon + 1)
+        with torch.no_grad():
+            self.active = _initial_choice(policy, scenario, x0, self._params, self.spec)
+            self._states = [c.initial_state(x0, self._params) for c in self.controllers]
+        self._visited: list[Tensor] = []
+        self.switches: list[Switch] = []
+        self.step_seconds: list[float] = []
+
+    @property
+    def steps(self) -> int:
+        """Controls given so far."""
+        return len(self._visited)
+
+    @torch.no_grad()
+    def step(self, x: Any) -> np.ndarray:
+        """The control (n_u,) for the measured state ``x`` (n_x,) at the next step."""
+        start = time.perf_counter()
+        if self.steps >= self.scenario.horizon:
+            raise SignalError(f"the horizon of {self.scenario.horizon} steps is over")
+        state = torch.as_tensor(np.asarray(x), dtype=self._params.dtype)[None]
+        self._visited.append(state)
+        self.monitor.update(state.numpy())
+        if self.backup is not None and len(self.controllers) > 1:
+            self._consider_switch(state)
+        controls = []
+        for i, controller in enumerate(self.controllers):
+            if i == self.active or self.backup is not None:
+                u, self._states[i] = controller.step(state, self._params, self._states[i])
+                controls.append((i, u))
+        u = dict(controls)[self.active]
+        self.step_seconds.append(time.perf_counter() - start)
+        return u[0].numpy()
+
+    def finish(self, x: Any) -> None:
+        """Give the monitor the last state (n_x,), the one after the last control."""
+        if self.steps != self.scenario.horizon:
+            raise SignalError(
+                f"the last state comes after {self.scenario.horizon} controls, not {self.steps}"
+            )
+        state = torch.as_tensor(np.asarray(x), dtype=self._params.dtype)[None]
+        self.monitor.update(state.numpy())
+
+    def _consider_switch(self, state: Tensor) -> None:
+        """Switch at this step if the active controller's prediction fails the margin."""
+        predicted = self._prediction(self.active, state)
+        if predicted > self.backup.margin:
+            return
+        others = [(self._prediction(i, state), i) for i in range(len(self.controllers))]
+        best, index = max(others)
+        if best > predicted:
+            self.switches.append(Switch(self.steps - 1, self.active, index, predicted, best))
+            self.active = index
+
+    def _prediction(self, index: int, state: Tensor) -> float:
+        """The robustness of the states so far followed by controller ``index`` from
+        ``state`` on the model to the end of the horizon."""
+        controller, recurrent = self.controllers[index], self._states[index]
+        states, x = list(self._visited), state
+        system = self.scenario.system
+        for _ in range(self.scenario.horizon - self.steps + 1):
+            u, recurrent = controller.step(x, self._params, recurrent)
+            x = system.step(x, u)
+            states.append(x)
+        return float(robustness(self.spec, torch.stack(states, 1))[0])
+
+
+def _controllers(policy: Policy) -> list[Controller]:
+    if isinstance(policy, SinglePolicy):
+        return [policy.controller]
+    if isinstance(policy, ClassifierSwitch | SimulateSelect):
+        return list(policy.controllers)
+    raise TypeError(
+        f"a Runtime runs a SinglePolicy, ClassifierSwitch or SimulateSelect, got {policy!r}"
+    )
+
+
+def _initial_choice(
+    policy: Policy, scenario: Scenario, x0: Tensor, params: Tensor, spec: Any
+) -> int:
+    if isinstance(policy, ClassifierSwitch):
+        return int(policy.choose(x0, params)[0])
+    if isinstance(policy, SimulateSelect):
+        return int(policy.pick(scenario.system, x0, params, scenario.horizon, spec)[0])
+    return 0

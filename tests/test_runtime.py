@@ -1,0 +1,126 @@
+"""The step-by-step runtime: the batched rollout's controls, a monitor that ends at the
+rollout's robustness, and a backup that on an exact model never ends worse than the
+policy alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.errors import SignalError
+from stlsynth.models import (
+    ClassifierSwitch,
+    DeepSetsClassifier,
+    RNNController,
+    Robustness,
+    SimulateSelect,
+    SinglePolicy,
+    rollout,
+)
+from stlsynth.runtime import Backup, Runtime
+from stlsynth.scenarios import make_scenario
+from stlsynth.stl import robustness
+from stlsynth.train import ControllerOptions
+
+SCENARIO = make_scenario("reach_via_transit")
+N = 24
+
+
+@pytest.fixture(scope="module")
+def instances():
+    inst = SCENARIO.sample(N, np.random.default_rng(11))
+    return torch.as_tensor(inst.x0, dtype=torch.float32), torch.as_tensor(
+        inst.params, dtype=torch.float32
+    )
+
+
+@pytest.fixture(scope="module")
+def policies(instances):
+    x0, params = instances
+    controllers = []
+    for seed in range(3):
+        c = RNNController.for_system(SCENARIO.system, ControllerOptions(seed=seed, hidden=8), 3)
+        c.fit_normalization(x0, params)
+        controllers.append(c.eval())
+    torch.manual_seed(0)
+    classifier = DeepSetsClassifier(5, 3, 3, hidden_a=(8,), hidden_b=(8,))
+    classifier.fit_normalization(x0, params)
+    return {
+        "single": SinglePolicy(controllers[0]),
+        "switch": ClassifierSwitch(classifier.eval(), controllers),
+        "select": SimulateSelect(controllers, Robustness()),
+    }
+
+
+def _fly(runtime, x0):
+    """Run ``runtime`` on the exact model from ``x0``: states (T+1, n_x), controls."""
+    x, xs, us = x0[None], [x0[None]], []
+    for _ in range(SCENARIO.horizon):
+        u = torch.as_tensor(runtime.step(x[0].numpy()))[None]
+        x = SCENARIO.system.step(x, u)
+        xs.append(x)
+        us.append(u)
+    runtime.finish(x[0].numpy())
+    return torch.cat(xs), torch.cat(us)
+
+
+@pytest.mark.parametrize("name", ["single", "switch", "select"])
+def test_the_runtime_gives_the_batched_rollouts_controls_and_its_robustness(
+    policies, instances, name
+):
+    x0, params = instances
+    policy = policies[name]
+    spec = SCENARIO.spec(params)
+    with torch.no_grad():
+        X, U = rollout(policy, SCENARIO.system, x0, params, SCENARIO.horizon, spec)
+    rho = robustness(spec, X).numpy()
+    for i in range(N):
+        runtime = Runtime(policy, SCENARIO, params[i].numpy(), x0[i].numpy())
+        for k in range(SCENARIO.horizon):
+            u = runtime.step(X[i, k].numpy())
+            np.testing.assert_allclose(u, U[i, k].numpy(), rtol=0, atol=1e-5)
+        runtime.finish(X[i, -1].numpy())
+        lo, hi = runtime.monitor.interval()
+        assert lo[0] == hi[0] and lo[0] == pytest.approx(rho[i], abs=1e-5)
+        assert runtime.switches == []
+
+
+def test_with_a_backup_on_an_exact_model_no_instance_ends_worse_and_switches_are_recorded(
+    policies, instances
+):
+    x0, params = instances
+    policy = policies["switch"]
+    gained = 0
+    for i in range(N):
+        plain, guarded = (
+            Runtime(policy, SCENARIO, params[i].numpy(), x0[i].numpy(), backup=b)
+            for b in (None, Backup(margin=0.0))
+        )
+        _fly(plain, x0[i])
+        _fly(guarded, x0[i])
+        before, after = plain.monitor.interval()[0][0], guarded.monitor.interval()[0][0]
+        assert after >= before - 1e-5
+        for switch in guarded.switches:
+            assert switch.new_prediction > switch.old_prediction
+            assert switch.old_prediction <= 0.0
+        if guarded.switches:
+            # The last switch's prediction is what the exact model then flies.
+            assert after == pytest.approx(guarded.switches[-1].new_prediction, abs=1e-5)
+            gained += after > before + 1e-6
+        assert len(guarded.step_seconds) == SCENARIO.horizon
+    assert gained > 0
+
+
+def test_bad_use_is_one_clear_error(policies, instances):
+    x0, params = instances
+    with pytest.raises(SignalError, match="environment must be"):
+        Runtime(policies["single"], SCENARIO, params[0, 0].numpy(), x0[0].numpy())
+    runtime = Runtime(policies["single"], SCENARIO, params[0].numpy(), x0[0].numpy())
+    with pytest.raises(SignalError, match="after 25 controls, not 0"):
+        runtime.finish(x0[0].numpy())
+    _fly(runtime, x0[0])
+    with pytest.raises(SignalError, match="horizon of 25 steps is over"):
+        runtime.step(x0[0].numpy())
+    with pytest.raises(TypeError, match="a Runtime runs"):
+        Runtime(object(), SCENARIO, params[0].numpy(), x0[0].numpy())
