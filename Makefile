@@ -32,6 +32,7 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_trajopt.py
 	$(PY) benchmarks/bench_cluster.py
 	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/bench_runtime.py
 
 docs: $(VENV)/.installed
 	$(VENV)/bin/mkdocs build --strict --quiet

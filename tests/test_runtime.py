@@ -124,3 +124,27 @@ def test_bad_use_is_one_clear_error(policies, instances):
         runtime.step(x0[0].numpy())
     with pytest.raises(TypeError, match="a Runtime runs"):
         Runtime(object(), SCENARIO, params[0].numpy(), x0[0].numpy())
+
+
+def test_the_exported_policy_runs_step_by_step_as_the_torch_runtime_does(
+    policies, instances, tmp_path
+):
+    pytest.importorskip("onnxruntime")
+    from stlsynth.export import to_onnx
+    from stlsynth.runtime import OnnxRuntime
+
+    x0, params = instances
+    path = to_onnx(policies["switch"], tmp_path / "p.onnx", n_x=5, n_param=3)
+    for i in range(4):
+        torch_rt = Runtime(policies["switch"], SCENARIO, params[i].numpy(), x0[i].numpy())
+        onnx_rt = OnnxRuntime(path, SCENARIO, params[i].numpy())
+        x = x0[i].numpy()
+        for _ in range(SCENARIO.horizon):
+            u = onnx_rt.step(x)
+            np.testing.assert_allclose(u, torch_rt.step(x), rtol=0, atol=1e-5)
+            x = SCENARIO.system.step(torch.as_tensor(x)[None], torch.as_tensor(u)[None])[0].numpy()
+        onnx_rt.finish(x)
+        torch_rt.finish(x)
+        np.testing.assert_allclose(
+            onnx_rt.monitor.interval(), torch_rt.monitor.interval(), atol=1e-5
+        )

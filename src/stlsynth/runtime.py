@@ -35,7 +35,7 @@ from stlsynth.scenarios import Scenario
 from stlsynth.stl import OnlineMonitor, robustness
 from stlsynth.validation import check_fields, option
 
-__all__ = ["Backup", "Runtime", "Switch"]
+__all__ = ["Backup", "OnnxRuntime", "Runtime", "Switch"]
 
 
 @dataclass(frozen=True)
@@ -201,3 +201,54 @@ def _initial_choice(
     if isinstance(policy, SimulateSelect):
         return int(policy.pick(scenario.system, x0, params, scenario.horizon, spec)[0])
     return 0
+
+
+class OnnxRuntime:
+    """An exported policy (:func:`stlsynth.export.to_onnx`) run step by step with
+    onnxruntime, with the same monitor as :class:`Runtime` (no backup: the file holds the
+    policy, not its controllers one by one).
+
+    Parameters
+    ----------
+    path
+        The ``.onnx`` file.
+    scenario
+        Gives the horizon and the specification of ``environment``.
+    environment
+        The instance's parameters (N_obs, n_param).
+    """
+
+    def __init__(self, path: Any, scenario: Scenario, environment: Any):
+        import onnxruntime
+
+        from stlsynth.export import read_metadata
+
+        size = int(read_metadata(path)["state_size"])
+        self._session = onnxruntime.InferenceSession(str(path))
+        self._environment = np.asarray(environment, dtype=np.float32)[None]
+        self._state = np.zeros((1, size), np.float32)
+        self.scenario = scenario
+        self.monitor = OnlineMonitor(scenario.spec(self._environment), scenario.horizon + 1)
+        self.steps = 0
+        self.step_seconds: list[float] = []
+
+    def step(self, x: Any) -> np.ndarray:
+        """The control (n_u,) for the measured state ``x`` (n_x,) at the next step."""
+        start = time.perf_counter()
+        if self.steps >= self.scenario.horizon:
+            raise SignalError(f"the horizon of {self.scenario.horizon} steps is over")
+        state = np.asarray(x, dtype=np.float32)[None]
+        self.monitor.update(state)
+        feed = {"x": state, "environment": self._environment, "state": self._state}
+        u, self._state = self._session.run(None, feed)
+        self.steps += 1
+        self.step_seconds.append(time.perf_counter() - start)
+        return u[0]
+
+    def finish(self, x: Any) -> None:
+        """Give the monitor the last state (n_x,), the one after the last control."""
+        if self.steps != self.scenario.horizon:
+            raise SignalError(
+                f"the last state comes after {self.scenario.horizon} controls, not {self.steps}"
+            )
+        self.monitor.update(np.asarray(x, dtype=np.float64)[None])

@@ -60,6 +60,10 @@ class OnlineMonitor:
         self.formula, self.length = formula, int(length)
         self.steps = 0
         self._leaves: dict[int, np.ndarray] = {}
+        self._predicates = list(
+            {id(n): n for n in formula.walk() if isinstance(n, Predicate)}.values()
+        )
+        self._width: int | None = None
 
     def update(self, x: Any) -> OnlineMonitor:
         """Append the next step: ``x`` (B, n), the B signals' values at step :attr:`steps`.
@@ -73,8 +77,10 @@ class OnlineMonitor:
             raise SignalError(f"a step must have shape (B, n), got {tuple(signal.shape)}")
         if not bool(torch.isfinite(signal).all()):
             raise SignalError(f"step {self.steps} has a non-finite value")
-        nodes.check_width(self.formula, signal.shape[1], "a step")
-        for leaf in self._predicates():
+        if signal.shape[1] != self._width:
+            nodes.check_width(self.formula, signal.shape[1], "a step")
+            self._width = signal.shape[1]
+        for leaf in self._predicates:
             values = leaf.evaluate(signal[:, None, :], lambda v, d: v.min(d).values)
             column = self._leaves.setdefault(id(leaf), _unknown(len(signal), self.length))
             if column.shape[0] != len(signal):
@@ -99,13 +105,6 @@ class OnlineMonitor:
             "satisfied" if a > 0 else "violated" if b <= 0 else "undecided"
             for a, b in zip(lo.tolist(), hi.tolist(), strict=True)
         ]
-
-    def _predicates(self) -> list[Predicate]:
-        seen: dict[int, Predicate] = {}
-        for node in self.formula.walk():
-            if isinstance(node, Predicate):
-                seen.setdefault(id(node), node)
-        return list(seen.values())
 
     def _bounds(self, phi: Formula, memo: dict[int, _Bounds]) -> _Bounds:
         if id(phi) not in memo:
