@@ -148,3 +148,34 @@ def test_the_exported_policy_runs_step_by_step_as_the_torch_runtime_does(
         np.testing.assert_allclose(
             onnx_rt.monitor.interval(), torch_rt.monitor.interval(), atol=1e-5
         )
+
+
+def test_process_noise_has_its_standard_deviation_and_is_the_same_for_the_same_instance():
+    from stlsynth.runtime import ProcessNoise
+
+    noise = ProcessNoise((0.5, 0.0, 2.0), seed=3)
+    draws = np.concatenate([noise.draw(i, 25) for i in range(400)])  # 10 000 steps
+    np.testing.assert_allclose(draws.std(0), [0.5, 0.0, 2.0], rtol=0.05)
+    np.testing.assert_allclose(draws.mean(0), 0.0, atol=0.06)
+    np.testing.assert_array_equal(noise.draw(7, 25), noise.draw(7, 25))
+    assert not np.array_equal(noise.draw(7, 25), noise.draw(8, 25))
+    assert not np.array_equal(noise.draw(7, 25), ProcessNoise((0.5, 0.0, 2.0), seed=4).draw(7, 25))
+
+
+def test_flying_under_noise_moves_the_states_by_the_noise_and_zero_noise_changes_nothing(
+    policies, instances
+):
+    from stlsynth.data import Instances
+    from stlsynth.runtime import ProcessNoise, fly
+
+    x0, params = instances
+    inst = Instances(x0[:3].numpy(), params[:3].numpy(), np.arange(3))
+    exact = fly(policies["single"], SCENARIO, inst)
+    still = fly(policies["single"], SCENARIO, inst, noise=ProcessNoise((0.0,) * 5))
+    np.testing.assert_array_equal(exact.X, still.X)
+    noisy = fly(policies["single"], SCENARIO, inst, noise=ProcessNoise((0.1,) * 5, seed=1))
+    # The first step's disturbance is exactly the noise drawn for it.
+    w = np.stack([ProcessNoise((0.1,) * 5, seed=1).draw(i, 25)[0] for i in range(3)])
+    np.testing.assert_allclose(noisy.X[:, 1] - exact.X[:, 1], w, atol=1e-6)
+    with pytest.raises(SignalError, match=r"noise\.std must have 5 entries"):
+        fly(policies["single"], SCENARIO, inst, noise=ProcessNoise((0.1, 0.1)))

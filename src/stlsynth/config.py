@@ -47,6 +47,7 @@ from stlsynth.validation import (
     Interval,
     at_least,
     at_most,
+    between,
     check_fields,
     each,
     field_key_role,
@@ -340,6 +341,17 @@ class EvaluateConfig:
         the refined policy's, one per cluster; ``"rounds"`` every controller the refine
         stage went through (the train stage's and every round's, ``refine.rounds + 1`` per
         cluster at most), since a later round can lose instances an earlier one served.
+    flown
+        Beyond the paper: the first ``flown`` test instances are also flown step by step
+        through :class:`~stlsynth.runtime.Runtime` (the single, clustered and refined
+        policies), with the live monitor; 0: none.
+    backup, backup_margin
+        Also fly the clustered and refined policies with a
+        :class:`~stlsynth.runtime.Backup` of that margin.
+    noise_std
+        Process noise on the flown plant, per state component (empty: none), seeded by
+        ``seed``: the disturbed world where an open-loop plan fails and feedback with a
+        backup should not.
     """
 
     n_test: int = option(200, at_least(1))
@@ -348,9 +360,16 @@ class EvaluateConfig:
     simulate: bool = True
     simulate_rule: Literal["objective", "robustness"] = "objective"
     simulate_pool: Literal["kept", "rounds"] = "kept"
+    flown: int = option(0, at_least(0), omit_default=True)
+    backup: bool = option(False, omit_default=True)
+    backup_margin: float = option(0.0, between(-1e6, 1e6), omit_default=True)
+    noise_std: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)), omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "evaluate")
+        if self.flown > self.n_test:
+            problem = f"must be <= n_test ({self.n_test}), got {self.flown}"
+            raise FieldError("flown", problem, "evaluate")
 
 
 @dataclass(frozen=True)
@@ -411,6 +430,13 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         check_fields(self, None)
         n_x = self.scenario.build().system.n_x
+        if len(self.evaluate.noise_std) not in (0, n_x):
+            raise FieldError(
+                "noise_std",
+                f"must have 0 or {n_x} entries (one per state component of the scenario), "
+                f"got {len(self.evaluate.noise_std)}",
+                "evaluate",
+            )
         weights = self.cluster.weights
         if len(weights) not in (0, n_x):
             raise FieldError(

@@ -14,6 +14,7 @@ import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,6 +30,7 @@ __all__ = [
     "compare",
     "evaluate_policy",
     "roll_out",
+    "score",
     "wilson_interval",
 ]
 
@@ -138,15 +140,25 @@ def evaluate_policy(scenario: Scenario, policy: Policy, instances: Instances) ->
     params = torch.as_tensor(instances.params, dtype=torch.float32)
     with torch.no_grad():
         X, U = rollout(policy, scenario.system, x0, params, scenario.horizon, scenario.spec(params))
-        X64, U64 = X.double(), U.double()
+        cluster = _chosen_clusters(policy, x0, params)
+    return score(scenario, X, U, instances, cluster)
+
+
+def score(
+    scenario: Scenario, X: Any, U: Any, instances: Instances, cluster: np.ndarray
+) -> PolicyRollouts:
+    """The exact scores of trajectories of ``instances``: states ``X`` (N, T+1, n_x) and
+    controls ``U`` (N, T, n_u), however they were flown; ``cluster`` (N,) as
+    :attr:`PolicyRollouts.cluster`. Scored in float64 with the float64 specification."""
+    with torch.no_grad():
+        X64, U64 = torch.as_tensor(X).double(), torch.as_tensor(U).double()
         rho = robustness(scenario.spec(torch.as_tensor(instances.params)), X64)
         goal = torch.as_tensor(scenario.goal_center, dtype=torch.float64)
         i0, i1 = scenario.system.position_dims
         dist = (X64[:, 1:, [i0, i1]] - goal).norm(dim=-1).sum(-1)
-        cluster = _chosen_clusters(policy, x0, params)
-    cost = scenario.control_cost(U64)
+        cost = scenario.control_cost(U64)
     return PolicyRollouts(
-        X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), cluster
+        X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), np.asarray(cluster)
     )
 
 

@@ -522,6 +522,34 @@ def render_per_cluster(evaluation: EvaluateResult) -> str:
     )
 
 
+def render_flown(evaluation: EvaluateResult) -> str:
+    """The policies flown step by step, with and without the backup (markdown)."""
+    flown = evaluation.flown
+    if flown is None:
+        return ""
+    world = (
+        f"under process noise of standard deviation {list(flown.noise_std)} per state component"
+        if flown.noise_std
+        else "on the exact model"
+    )
+    rows = (
+        [
+            name,
+            f"{flown.switches_per_episode[name]:.2f}",
+            f"{1e3 * flown.median_step_s[name]:.2f}",
+            f"{1e3 * flown.worst_step_s[name]:.2f}",
+        ]
+        for name in flown.metrics
+    )
+    header = ["flown", "switches per episode", "median ms per step", "worst ms per step"]
+    return (
+        f"## Step by step, with a monitor and a backup\n\nThe first {flown.n} test instances "
+        f"flown one control at a time through the runtime, {world}; `_backup` rows switch "
+        "controller when the model predicts a violation.\n\n"
+        f"{table_metrics(flown.metrics)}\n{_table(header, rows)}\n"
+    )
+
+
 def rounds_pool(evaluation: EvaluateResult) -> int | None:
     """How many controllers the refined simulate-select policy picks from, when it picks
     from every one the refine stage went through (``evaluate.simulate_pool = "rounds"``);
@@ -628,6 +656,7 @@ def render_report(
         render_vs_single(ev),
         render_cases(ev),
         render_per_cluster(ev),
+        render_flown(ev),
     ]
     if results.refine is not None:
         parts.append(render_refinement(results.refine, config.refine, rounds_pool(ev)))

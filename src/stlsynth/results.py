@@ -34,6 +34,7 @@ __all__ = [
     "ClusterResult",
     "ControllerTraining",
     "EvaluateResult",
+    "Flown",
     "ProvenInfeasible",
     "RefineResult",
     "RefineRound",
@@ -94,14 +95,20 @@ def _decode_fields(cls: type, data: Any, source: str, where: str) -> Any:
         raise _refuse(source, where or "(top level)", f"must be an object, got {_shown(data)}")
     prefix = f"{where}." if where else ""
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    missing = [n for n in names if n not in data]
+    fields = dataclasses.fields(cls)
+    names = [f.name for f in fields]
+    # A field added later, with a default, may be absent from files written before it.
+    missing = [f.name for f in fields if f.name not in data and _no_default(f)]
     if missing:
         raise _refuse(source, prefix + missing[0], "is missing")
     unknown = [k for k in data if k not in names]
     if unknown:
         raise _refuse(source, prefix + str(unknown[0]), "is not one of this result's fields")
-    return cls(**{n: _decode(data[n], hints[n], source, prefix + n) for n in names})
+    return cls(**{n: _decode(data[n], hints[n], source, prefix + n) for n in names if n in data})
+
+
+def _no_default(f: dataclasses.Field) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
 def _encode(value: Any) -> Any:
@@ -362,6 +369,34 @@ class RefineResult(StageResult):
 
 
 @dataclass(frozen=True)
+class Flown:
+    """Policies flown step by step (:class:`~stlsynth.runtime.Runtime`), with or without
+    the backup, on the first ``n`` test instances, under process noise ``noise_std``.
+
+    Attributes
+    ----------
+    n
+        Instances flown.
+    noise_std
+        Standard deviation of the process noise per state component (empty: none).
+    metrics
+        Row name (``"<policy>_flown"``, ``"<policy>_backup"``) to its Table V metrics,
+        compared among these rows only.
+    switches_per_episode
+        Row name to the mean number of backup switches per instance.
+    median_step_s, worst_step_s
+        Row name to the median and the largest wall time of one control step, seconds.
+    """
+
+    n: int
+    noise_std: tuple[float, ...]
+    metrics: dict[str, Metrics]
+    switches_per_episode: dict[str, float]
+    median_step_s: dict[str, float]
+    worst_step_s: dict[str, float]
+
+
+@dataclass(frozen=True)
 class ProvenInfeasible:
     """Test instances the scenario proves no control sequence can satisfy.
 
@@ -479,6 +514,9 @@ class EvaluateResult(StageResult):
         Table VI rows.
     per_cluster
         1-based cluster number (a string) to policy name to the policy's metrics there.
+    flown
+        The policies flown step by step through :class:`~stlsynth.runtime.Runtime`
+        (``evaluate.flown`` instances), None when none were.
     """
 
     artifact: ClassVar[str] = "evaluate.json"
@@ -492,3 +530,4 @@ class EvaluateResult(StageResult):
     vs_single: dict[str, dict[str, Metrics]]
     cases: tuple[Case, ...]
     per_cluster: dict[str, dict[str, ClusterMetrics]]
+    flown: Flown | None = None

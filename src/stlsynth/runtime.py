@@ -29,13 +29,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from stlsynth.data import Instances, instance_rng
 from stlsynth.errors import SignalError
 from stlsynth.models import ClassifierSwitch, Controller, Policy, SimulateSelect, SinglePolicy
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import OnlineMonitor, robustness
-from stlsynth.validation import check_fields, option
+from stlsynth.validation import at_least, at_most, check_fields, each, option, seed_option
 
-__all__ = ["Backup", "OnnxRuntime", "Runtime", "Switch"]
+__all__ = ["Backup", "Flights", "OnnxRuntime", "ProcessNoise", "Runtime", "Switch", "fly"]
 
 
 @dataclass(frozen=True)
@@ -252,3 +253,82 @@ class OnnxRuntime:
                 f"the last state comes after {self.scenario.horizon} controls, not {self.steps}"
             )
         self.monitor.update(np.asarray(x, dtype=np.float64)[None])
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """A disturbed plant: ``x_{k+1} = f(x_k, u_k) + w_k``, ``w_k ~ N(0, diag(std**2))``.
+
+    The noise of instance ``i`` is drawn from ``instance_rng(seed, "noise", i)``, so two
+    policies flown on the same instances meet the same disturbances.
+
+    Parameters
+    ----------
+    std
+        Standard deviation per state component (n_x,).
+    seed
+        Seed of the noise.
+    """
+
+    std: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)))
+    seed: int = seed_option()
+
+    def __post_init__(self) -> None:
+        check_fields(self, "noise")
+
+    def draw(self, instance: int, horizon: int) -> np.ndarray:
+        """The disturbances (horizon, n_x) of instance number ``instance``."""
+        rng = instance_rng(self.seed, "noise", int(instance))
+        return rng.normal(0.0, 1.0, (horizon, len(self.std))) * np.asarray(self.std)
+
+
+@dataclass(frozen=True)
+class Flights:
+    """Episodes flown step by step: states ``X`` (N, T+1, n_x), controls ``U`` (N, T, n_u),
+    backup ``switches`` (N,) and ``step_seconds`` (N, T), the wall time of each control."""
+
+    X: np.ndarray
+    U: np.ndarray
+    switches: np.ndarray
+    step_seconds: np.ndarray
+
+
+def fly(
+    policy: Policy,
+    scenario: Scenario,
+    instances: Instances,
+    *,
+    backup: Backup | None = None,
+    noise: ProcessNoise | None = None,
+) -> Flights:
+    """Fly ``policy`` through a :class:`Runtime` on every instance, the plant being the
+    scenario's system (plus ``noise``, if given), one control step at a time."""
+    if noise is not None and len(noise.std) not in (0, scenario.system.n_x):
+        raise SignalError(
+            f"noise.std must have {scenario.system.n_x} entries (one per state component), "
+            f"got {len(noise.std)}"
+        )
+    episodes = [
+        _episode(policy, scenario, instances, i, backup, noise) for i in range(len(instances.x0))
+    ]
+    return Flights(*(np.stack([e[j] for e in episodes]) for j in range(4)))
+
+
+def _episode(policy, scenario, instances, i, backup, noise) -> tuple:
+    """One instance: states, controls, switches, step seconds."""
+    runtime = Runtime(policy, scenario, instances.params[i], instances.x0[i], backup=backup)
+    horizon, system = scenario.horizon, scenario.system
+    w = None if noise is None or not noise.std else noise.draw(instances.index[i], horizon)
+    x = torch.as_tensor(instances.x0[i], dtype=torch.float32)[None]
+    xs, us = [x], []
+    for k in range(horizon):
+        u = torch.as_tensor(runtime.step(x[0].numpy()))[None]
+        with torch.no_grad():
+            x = system.step(x, u)
+        if w is not None:
+            x = x + torch.as_tensor(w[k], dtype=x.dtype)[None]
+        xs.append(x)
+        us.append(u)
+    runtime.finish(x[0].numpy())
+    X, U = torch.cat(xs).numpy(), torch.cat(us).numpy()
+    return X, U, len(runtime.switches), np.asarray(runtime.step_seconds)

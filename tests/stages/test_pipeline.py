@@ -57,7 +57,7 @@ def test_every_stage_has_a_sub_command_with_its_options(capsys):
     parser = build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(["nope"])
-    choices = ", ".join(repr(n) for n in ["check-spec", *ORDER, "run"])
+    choices = ", ".join(repr(n) for n in ["check-spec", "configs", *ORDER, "run", "export"])
     assert f"(choose from {choices})" in capsys.readouterr().err
     args = parser.parse_args(["train", "--run", "r", "--controllers", "single", "--force"])
     assert (args.run, args.config, args.controllers, args.force) == ("r", None, "single", True)

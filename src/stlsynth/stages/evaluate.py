@@ -6,11 +6,19 @@ import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import Instances
-from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy
+from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, score
 from stlsynth.models import Policy, SimulateSelect, selection_rule
 from stlsynth.report import table_metrics
-from stlsynth.results import Case, CaseCosts, ClusterMetrics, EvaluateResult, ProvenInfeasible
+from stlsynth.results import (
+    Case,
+    CaseCosts,
+    ClusterMetrics,
+    EvaluateResult,
+    Flown,
+    ProvenInfeasible,
+)
 from stlsynth.rundir import RunDir, locked
+from stlsynth.runtime import Backup, ProcessNoise, fly
 from stlsynth.scenarios import Scenario
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result
@@ -61,6 +69,7 @@ def run(
         },
         cases=_cases(runs, gamma, min(cfg.cases, cfg.n_test)),
         per_cluster=_per_cluster(runs),
+        flown=_flown(config, scenario, chosen, test) if cfg.flown else None,
     )
     rundir.write_npz(rundir.rollouts, _arrays(test, runs, infeasible), key)
     rundir.write_json(rundir.summary("evaluate"), result.to_json())
@@ -94,6 +103,36 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
                 rundir, "refined", "simulate", rule=rule, keys=keys
             )
     return out
+
+
+def _flown(
+    config: ExperimentConfig, scenario: Scenario, chosen: dict[str, Policy], test: Instances
+) -> Flown:
+    """The single, clustered and refined policies flown step by step on the first
+    ``evaluate.flown`` test instances, with the backup if configured (common noise)."""
+    cfg = config.evaluate
+    n = cfg.flown
+    first = Instances(test.x0[:n], test.params[:n], test.index[:n])
+    noise = ProcessNoise(cfg.noise_std, cfg.seed) if cfg.noise_std else None
+    rows = {}
+    for name in ("single", "clustered", "clustered_refined"):
+        if name in chosen:
+            rows[f"{name}_flown"] = fly(chosen[name], scenario, first, noise=noise)
+            if cfg.backup and name != "single":
+                guard = Backup(cfg.backup_margin)
+                rows[f"{name}_backup"] = fly(
+                    chosen[name], scenario, first, backup=guard, noise=noise
+                )
+    no_cluster = np.full(n, -1)
+    scored = {k: score(scenario, f.X, f.U, first, no_cluster) for k, f in rows.items()}
+    return Flown(
+        n=n,
+        noise_std=tuple(cfg.noise_std),
+        metrics=compare(scored, scenario.gamma),
+        switches_per_episode={k: float(f.switches.mean()) for k, f in rows.items()},
+        median_step_s={k: float(np.median(f.step_seconds)) for k, f in rows.items()},
+        worst_step_s={k: float(f.step_seconds.max()) for k, f in rows.items()},
+    )
 
 
 def _cases(runs: dict[str, PolicyRollouts], gamma: float, n: int) -> tuple[Case, ...]:

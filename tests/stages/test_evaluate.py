@@ -1,0 +1,80 @@
+"""The evaluate stage's step-by-step rows: the runtime flown on the exact model gives the
+batched rollout's robustness, the backup never ends worse there, process noise is seeded
+and shared, and the result reads back and reaches the report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import stlsynth.stages
+from stlsynth.config import config_from_dict, stage_key
+from stlsynth.errors import ConfigError
+from stlsynth.results import EvaluateResult
+from stlsynth.rundir import RunDir
+from stlsynth.stages import evaluate, report
+
+from .tiny import FULL, copy_folder
+
+FLOWN = {**FULL, "evaluate": {**FULL["evaluate"], "flown": 6, "backup": True}}
+NOISE = [0.05, 0.05, 0.02, 0.02, 0.002]
+
+
+@pytest.fixture(scope="module")
+def full(solved, tmp_path_factory):
+    path = copy_folder(solved, tmp_path_factory.mktemp("evaluate"))
+    stlsynth.stages.run(config_from_dict(FULL), path)
+    return path
+
+
+def test_flown_rows_on_the_exact_model_match_the_batched_evaluation(full, tmp_path):
+    copy = copy_folder(full, tmp_path)
+    cfg = config_from_dict(FLOWN)
+    assert stage_key(cfg, "train") == stage_key(config_from_dict(FULL), "train")
+    result = evaluate.run(cfg, copy)
+    flown = result.flown
+    assert flown is not None and flown.n == 6 and flown.noise_std == ()
+    arrays = RunDir(copy).read_npz(RunDir(copy).rollouts, stage_key(cfg, "evaluate"))
+    for name in ("single", "clustered", "clustered_refined"):
+        assert f"{name}_flown" in flown.metrics
+        batched = arrays[f"{name}.robustness"][:6]
+        assert flown.metrics[f"{name}_flown"].accuracy == np.mean(batched > 0)
+    for name in ("clustered", "clustered_refined"):
+        plain, guarded = flown.metrics[f"{name}_flown"], flown.metrics[f"{name}_backup"]
+        assert guarded.accuracy >= plain.accuracy
+        assert flown.switches_per_episode[f"{name}_flown"] == 0.0
+        assert 0 < flown.median_step_s[f"{name}_backup"] <= flown.worst_step_s[f"{name}_backup"]
+    text = json.dumps(result.to_json())  # NaN costs where no instance is satisfied
+    assert json.dumps(EvaluateResult.from_json(json.loads(text)).to_json()) == text
+
+
+def test_process_noise_is_seeded_reaches_the_report_and_older_results_still_read(full, tmp_path):
+    copy = copy_folder(full, tmp_path)
+    noisy = {**FLOWN, "evaluate": {**FLOWN["evaluate"], "noise_std": NOISE, "backup": False}}
+    cfg = config_from_dict(noisy)
+    first = evaluate.run(cfg, copy).flown
+    again = evaluate.run(cfg, copy, force=True).flown
+    assert first.noise_std == tuple(NOISE)
+    same = json.dumps(first.metrics, default=vars) == json.dumps(again.metrics, default=vars)
+    assert same  # the same noise, drawn from its seed
+    text = report.run(cfg, copy).read_text()
+    assert "Step by step, with a monitor and a backup" in text and "process noise" in text
+    old = json.loads(RunDir(copy).summary("evaluate").read_text())
+    old.pop("flown")
+    assert EvaluateResult.from_json(old).flown is None
+
+
+@pytest.mark.parametrize(
+    ("evaluate_section", "message"),
+    [
+        ({"n_test": 4, "flown": 5}, "evaluate.flown must be <= n_test (4), got 5"),
+        ({"noise_std": [0.1, 0.1]}, "evaluate.noise_std must have 0 or 5 entries"),
+        ({"noise_std": [0.1, 0.1, 0.1, 0.1, -1]}, "evaluate.noise_std[4] must be >= 0"),
+    ],
+)
+def test_bad_flown_settings_are_one_line_naming_the_key(evaluate_section, message):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"evaluate": evaluate_section})
+    assert str(info.value).startswith(message)
