@@ -221,15 +221,17 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+_EXPORT_DESCRIPTION = (
+    "Write a trained policy of a run folder as one ONNX model that runs with onnxruntime "
+    "alone: inputs x, environment and the recurrent state (zeros at the first step), outputs "
+    "u and the next state; the specification, horizon, control bounds and configuration hash "
+    "are in its metadata."
+)
+
+
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "export",
-        help="write a trained policy as one ONNX file (classifier and every controller)",
-        description="Write a trained policy of a run folder as one ONNX model that runs with "
-        "onnxruntime alone: inputs x, environment and the recurrent state (zeros at the first "
-        "step), outputs u and the next state; the specification, horizon, control bounds and "
-        "configuration hash are in its metadata.",
-    )
+    short = "write a trained policy as one ONNX file (classifier and every controller)"
+    p = sub.add_parser("export", help=short, description=_EXPORT_DESCRIPTION)
     p.add_argument("--run", required=True, help="the run folder")
     p.add_argument("--policy", choices=["single", "clustered", "refined"], default="clustered")
     p.add_argument("--format", choices=["onnx"], default="onnx")
