@@ -129,8 +129,23 @@ def _run_stage(stage: Stage, args: argparse.Namespace) -> int:
     options = {a.dest: getattr(args, a.dest) for a in stage.arguments if not a.overrides}
     force = getattr(args, "force", False)
     result = stage.run(config, rundir, force=force, progress=TqdmProgress, **options)
+    if not stage.creates_folder:
+        _record_config(rundir, config)
     print(stage.describe(result, config, rundir))
     return 0
+
+
+def _record_config(rundir: RunDir, config: ExperimentConfig) -> None:
+    """Make the run folder's ``config.toml`` the configuration a stage just ran with (one
+    given by ``--config``, ``--set`` or a stage option), so that the next command without
+    them uses it too."""
+    from stlsynth.config import dump_config
+    from stlsynth.data import atomic_write_text
+
+    text = dump_config(config)
+    if not rundir.config.is_file() or rundir.config.read_text(encoding="utf-8") != text:
+        with rundir.lock():
+            atomic_write_text(rundir.config, text)
 
 
 def _run(args: argparse.Namespace) -> int:

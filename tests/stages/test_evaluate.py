@@ -78,3 +78,13 @@ def test_bad_flown_settings_are_one_line_naming_the_key(evaluate_section, messag
     with pytest.raises(ConfigError) as info:
         config_from_dict({"evaluate": evaluate_section})
     assert str(info.value).startswith(message)
+
+
+def test_a_stage_run_with_set_records_its_configuration_for_the_next_command(full, tmp_path):
+    from stlsynth.cli import main
+    from stlsynth.config import load_config
+
+    copy = copy_folder(full, tmp_path)
+    assert main(["evaluate", "--run", str(copy), "--set", "evaluate.cases=1"]) == 0
+    assert load_config(RunDir(copy).config).evaluate.cases == 1
+    assert main(["report", "--run", str(copy)]) == 0  # the same configuration, no --set
