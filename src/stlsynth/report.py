@@ -240,8 +240,15 @@ LABELS = MappingProxyType(
 """The report's column title of each policy name of ``evaluate.json``."""
 
 
+_FLOWN = {"_flown": "step by step", "_backup": "step by step with backup"}
+
+
 def policy_label(name: str) -> str:
-    """The report's title of the policy ``name`` (the name itself when it has none)."""
+    """The report's title of the policy ``name`` (the name itself when it has none); a
+    flown row (``"<policy>_flown"``, ``"<policy>_backup"``) is its policy's title, flown."""
+    for suffix, how in _FLOWN.items():
+        if name.endswith(suffix) and name.removesuffix(suffix) in LABELS:
+            return f"{LABELS[name.removesuffix(suffix)]}, {how}"
     return LABELS.get(name, name)
 
 
@@ -534,7 +541,7 @@ def render_flown(evaluation: EvaluateResult) -> str:
     )
     rows = (
         [
-            name,
+            policy_label(name),
             f"{flown.switches_per_episode[name]:.2f}",
             f"{1e3 * flown.median_step_s[name]:.2f}",
             f"{1e3 * flown.worst_step_s[name]:.2f}",
