@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 from pathlib import Path
 
@@ -29,3 +30,39 @@ def test_solve_and_cluster(tmp_path):
     assert 0.0 <= out["satisfied"] <= 1.0
     assert sum(out["sizes"]) == 12 and len(out["sizes"]) == out["n_clusters"]
     assert (tmp_path / "fig_clusters.png").stat().st_size > 10_000
+
+
+def test_own_scenario_runs_every_stage_reports_and_exports(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    accuracy = importlib.import_module("own_scenario").main(out=str(tmp_path / "run"))
+    assert set(accuracy) == {"single", "clustered"}
+    assert all(0.0 <= a <= 1.0 for a in accuracy.values())
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "F[0,15] goal & G[0,15] !obs" in report
+    pytest.importorskip("onnxruntime")
+    from stlsynth.export import export_run, read_metadata
+
+    path = export_run(tmp_path / "run", "clustered")
+    assert read_metadata(path)["scenario"] == "reach_avoid"
+
+
+@pytest.mark.parametrize(
+    ("scenario", "message"),
+    [
+        ({"name": "own_scenario:ReachAvoid", "goal_size": 99}, "scenario.goal_size must be <="),
+        ({"name": "own_scenario:ReachAvoid", "nope": 1}, "scenario.nope: unknown key"),
+        ({"name": "no_such_module_abc:X"}, "scenario.name: cannot import module"),
+        ({"name": "own_scenario:TINY"}, "scenario.name: 'own_scenario:TINY' is not a Scenario"),
+        ({"name": "stlsynth.scenarios:Scenario"}, "is abstract"),
+        ({"name": "nonesuch"}, "scenario.name: unknown scenario 'nonesuch'"),
+    ],
+)
+def test_a_scenario_named_by_import_path_is_checked_in_one_line(monkeypatch, scenario, message):
+    from stlsynth.config import config_from_dict
+    from stlsynth.errors import ConfigError
+
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"scenario": scenario})
+    assert str(info.value).startswith(message) or message in str(info.value)
+    assert "\n" not in str(info.value)

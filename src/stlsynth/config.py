@@ -38,7 +38,7 @@ import tomli_w
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import SCENARIOS, Scenario, make_scenario
+from stlsynth.scenarios import Scenario, make_scenario, scenario_class
 from stlsynth.train import ClassifierOptions, ControllerOptions
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
@@ -102,10 +102,10 @@ class ScenarioConfig:
 
     def build(self) -> Scenario:
         """The scenario object; raises ConfigError naming a bad option."""
-        cls = SCENARIOS.get(self.name)
-        known = sorted(f.name for f in dataclasses.fields(cls)) if cls else []
+        cls = scenario_class(self.name)
+        known = sorted(f.name for f in dataclasses.fields(cls))
         unknown = sorted(k for k, _ in self.options if k not in known)
-        if cls and unknown:
+        if unknown:
             raise ConfigError(
                 f"scenario.{_key(unknown[0])}: unknown key (known: {', '.join(known)})"
             )

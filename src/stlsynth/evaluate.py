@@ -153,9 +153,7 @@ def score(
     with torch.no_grad():
         X64, U64 = torch.as_tensor(X).double(), torch.as_tensor(U).double()
         rho = robustness(scenario.spec(torch.as_tensor(instances.params)), X64)
-        goal = torch.as_tensor(scenario.goal_center, dtype=torch.float64)
-        i0, i1 = scenario.system.position_dims
-        dist = (X64[:, 1:, [i0, i1]] - goal).norm(dim=-1).sum(-1)
+        dist = scenario.distance_cost(X64)
         cost = scenario.control_cost(U64)
     return PolicyRollouts(
         X64.numpy(), U64.numpy(), rho.numpy(), cost.numpy(), dist.numpy(), np.asarray(cluster)

@@ -143,10 +143,7 @@ def plot_clusters(
         scenario.plot(ax, optimal.params[picks[0]] if len(picks) else None)
         for x in optimal.X[members]:
             ax.plot(x[:, i0], x[:, i1], color=colors(c % 10), lw=0.4, alpha=0.2)
-        for j, p in enumerate(picks):
-            if j > 0:
-                for cx, cy, r in np.asarray(optimal.params[p]).reshape(-1, 3):
-                    ax.add_patch(plt.Circle((cx, cy), r, fill=False, ls="--", color="k"))
+        for p in picks:
             x = optimal.X[p]
             ax.plot(x[:, i0], x[:, i1], color=colors(c % 10), lw=2.0, marker=".", ms=3)
         ax.set_title(f"cluster {c + 1}: {len(members)} trajectories")
@@ -224,7 +221,8 @@ def plot_environment(scenario: Scenario, params: np.ndarray, path: str | Path) -
     """
     fig, ax = _pyplot().subplots(figsize=(4, 4))
     scenario.plot(ax, params)
-    ax.legend(loc="upper right", fontsize=6)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=6)
     return save_figure(fig, path)
 
 

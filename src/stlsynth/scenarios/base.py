@@ -73,6 +73,18 @@ class Scenario(ABC):
         """
         return {"zero": np.zeros((self.horizon, self.system.n_u))}
 
+    def params_shape(self) -> tuple[int, int]:
+        """``(N_obs, n_param)``: the shape of one instance's parameters (default: that of
+        one sampled instance)."""
+        n_obs, n_param = self.sample(1, np.random.default_rng(0)).params.shape[1:]
+        return int(n_obs), int(n_param)
+
+    def distance_cost(self, X: torch.Tensor) -> torch.Tensor:
+        """An extra cost of trajectories ``X`` (N, T+1, n_x) -> (N,), reported beside the
+        paper's metrics (the paper's distance cost, eq. (24), for its scenario); the default
+        is NaN: no such cost."""
+        return torch.full((X.shape[0],), float("nan"), dtype=X.dtype)
+
     def plot(self, ax: Any, params: np.ndarray | None = None) -> Any:
         """Draw the environment (for ``params`` (N_obs, 3) if given) on a matplotlib Axes."""
         return ax

@@ -151,6 +151,16 @@ class ReachViaTransit(Scenario):
         """Centre of the goal box, ``p_goal`` of the distance cost (paper eq. (24))."""
         return (np.asarray(self.goal[0]) + np.asarray(self.goal[1])) / 2
 
+    def params_shape(self) -> tuple[int, int]:
+        """``(n_obstacles, 3)``: a disc ``[cx, cy, r]`` per obstacle."""
+        return self.n_obstacles, 3
+
+    def distance_cost(self, X: torch.Tensor) -> torch.Tensor:
+        """``C_dist = sum_{k=0}^{T-1} ||p_{k+1} - p_goal||`` (paper eq. (24)), (N,)."""
+        goal = torch.as_tensor(self.goal_center, dtype=X.dtype)
+        i0, i1 = self.system.position_dims
+        return (X[:, 1:, [i0, i1]] - goal).norm(dim=-1).sum(-1)
+
     # ---------------------------------------------------------------------- sampling
 
     def sample(self, n: int, rng: np.random.Generator) -> Instances:

@@ -107,9 +107,9 @@ def _dynamics(system: System, X: Any, U: Any, x0: Any) -> list:
     return g
 
 
-def _obstacle_matrix(params: np.ndarray) -> np.ndarray:
-    """The NLP parameter ``P`` for obstacles ``params``: (N_obs, 3), or one zero row."""
-    return params.reshape(-1, 3) if params.size else np.zeros((1, 3))
+def _obstacle_matrix(params: np.ndarray, n_param: int) -> np.ndarray:
+    """The NLP parameter ``P`` for obstacles ``params``: (N_obs, n_param), or one zero row."""
+    return params.reshape(-1, n_param) if params.size else np.zeros((1, n_param))
 
 
 class IpoptSolver(Solver):
@@ -127,11 +127,11 @@ class IpoptSolver(Solver):
     def _build(self) -> Nlp:
         sc, opt = self.scenario, self.options
         T, nx, nu = sc.horizon, sc.system.n_x, sc.system.n_u
-        n_obs = getattr(sc, "n_obstacles", 0)
+        n_obs, n_param = sc.params_shape()
         X = casadi.SX.sym("X", T + 1, nx)
         U = casadi.SX.sym("U", T, nu)
         x0 = casadi.SX.sym("x0", nx)
-        P = casadi.SX.sym("P", max(n_obs, 1), 3)
+        P = casadi.SX.sym("P", max(n_obs, 1), n_param)
         spec = sc.spec(P[:n_obs, :])
         cost = sc.control_cost_casadi(U, opt.control_eps)
         g = _dynamics(sc.system, X, U, x0)
@@ -258,7 +258,7 @@ class IpoptSolver(Solver):
         """IPOPT from the rollout of ``u_guess``: the controls (T, n_u), status, iterations."""
         sc = self.scenario
         T, nx, nu = sc.horizon, sc.system.n_x, sc.system.n_u
-        pmat = _obstacle_matrix(params)
+        pmat = _obstacle_matrix(params, self.scenario.params_shape()[1])
         with torch.no_grad():
             xg = trajectory(sc.system, torch.as_tensor(x0[None]), torch.as_tensor(u_guess[None]))
         xg = xg[0].numpy()
