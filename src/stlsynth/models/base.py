@@ -22,7 +22,6 @@ module defining it is imported, or ``"package.module:MyController"``.
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from types import MappingProxyType
@@ -30,6 +29,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from torch import nn
+
+from stlsynth.plugins import concrete_class
 
 if TYPE_CHECKING:
     from stlsynth.systems import System
@@ -193,24 +194,13 @@ def controller_class(name: str) -> type[Controller]:
         missing attribute, or a class that is not a concrete :class:`Controller`.
     """
     if ":" in name:
-        module_name, _, attribute = name.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as exc:
-            raise ValueError(f"cannot import module {module_name!r} ({exc})") from None
-        target = getattr(module, attribute, None)
-        if target is None:
-            raise ValueError(f"module {module_name!r} has no attribute {attribute!r}")
-    else:
-        target = _REGISTRY.get(name)
-        if target is None:
-            known = ", ".join(k for k, c in _REGISTRY.items() if issubclass(c, Controller))
-            raise ValueError(
-                f"unknown controller {name!r} (registered: {known}; or give 'package.module:Class')"
-            )
-    if not (isinstance(target, type) and issubclass(target, Controller)):
+        return concrete_class(name, Controller)
+    target = _REGISTRY.get(name)
+    if target is None:
+        known = ", ".join(k for k, c in _REGISTRY.items() if issubclass(c, Controller))
+        raise ValueError(
+            f"unknown controller {name!r} (registered: {known}; or give 'package.module:Class')"
+        )
+    if not issubclass(target, Controller):
         raise ValueError(f"{name!r} is not a Controller class")
-    if getattr(target, "__abstractmethods__", None):
-        missing = ", ".join(sorted(target.__abstractmethods__))
-        raise ValueError(f"{name!r} is abstract (it does not define {missing})")
     return target

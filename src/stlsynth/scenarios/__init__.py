@@ -8,12 +8,12 @@ fields are the scenario's options (see :func:`scenario_class`).
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
 from stlsynth.errors import ConfigError
+from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import Scenario
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
 
@@ -46,17 +46,10 @@ def scenario_class(name: str) -> type[Scenario]:
             f"scenario.name: unknown scenario {name!r} (known: {known}; or give "
             "'package.module:Class')"
         )
-    module_name, _, attribute = name.partition(":")
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise ConfigError(f"scenario.name: cannot import module {module_name!r} ({exc})") from None
-    target = getattr(module, attribute, None)
-    if not (isinstance(target, type) and issubclass(target, Scenario)):
-        raise ConfigError(f"scenario.name: {name!r} is not a Scenario class")
-    if getattr(target, "__abstractmethods__", None):
-        missing = ", ".join(sorted(target.__abstractmethods__))
-        raise ConfigError(f"scenario.name: {name!r} is abstract (it does not define {missing})")
+        target = concrete_class(name, Scenario)
+    except ValueError as exc:
+        raise ConfigError(f"scenario.name: {exc}") from None
     if not dataclasses.is_dataclass(target):
         raise ConfigError(f"scenario.name: {name!r} must be a dataclass (its fields: options)")
     return target
