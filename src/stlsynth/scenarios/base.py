@@ -73,6 +73,25 @@ class Scenario(ABC):
         """
         return {"zero": np.zeros((self.horizon, self.system.n_u))}
 
+    def batch_guesses(
+        self, x0: np.ndarray, params: np.ndarray
+    ) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """Heuristic control guesses for a batch, one per homotopy class the scenario can
+        name (for the batched solver; default: none).
+
+        Parameters
+        ----------
+        x0, params
+            Instances (B, n_x), (B, N_obs, n_param).
+
+        Returns
+        -------
+        tuple
+            ``G`` names, controls (B, G, T, n_u), and which guesses to keep (B, G) bools.
+        """
+        b, T, nu = len(x0), self.horizon, self.system.n_u
+        return [], np.zeros((b, 0, T, nu)), np.zeros((b, 0), dtype=bool)
+
     def params_shape(self) -> tuple[int, int]:
         """``(N_obs, n_param)``: the shape of one instance's parameters (default: that of
         one sampled instance)."""

@@ -367,6 +367,17 @@ class ReachViaTransit(Scenario):
                     blocking.append(near)
         return names, np.stack(paths, 1), np.stack(blocking, 1)
 
+    def batch_guesses(
+        self, x0: np.ndarray, params: np.ndarray
+    ) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """The waypoint paths of :meth:`guess_waypoints`, followed by
+        :meth:`follow_waypoints`: names, controls (B, G, T, 2), which to keep (B, G)."""
+        names, waypoints, keep = self.guess_waypoints(x0, params)
+        xs = torch.as_tensor(x0)[:, None].expand(-1, len(names), -1)
+        with torch.no_grad():
+            guesses = self.follow_waypoints(xs, torch.as_tensor(waypoints)).numpy()
+        return names, guesses, keep
+
     def follow_waypoints(self, x0: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
         """Controls of a simple waypoint-following feedback law, rolled out on the vehicle.
 

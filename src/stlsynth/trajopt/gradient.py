@@ -118,11 +118,8 @@ class BatchedSolver(Solver):
         rows: list[int] = []
         names: list[str] = []
         parts: list[np.ndarray] = []
-        if opt.heuristic_starts and hasattr(sc, "guess_waypoints"):
-            g_names, wps, keep = sc.guess_waypoints(x0, params)
-            xs = torch.as_tensor(x0)[:, None].expand(-1, len(g_names), -1)
-            with torch.no_grad():
-                guesses = sc.follow_waypoints(xs, torch.as_tensor(wps)).numpy()
+        if opt.heuristic_starts:
+            g_names, guesses, keep = sc.batch_guesses(x0, params)
             inst, start = np.nonzero(keep)
             rows += inst.tolist()
             names += [g_names[j] for j in start]
