@@ -34,7 +34,7 @@ from stlsynth.errors import SignalError
 from stlsynth.models import ClassifierSwitch, Controller, Policy, SimulateSelect, SinglePolicy
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import OnlineMonitor, robustness
-from stlsynth.validation import at_least, at_most, check_fields, each, option, seed_option
+from stlsynth.validation import at_least, at_most, between, check_fields, each, option, seed_option
 
 __all__ = ["Backup", "Flights", "OnnxRuntime", "ProcessNoise", "Runtime", "Switch", "fly"]
 
@@ -49,7 +49,7 @@ class Backup:
         Switch when the active controller's predicted robustness is at most this.
     """
 
-    margin: float = option(0.0)
+    margin: float = option(0.0, between(-1e6, 1e6))
 
     def __post_init__(self) -> None:
         check_fields(self, "backup")

@@ -146,10 +146,10 @@ class ControllerOptions:
     batch_size: int = option(8, at_least(1))
     hidden: int = option(32, at_least(1), at_most(65536))
     cell: Literal["lstm", "gru", "rnn"] = "lstm"
-    grad_clip: float = option(1.0, positive())
+    grad_clip: float = option(1.0, positive(), at_most(1e6))
     temperature_start: float = option(5.0, positive(), at_most(1e6))
     temperature_end: float = option(20.0, positive(), at_most(1e6))
-    control_eps: float = option(1e-4, positive())
+    control_eps: float = option(1e-4, positive(), at_most(1.0))
     seed: int = seed_option()
     lr_schedule: Literal["constant", "cosine"] = "constant"
     threads: int | None = option(1, at_least(1), at_most(1024))

@@ -58,7 +58,7 @@ class BatchedOptions(StartOptions):
     lr: float = option(0.05, positive(), at_most(1e6))
     temperature_start: float = option(3.0, positive(), at_most(1e6))
     temperature_end: float = option(30.0, positive(), at_most(1e6))
-    control_eps: float = option(1e-4, positive())
+    control_eps: float = option(1e-4, positive(), at_most(1.0))
     random_starts: int = option(2, at_least(0))
     check_every: int = option(25, at_least(1))
     chunk: int = option(256, at_least(1))

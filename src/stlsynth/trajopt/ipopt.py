@@ -60,10 +60,10 @@ class IpoptOptions(StartOptions):
 
     formulation: Literal["smooth", "epigraph"] = "smooth"
     temperature: float = option(10.0, positive(), at_most(1e6))
-    control_eps: float = option(1e-4, positive())
+    control_eps: float = option(1e-4, positive(), at_most(1.0))
     max_iter: int = option(500, at_least(1), at_most(MAX_C_INT))
-    tol: float = option(1e-6, positive())
-    acceptable_tol: float = option(1e-4, positive())
+    tol: float = option(1e-6, positive(), at_most(1.0))
+    acceptable_tol: float = option(1e-4, positive(), at_most(1.0))
     max_starts: int = option(12, at_least(1))
 
     section: ClassVar[str] = "ipopt"
