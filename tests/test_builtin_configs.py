@@ -74,6 +74,11 @@ def test_configs_lists_every_built_in_configuration_with_its_summary(capsys):
         assert line.endswith(config_summary(name))
 
 
+def test_configs_show_takes_a_name_with_or_without_toml(capsys):
+    assert main(["configs", "show", "quick.toml"]) == 0
+    assert capsys.readouterr().out == config_path("quick").read_text(encoding="utf-8")
+
+
 def test_configs_show_prints_the_file_so_that_it_loads_back(tmp_path, capsys):
     for name in config_names():
         assert main(["configs", "show", name]) == 0

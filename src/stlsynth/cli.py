@@ -213,12 +213,12 @@ def _add_set(p: argparse.ArgumentParser) -> None:
 
 def _configs(args: argparse.Namespace) -> int:
     """``stlsynth configs [show NAME]``: the built-in configurations, or one's text."""
-    from stlsynth.builtin_configs import config_names, config_path, config_summary
+    from stlsynth.builtin_configs import config_names, config_summary, resolve_config
 
     if args.action == "show":
         if args.name is None:
             raise StlsynthError("configs show needs the NAME of a built-in configuration")
-        print(config_path(args.name).read_text(encoding="utf-8"), end="")
+        print(resolve_config(args.name).read_text(encoding="utf-8"), end="")
         return 0
     names = config_names()
     width = max(map(len, names))

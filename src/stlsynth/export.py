@@ -220,6 +220,10 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
     if policy not in EXPORTABLE:
         raise StlsynthError(f"policy must be one of {', '.join(EXPORTABLE)}, got {policy!r}")
     rundir = RunDir(run)
+    classifier = rundir.classifier(policy) if policy != "single" else rundir.controller("single")
+    if not classifier.is_file():
+        stage = {"single": "train", "clustered": "classify", "refined": "refine"}[policy]
+        raise StlsynthError(f"{classifier} does not exist: run the {stage} stage first")
     config = load_config(rundir.config)
     scenario = config.scenario.build()
     loaded = load_policy(rundir, policy, keys=policy_keys(config))

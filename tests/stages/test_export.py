@@ -62,3 +62,4 @@ def test_cli_export_of_a_policy_the_run_lacks_is_one_line_with_status_2(trained,
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "Traceback" not in proc.stderr and not out.exists()
+    assert "does not exist: run the refine stage first" in proc.stderr
