@@ -97,6 +97,10 @@ class ReachBox:
     def control_cost(self, u, eps=0.0):
         return torch.sqrt((u * u).sum(-1) + eps).sum(-1)
 
+    def distance_cost(self, X):
+        goal = torch.as_tensor(self.goal_center, dtype=X.dtype)
+        return (X[:, 1:, :2] - goal).norm(dim=-1).sum(-1)
+
     def sample(self, n, seed):
         rng = np.random.default_rng(seed)
         x0 = np.concatenate([rng.uniform(-1, 1, (n, 2)), np.zeros((n, 2))], 1)
