@@ -31,7 +31,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -220,14 +219,14 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
     if policy not in EXPORTABLE:
         raise StlsynthError(f"policy must be one of {', '.join(EXPORTABLE)}, got {policy!r}")
     rundir = RunDir(run)
-    classifier = rundir.classifier(policy) if policy != "single" else rundir.controller("single")
-    if not classifier.is_file():
+    first = rundir.classifier(policy) if policy != "single" else rundir.controller("single")
+    if not first.is_file():
         stage = {"single": "train", "clustered": "classify", "refined": "refine"}[policy]
-        raise StlsynthError(f"{classifier} does not exist: run the {stage} stage first")
+        raise StlsynthError(f"{first} does not exist: run the {stage} stage first")
     config = load_config(rundir.config)
     scenario = config.scenario.build()
     loaded = load_policy(rundir, policy, keys=policy_keys(config))
-    n_param = int(scenario.sample(1, np.random.default_rng(0)).params.shape[2])
+    n_param = scenario.params_shape()[1]
     system = scenario.system
     meta = {
         "policy": policy,

@@ -142,12 +142,11 @@ class Runtime:
         self.monitor.update(state.numpy())
         if self.backup is not None and len(self.controllers) > 1:
             self._consider_switch(state)
-        controls = []
         for i, controller in enumerate(self.controllers):
             if i == self.active or self.backup is not None:
-                u, self._states[i] = controller.step(state, self._params, self._states[i])
-                controls.append((i, u))
-        u = dict(controls)[self.active]
+                control, self._states[i] = controller.step(state, self._params, self._states[i])
+                if i == self.active:
+                    u = control
         self.step_seconds.append(time.perf_counter() - start)
         return u[0].numpy()
 
@@ -165,8 +164,11 @@ class Runtime:
         predicted = self._prediction(self.active, state)
         if predicted > self.backup.margin:
             return
-        others = [(self._prediction(i, state), i) for i in range(len(self.controllers))]
-        best, index = max(others)
+        every = [
+            (predicted if i == self.active else self._prediction(i, state), i)
+            for i in range(len(self.controllers))
+        ]
+        best, index = max(every)
         if best > predicted:
             self.switches.append(Switch(self.steps - 1, self.active, index, predicted, best))
             self.active = index
