@@ -78,7 +78,18 @@ def test_exported_switch_gives_torchs_controls_on_1000_instances_over_the_horizo
     with torch.no_grad():
         X, U = rollout(policy, SCENARIO.system, x0, params, SCENARIO.horizon)
     assert len(set(policy.choose(x0, params).tolist())) == 3  # every controller is used
-    np.testing.assert_allclose(_onnx_controls(path, X, params), U.numpy(), rtol=0, atol=1e-5)
+    clear = _clear_choices(policy, x0, params)
+    assert clear.mean() > 0.99
+    controls = _onnx_controls(path, X, params)
+    np.testing.assert_allclose(controls[clear], U.numpy()[clear], rtol=0, atol=1e-5)
+
+
+def _clear_choices(policy, x0, params):
+    """Instances whose top two logits differ by more than rounding (a tie may go either
+    way in onnxruntime and in torch)."""
+    with torch.no_grad():
+        top = policy.classifier(x0, params).topk(2, -1).values
+    return (top[:, 0] - top[:, 1]).numpy() > 1e-4
 
 
 def test_exported_model_runs_closed_loop_like_the_rollout(switch):
@@ -104,7 +115,9 @@ def test_the_first_step_choice_is_kept_whatever_the_environment_says_later(switc
     state = np.zeros((300, int(export.read_metadata(path)["state_size"])), np.float32)
     _, state = session.run(None, {"x": x0.numpy(), "environment": params.numpy(), "state": state})
     chosen = state[:, 1:4].argmax(1)
-    np.testing.assert_array_equal(chosen, policy.choose(x0, params).numpy())
+    clear = _clear_choices(policy, x0, params)
+    np.testing.assert_array_equal(chosen[clear], policy.choose(x0, params).numpy()[clear])
+    assert clear.mean() > 0.9
     assert set(np.unique(state[:, 1:4])) <= {0.0, 1.0} and (state[:, 1:4].sum(1) == 1).all()
     other = params[torch.randperm(300)]
     _, later = session.run(None, {"x": x0.numpy(), "environment": other.numpy(), "state": state})

@@ -40,7 +40,10 @@ def test_flown_rows_on_the_exact_model_match_the_batched_evaluation(full, tmp_pa
     for name in ("single", "clustered", "clustered_refined"):
         assert f"{name}_flown" in flown.metrics
         batched = arrays[f"{name}.robustness"][:6]
-        assert flown.metrics[f"{name}_flown"].accuracy == np.mean(batched > 0)
+        # Step by step and batched round differently: only an instance within rounding of
+        # robustness 0 may change sides.
+        near = np.mean(np.abs(batched) < 1e-4)
+        assert abs(flown.metrics[f"{name}_flown"].accuracy - np.mean(batched > 0)) <= near
     for name in ("clustered", "clustered_refined"):
         plain, guarded = flown.metrics[f"{name}_flown"], flown.metrics[f"{name}_backup"]
         assert guarded.accuracy >= plain.accuracy

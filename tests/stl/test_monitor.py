@@ -34,11 +34,12 @@ def test_every_prefix_interval_holds_the_robustness_of_what_follows(phi, seed, e
     widths = []
     for k in range(length):
         lo, hi = monitor.update(signal[:, k]).interval()
-        assert (lo <= true).all() and (true <= hi).all()
+        assert (lo <= true + 1e-12).all() and (true <= hi + 1e-12).all()
         finite = np.isfinite(lo) & np.isfinite(hi)
         widths.append(np.where(finite, hi - np.where(finite, lo, 0), np.inf))
-    np.testing.assert_array_equal(lo, true)  # the same min and max of the same numbers
-    np.testing.assert_array_equal(hi, true)
+    # The same min and max of the same predicate values, up to their rounding.
+    np.testing.assert_allclose(lo, true, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hi, true, rtol=0, atol=1e-12)
     # Knowing more never widens the interval.
     assert all((b <= a).all() for a, b in itertools.pairwise(widths))
 
