@@ -313,7 +313,13 @@ def load_module(path: str | Path, kind: type[Model] | None = None) -> tuple[Mode
         module = _build(arch, kind)
     except ValueError as err:
         raise StlsynthError(f"model file {str(path)!r}: {err}") from None
-    module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    try:
+        module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    except RuntimeError as err:  # missing, unexpected or misshapen tensors
+        first = str(err).strip().splitlines()[-1].strip()
+        raise StlsynthError(
+            f"model file {str(path)!r}: its tensors do not fit its architecture ({first})"
+        ) from None
     optim = {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}
     return module, meta, optim
 

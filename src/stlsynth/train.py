@@ -34,6 +34,7 @@ from stlsynth.models import (
     controller_class,
     rollout,
 )
+from stlsynth.scenarios.environment import Environment
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.validation import (
     FieldError,
@@ -283,13 +284,14 @@ def fit_classifier(
     checkpoint: str | Path | None = None,
     config_hash: str = "",
     progress: Callable[[int, int, dict], None] | None = None,
+    environment: Environment | None = None,
 ) -> tuple[DeepSetsClassifier, TrainLog]:
     """Algorithm 2: train the DeepSets classifier on ``(x0, params) -> label``.
 
     Parameters
     ----------
     x0, params, labels
-        (N, n_x), (N, N_obs, n_param), (N,) with labels in ``0..n_c-1``.
+        (N, n_x), (N, N_rows, width), (N,) with labels in ``0..n_c-1``.
     options
         Hyperparameters; a random ``val_fraction`` of the instances is held out.
     checkpoint
@@ -298,6 +300,9 @@ def fit_classifier(
         Stored in the checkpoint; a checkpoint of another configuration is refused.
     progress
         Called as ``progress(epoch, epochs, info)`` after every epoch.
+    environment
+        The scenario's environment schema (each object set pooled on its own); by default
+        one set of discs, or of vectors, of the parameters' width.
 
     Returns
     -------
@@ -305,29 +310,36 @@ def fit_classifier(
         The classifier and its :class:`TrainLog` (held-out accuracy per epoch).
     """
     labels = np.asarray(labels, dtype=np.int64)
-    n = len(labels)
-    if n < 2 or labels.min() < 0:
-        raise StlsynthError(f"need at least 2 labelled instances with labels >= 0, got {n}")
-    order = np.random.default_rng(options.seed).permutation(n)
-    n_val = round(options.val_fraction * n)
-    if n_val >= n:
-        raise StlsynthError(
-            f"no instance is left to train on: val_fraction {options.val_fraction} holds out "
-            f"{n_val} of the {n} labelled instances"
-        )
+    order, n_val = _held_out(labels, options)
     X0 = torch.as_tensor(x0, dtype=torch.float32)
     P = torch.as_tensor(params, dtype=torch.float32)
     saving = _Checkpointing(checkpoint, config_hash, {}, progress, ("val_acc", "val_accuracy"))
     with torch_threads(options.threads):
         torch.manual_seed(options.seed)
+        described = environment.describe() if environment is not None else None
+        sizes = (X0.shape[1], int(labels.max()) + 1, P.shape[2])
         model = DeepSetsClassifier(
-            X0.shape[1], int(labels.max()) + 1, P.shape[2], options.hidden_a, options.hidden_b
+            *sizes, options.hidden_a, options.hidden_b, environment=described
         )
         data = (X0, P, torch.as_tensor(labels), order[n_val:], order[:n_val])
         model.fit_normalization(X0[data[3]], P[data[3]])
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
         run = functools.partial(_classifier_epoch, model, opt, data, options)
         return model, _train_epochs(model, opt, options.epochs, run, saving)
+
+
+def _held_out(labels: np.ndarray, options: ClassifierOptions) -> tuple[np.ndarray, int]:
+    """A random order of the instances and how many of its first are held out."""
+    n = len(labels)
+    if n < 2 or labels.min() < 0:
+        raise StlsynthError(f"need at least 2 labelled instances with labels >= 0, got {n}")
+    n_val = round(options.val_fraction * n)
+    if n_val >= n:
+        raise StlsynthError(
+            f"no instance is left to train on: val_fraction {options.val_fraction} holds out "
+            f"{n_val} of the {n} labelled instances"
+        )
+    return np.random.default_rng(options.seed).permutation(n), n_val
 
 
 def _accuracy(model: DeepSetsClassifier, data: tuple, idx: np.ndarray) -> float:

@@ -250,7 +250,7 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
     # clearance 1. A second at (0, 1), radius 0.5: 0 ahead, 1 to the left, clearance 0.5.
     x = torch.tensor([[1.0, 1.0, torch.pi / 2, 0.7, 0.0]], dtype=torch.float64)
     p = torch.tensor([[[1.0, 4.0, 2.0], [0.0, 1.0, 0.5]]], dtype=torch.float64)
-    z = ctl.obstacle_inputs(x, p)
+    (z,) = ctl.obstacle_inputs(x, p)  # one set: the discs
     want = [[0.0, 3.0, 2.0, 1.0, 3.0, 0.0], [-1.0, 0.0, 0.5, 0.5, 0.0, 1.0]]
     torch.testing.assert_close(z[0], torch.tensor(want, dtype=torch.float64))
     # Rotating positions, centres and heading together leaves clearance and body frame alone.
@@ -264,7 +264,7 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
     xr[:, 2] = x[:, 2] + a[:, 0]
     pr[..., :2] = (rot[:, None] @ p[..., :2, None])[..., 0]
     torch.testing.assert_close(
-        ctl.obstacle_inputs(xr, pr)[..., 3:], ctl.obstacle_inputs(x, p)[..., 3:]
+        ctl.obstacle_inputs(xr, pr)[0][..., 3:], ctl.obstacle_inputs(x, p)[0][..., 3:]
     )
 
 

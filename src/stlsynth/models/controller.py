@@ -10,6 +10,7 @@ from torch import nn
 
 from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
+from stlsynth.scenarios.environment import Environment, object_inputs
 
 if TYPE_CHECKING:
     from stlsynth.systems import System
@@ -25,9 +26,11 @@ class RNNController(Controller):
     """``h_k = cell(h_{k-1}, [x_k, e_k])``, ``u_k = (u_max - u_min)/2 tanh(W h_k) + (u_max +
     u_min)/2``.
 
-    ``e_k = sum_j phi(z_j)`` encodes the obstacles relative to the current position, summed
-    over them (so the controller is invariant to their order); without it the controller
-    could not avoid obstacles it was never told about. Per obstacle,
+    ``e_k = [sum_{j in S} phi_S(z_j)]_S`` encodes the environment relative to the current
+    position: for each object set ``S`` of the scenario's environment schema
+    (:class:`~stlsynth.scenarios.environment.Environment`) a sum over its objects (so the
+    controller is invariant to their order within a set), the sums side by side. Without it
+    the controller could not avoid obstacles it was never told about. Per disc,
     ``z_j = [c_j - p_k, r_j, ||c_j - p_k|| - r_j]`` (offset, radius, clearance), and with a
     ``heading_dim`` also the offset in the body frame ``R(-theta_k) (c_j - p_k)`` (what is
     ahead and to which side); :meth:`obstacle_inputs` computes them. This encoding goes
@@ -44,18 +47,22 @@ class RNNController(Controller):
     cell
         ``"lstm"`` (default), ``"gru"`` or ``"rnn"``.
     n_param
-        Parameters per obstacle: the centre (one per position dimension), then the radius,
-        then any others (``[c1, c2, r]`` for discs).
+        Without ``environment``: the width of one set of obstacles, discs ``[c1, c2, r]``
+        where it is one more than the position's dimension.
     position_dims
         The position components of the state (relative obstacle encoding).
     obstacle_features
-        Size of ``e_k``.
+        Size of ``e_k`` per object set.
     angle_dims
         State components that are angles: the network sees their sine and cosine instead
         of the raw value (which jumps by 2 pi for the same heading).
     heading_dim
         The state component that is the heading angle (adds the body-frame offsets), or
         ``None``.
+    environment
+        The environment schema as
+        :meth:`~stlsynth.scenarios.environment.Environment.describe` gives it (overrides
+        ``n_param``).
     """
 
     def __init__(
@@ -71,29 +78,38 @@ class RNNController(Controller):
         obstacle_features: int = 16,
         angle_dims: Sequence[int] = (),
         heading_dim: int | None = None,
+        environment: Sequence[Sequence[Any]] | None = None,
     ):
         super().__init__()
         if cell not in _CELLS:
             raise ValueError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
         self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
-        self.n_param, self.position_dims = n_param, tuple(position_dims)
+        self.position_dims = tuple(position_dims)
         self.obstacle_features = obstacle_features
         self.angle_dims = tuple(angle_dims)
         if len(self.position_dims) != 2 and heading_dim is not None:
             raise ValueError("heading_dim needs a planar position (two position_dims)")
         self.heading_dim = heading_dim
+        if environment is None:
+            env = Environment.of_width(n_param, len(self.position_dims))
+        else:
+            env = Environment.from_description(environment)
+        self.environment, self.n_param = env, env.width
         n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
-        n_obs_in = n_param + 1 + (2 if heading_dim is not None else 0)
         self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
         self.norm_x = Normalizer(n_in)
-        self.norm_p = Normalizer(n_obs_in)
-        self.phi = mlp([n_obs_in, 32, obstacle_features], activation=nn.Tanh)
-        self.cell = _CELLS[cell](n_in + obstacle_features, hidden)
+        sizes = [s.encoding_size(heading_dim is not None) for s in env.sets]
+        self.norm_p = nn.ModuleList(Normalizer(n) for n in sizes)
+        self.phi = nn.ModuleList(mlp([n, 32, obstacle_features], activation=nn.Tanh) for n in sizes)
+        n_env = obstacle_features * len(sizes)
+        self.cell = _CELLS[cell](n_in + n_env, hidden)
         self.out = nn.Linear(hidden, n_u)
 
     @classmethod
-    def for_system(cls, system: System, options: ControllerOptions, n_param: int) -> RNNController:
+    def for_system(
+        cls, system: System, options: ControllerOptions, environment: Environment | int
+    ) -> RNNController:
         """The default controller of ``system``: ``options.hidden`` units of
         ``options.cell``, seeing its angles and heading, initialised from ``options.seed``.
 
@@ -104,8 +120,9 @@ class RNNController(Controller):
             ``heading_dim``.
         options
             ``hidden``, ``cell`` and ``seed`` are read.
-        n_param
-            Parameters per obstacle.
+        environment
+            The scenario's environment schema, or the width of one set of obstacles
+            (:meth:`~stlsynth.scenarios.environment.Environment.of_width`).
 
         Returns
         -------
@@ -113,6 +130,8 @@ class RNNController(Controller):
             Untrained (its normalisation not yet fitted); the global random state is left
             as it was.
         """
+        if isinstance(environment, int):
+            environment = Environment.of_width(environment, len(system.position_dims))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.seed)
             return cls(
@@ -122,17 +141,19 @@ class RNNController(Controller):
                 system.u_max,
                 options.hidden,
                 options.cell,
-                n_param,
+                environment.width,
                 system.position_dims,
-                angle_dims=getattr(system, "angle_dims", ()),
-                heading_dim=getattr(system, "heading_dim", None),
+                angle_dims=system.angle_dims,
+                heading_dim=system.heading_dim,
+                environment=environment.describe(),
             )
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
-        """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N, N_obs,
-        n_param) (the obstacles seen from the initial positions)."""
+        """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N,
+        N_rows, width) (the objects seen from the initial positions)."""
         self.norm_x.fit(self._state_features(x0))
-        self.norm_p.fit(self.obstacle_inputs(x0, params))
+        for norm, z in zip(self.norm_p, self.obstacle_inputs(x0, params), strict=True):
+            norm.fit(z)
 
     def _state_features(self, x: torch.Tensor) -> torch.Tensor:
         if not self.angle_dims:
@@ -141,37 +162,38 @@ class RNNController(Controller):
         ang = x[..., list(self.angle_dims)]
         return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
 
-    def obstacle_inputs(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        """The per-obstacle inputs ``z`` of the class docstring, before normalisation.
+    def obstacle_inputs(
+        self, x: torch.Tensor, params: torch.Tensor, canonical: bool = False
+    ) -> list[torch.Tensor]:
+        """What the controller sees of each object, per set, before normalisation.
 
         Parameters
         ----------
         x
             States (B, n_x).
         params
-            Obstacles (B, N_obs, n_param).
+            Environment parameters (B, N_rows, width).
+        canonical
+            Whether each set's rows come in :func:`canonical_order` (as the controller
+            sums them) rather than as given.
 
         Returns
         -------
-        torch.Tensor
-            (B, N_obs, n_param + 1), plus 2 with a ``heading_dim``: the offset of each
-            centre from the position, the other parameters, the clearance, then the offset
-            in the body frame (ahead, left).
+        list of torch.Tensor
+            One (B, count, size) per set of the environment
+            (:func:`~stlsynth.scenarios.environment.object_inputs`): for discs the offset
+            of each centre from the position, the radius, the clearance, then with a
+            ``heading_dim`` the offset in the body frame (ahead, left).
         """
-        nd = len(self.position_dims)
         p = x[:, list(self.position_dims)]  # (B, nd)
-        offset = params[..., :nd] - p[:, None, :]
-        radius = params[..., nd : nd + 1]
-        # The epsilon keeps the gradient finite at the centre itself.
-        clearance = torch.sqrt((offset * offset).sum(-1, keepdim=True) + 1e-12) - radius
-        parts = [offset, params[..., nd:], clearance]
-        if self.heading_dim is not None:
-            cos = torch.cos(x[:, self.heading_dim])[:, None]
-            sin = torch.sin(x[:, self.heading_dim])[:, None]
-            ahead = cos * offset[..., 0] + sin * offset[..., 1]
-            left = -sin * offset[..., 0] + cos * offset[..., 1]
-            parts.append(torch.stack([ahead, left], -1))
-        return torch.cat(parts, -1)
+        heading = x[:, self.heading_dim] if self.heading_dim is not None else None
+        parts = self.environment.split(params)
+        if canonical:
+            parts = [canonical_order(part) for part in parts]
+        return [
+            object_inputs(s, p, heading, part)
+            for s, part in zip(self.environment.sets, parts, strict=True)
+        ]
 
     def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
@@ -182,9 +204,12 @@ class RNNController(Controller):
     def step(
         self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
-        """One control step: ``x`` (B, n_x), ``params`` (B, N_obs, n_param) -> ``u`` (B, n_u)."""
-        e = self.phi(self.norm_p(self.obstacle_inputs(x, canonical_order(params)))).sum(-2)
-        inp = torch.cat([self.norm_x(self._state_features(x)), e], -1)
+        """One control step: ``x`` (B, n_x), ``params`` (B, N_rows, width) -> ``u`` (B, n_u)."""
+        codes = [self.norm_x(self._state_features(x))]
+        seen = self.obstacle_inputs(x, params, canonical=True)
+        for phi, norm, z in zip(self.phi, self.norm_p, seen, strict=True):
+            codes.append(phi(norm(z)).sum(-2))
+        inp = torch.cat(codes, -1)
         if self.cell_type == "lstm":
             h, c = self.cell(inp, state)
             new_state: tuple[torch.Tensor, ...] = (h, c)
@@ -212,4 +237,5 @@ class RNNController(Controller):
             "obstacle_features": self.obstacle_features,
             "angle_dims": list(self.angle_dims),
             "heading_dim": self.heading_dim,
+            "environment": self.environment.describe(),
         }

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from stlsynth.models.base import Model
+from stlsynth.scenarios.environment import Environment
 
 __all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "mlp"]
 
@@ -72,9 +73,11 @@ class Normalizer(nn.Module):
 
 
 class DeepSetsClassifier(Model):
-    """``NN_B([x0, sum_j NN_A(xi_j)])``: logits of the cluster of an instance.
+    """``NN_B([x0, [sum_{j in S} NN_A^S(xi_j)]_S])``: logits of the cluster of an instance.
 
-    Invariant to the order of the obstacles by construction (a sum over them).
+    Each object set ``S`` of the environment schema has its own ``NN_A^S``, summed over its
+    objects, so the classifier is invariant to the order of the objects within a set by
+    construction and tells the sets apart (a target is not an obstacle).
 
     Parameters
     ----------
@@ -83,9 +86,13 @@ class DeepSetsClassifier(Model):
     n_classes
         Number of clusters.
     n_param
-        Parameters per obstacle (3: centre and radius).
+        Without ``environment``: the width of the lone object set (3: discs).
     hidden_a, hidden_b
         Hidden layer sizes of NN_A (paper: 2 x 128) and NN_B (2 x 64).
+    environment
+        The environment schema as
+        :meth:`~stlsynth.scenarios.environment.Environment.describe` gives it (overrides
+        ``n_param``).
     """
 
     def __init__(
@@ -95,24 +102,37 @@ class DeepSetsClassifier(Model):
         n_param: int = 3,
         hidden_a: Sequence[int] = (128, 128),
         hidden_b: Sequence[int] = (64, 64),
+        environment: Sequence[Sequence[Any]] | None = None,
     ):
         super().__init__()
-        self.n_x, self.n_classes, self.n_param = n_x, n_classes, n_param
+        if environment is None:
+            env = Environment.of_width(n_param)
+        else:
+            env = Environment.from_description(environment)
+        self.n_x, self.n_classes, self.environment = n_x, n_classes, env
+        self.n_param = env.width
         self.hidden_a, self.hidden_b = tuple(hidden_a), tuple(hidden_b)
         self.norm_x = Normalizer(n_x)
-        self.norm_p = Normalizer(n_param)
-        self.nn_a = mlp([n_param, *self.hidden_a], last_activation=True)
-        self.nn_b = mlp([n_x + self.hidden_a[-1], *self.hidden_b, n_classes])
+        self.norm_p = nn.ModuleList(Normalizer(s.width) for s in env.sets)
+        self.nn_a = nn.ModuleList(
+            mlp([s.width, *self.hidden_a], last_activation=True) for s in env.sets
+        )
+        n_in = n_x + self.hidden_a[-1] * len(env.sets)
+        self.nn_b = mlp([n_in, *self.hidden_b, n_classes])
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
-        """Fit the input statistics: ``x0`` (N, n_x), ``params`` (N, N_obs, n_param)."""
+        """Fit the input statistics: ``x0`` (N, n_x), ``params`` (N, N_rows, width)."""
         self.norm_x.fit(x0)
-        self.norm_p.fit(params)
+        for norm, part in zip(self.norm_p, self.environment.split(params), strict=True):
+            norm.fit(part)
 
     def forward(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        """Logits (B, n_classes) for ``x0`` (B, n_x) and ``params`` (B, N_obs, n_param)."""
-        zeta = self.nn_a(self.norm_p(canonical_order(params))).sum(-2)
-        return self.nn_b(torch.cat([self.norm_x(x0), zeta], -1))
+        """Logits (B, n_classes) for ``x0`` (B, n_x) and ``params`` (B, N_rows, width)."""
+        codes = [self.norm_x(x0)]
+        parts = self.environment.split(params)
+        for nn_a, norm, part in zip(self.nn_a, self.norm_p, parts, strict=True):
+            codes.append(nn_a(norm(canonical_order(part))).sum(-2))
+        return self.nn_b(torch.cat(codes, -1))
 
     @torch.no_grad()
     def predict(self, x0: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
@@ -128,4 +148,5 @@ class DeepSetsClassifier(Model):
             "n_param": self.n_param,
             "hidden_a": list(self.hidden_a),
             "hidden_b": list(self.hidden_b),
+            "environment": self.environment.describe(),
         }

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances, instance_rng
+from stlsynth.scenarios.environment import Environment
 from stlsynth.stl import Formula
 from stlsynth.systems import System
 
@@ -97,6 +98,16 @@ class Scenario(ABC):
         one sampled instance)."""
         n_obs, n_param = self.sample(1, np.random.default_rng(0)).params.shape[1:]
         return int(n_obs), int(n_param)
+
+    def environment(self) -> Environment:
+        """The schema of the environment parameters: which rows are which objects.
+
+        The default reads the shape of one sampled instance: one set ``"obstacles"`` of
+        discs where a row has one more number than the position has dimensions, of plain
+        vectors otherwise. Scenarios with several kinds of objects return their sets.
+        """
+        n_rows, width = self.params_shape()
+        return Environment.of_width(width, len(self.system.position_dims), n_rows)
 
     def distance_cost(self, X: torch.Tensor) -> torch.Tensor:
         """An extra cost of trajectories ``X`` (N, T+1, n_x) -> (N,), reported beside the

@@ -46,6 +46,7 @@ def run(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
+            environment=config.scenario.build().environment(),
         )
     rundir.write(rundir.log("classifier"), log.to_json_lines().encode())
     last = log.epochs[-1]

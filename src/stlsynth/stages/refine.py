@@ -214,6 +214,7 @@ def _fit_classifier(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
+            environment=config.scenario.build().environment(),
         )
     rundir.write(rundir.log("refined-classifier"), log.to_json_lines().encode())
     return classifier, log

@@ -78,7 +78,7 @@ def train_controller(
         model = load_module(job.init, kind=Controller)[0]
     else:
         kind = controller_class(job.options.controller_class)
-        model = kind.for_system(scenario.system, job.options, job.params.shape[2])
+        model = kind.for_system(scenario.system, job.options, scenario.environment())
     _, log = fit_controller(
         model,
         scenario,
