@@ -1,6 +1,6 @@
-"""Dynamical systems: the :class:`System` interface, the paper's :class:`Vehicle`, and a
-:class:`DoubleIntegrator` for tests and other scenarios; :func:`trajectory` gives the states
-that open-loop controls drive a system through."""
+"""Dynamical systems: the :class:`System` interface, the paper's :class:`Vehicle`, a
+:class:`DoubleIntegrator` and a :class:`Unicycle` (stlpy's benchmark systems);
+:func:`trajectory` gives the states that open-loop controls drive a system through."""
 
 from stlsynth.systems.base import (
     System,
@@ -9,11 +9,12 @@ from stlsynth.systems.base import (
     trajectory,
     trajectory_casadi,
 )
-from stlsynth.systems.vehicle import DoubleIntegrator, Vehicle
+from stlsynth.systems.vehicle import DoubleIntegrator, Unicycle, Vehicle
 
 __all__ = [
     "DoubleIntegrator",
     "System",
+    "Unicycle",
     "Vehicle",
     "rollout",
     "rollout_casadi",

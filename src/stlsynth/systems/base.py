@@ -28,8 +28,9 @@ class System(ABC):
     u_max: tuple[float, ...]
     #: Names of the state components, for plots and messages.
     state_names: tuple[str, ...] = ()
-    #: Indices of the planar position in the state (used by plots and distance costs).
-    position_dims: tuple[int, int] = (0, 1)
+    #: Indices of the position in the state (the robot's place among the environment's
+    #: objects: controller encodings, plots, distance costs).
+    position_dims: tuple[int, ...] = (0, 1)
     #: Indices of angles in the state (controllers see their sine and cosine).
     angle_dims: tuple[int, ...] = ()
     #: Index of the heading angle of a planar vehicle, or ``None`` (controllers then also
@@ -43,6 +44,35 @@ class System(ABC):
     @abstractmethod
     def step_casadi(self, x: Any, u: Any) -> Any:
         """One step on CasADi columns: ``x`` (n_x, 1), ``u`` (n_u, 1) -> (n_x, 1)."""
+
+    def position_hulls(self, x0: np.ndarray, steps: int) -> list[np.ndarray]:
+        """Points whose convex hull contains every position reachable at steps 1, 2, ...
+
+        An outer approximation of the reachable positions from ``x0`` (n_x,) under any
+        admissible controls, which proves an instance infeasible when an obstacle covers
+        it. Entry ``k - 1`` holds (V, len(position_dims)) points for step ``k``; the list
+        may stop before ``steps``. The default is an empty list: nothing known.
+        """
+        return []
+
+    def track(self, x0: np.ndarray, positions: np.ndarray) -> np.ndarray | None:
+        """Controls of a simple tracking law that follows planned positions (an initial
+        guess for a local solver; obstacles are ignored).
+
+        Parameters
+        ----------
+        x0
+            Initial states (M, n_x).
+        positions
+            Planned positions (M, T+1, len(position_dims)).
+
+        Returns
+        -------
+        numpy.ndarray or None
+            Controls (M, T, n_u) inside the bounds, or ``None`` where the system has no
+            such law (this default).
+        """
+        return None
 
     def u_bounds(self, like: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(u_min, u_max)`` as tensors of shape (n_u,), on ``like``'s dtype and device."""

@@ -1,4 +1,4 @@
-"""The paper's vehicle (eq. (20)) and a double integrator."""
+"""The paper's vehicle (eq. (20)), a double integrator and a unicycle."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import torch
 from stlsynth.errors import ConfigError
 from stlsynth.systems.base import System
 
-__all__ = ["DoubleIntegrator", "Vehicle"]
+__all__ = ["DoubleIntegrator", "Unicycle", "Vehicle"]
 
 
 def _check_bounds(u_min: tuple[float, ...], u_max: tuple[float, ...], n_u: int, who: str) -> None:
@@ -173,6 +173,35 @@ class DoubleIntegrator(System):
             f"v{i + 1}" for i in range(self.dim)
         )
 
+    @property
+    def position_dims(self) -> tuple[int, ...]:  # type: ignore[override]
+        """The first ``dim`` components: ``p``."""
+        return tuple(range(self.dim))
+
+    def position_hulls(self, x0: np.ndarray, steps: int) -> list[np.ndarray]:
+        """The corners of the box of positions reachable at steps 1, 2, ... (exact).
+
+        ``p_k = p_0 + k v_0 + sum_{j<k} (k - 1 - j) u_j`` with ``|u_j| <= bound``: the box
+        of centre ``p_0 + k v_0`` and half side ``bound k (k - 1) / 2``.
+        """
+        x0 = np.asarray(x0, float)
+        p, v = x0[: self.dim], x0[self.dim :]
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * self.dim)).reshape(self.dim, -1).T
+        return [p + k * v + signs * (self.bound * k * (k - 1) / 2) for k in range(1, steps + 1)]
+
+    def track(self, x0: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Aim each step at the position planned two steps ahead: ``u = q_{k+2} - p - 2 v``
+        (reached exactly when within the bound), clipped to the bound."""
+        d, T = self.dim, positions.shape[1] - 1
+        p, v = np.array(x0[:, :d], float), np.array(x0[:, d:], float)
+        controls = np.empty((len(x0), T, d))
+        for k in range(T):
+            target = positions[:, min(k + 2, T)]
+            u = np.clip(target - p - 2 * v, -self.bound, self.bound)
+            controls[:, k] = u
+            p, v = p + v, v + u
+        return controls
+
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """One step: ``x`` (B, 2 dim), ``u`` (B, dim) -> (B, 2 dim)."""
         p, v = x[..., : self.dim], x[..., self.dim :]
@@ -182,3 +211,68 @@ class DoubleIntegrator(System):
         """One step on CasADi columns."""
         p, v = x[: self.dim], x[self.dim :]
         return casadi.vertcat(p + v, v + u)
+
+
+@dataclass(frozen=True)
+class Unicycle(System):
+    """``x = [p1, p2, theta]``, ``u = [v, omega]``, forward Euler with step ``dt``:
+    ``x+ = x + dt [v cos theta, v sin theta, omega]`` (stlpy's ``Unicycle``).
+
+    Parameters
+    ----------
+    dt
+        Time step (> 0).
+    u_min, u_max
+        Bounds on ``[v, omega]``.
+    """
+
+    dt: float = 0.1
+    u_min: tuple[float, ...] = (0.0, -5.0)
+    u_max: tuple[float, ...] = (10.0, 5.0)
+
+    n_x = 3
+    n_u = 2
+    state_names = ("p1", "p2", "theta")
+    position_dims = (0, 1)
+    angle_dims = (2,)
+    heading_dim = 2
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0:
+            raise ConfigError(f"Unicycle: dt must be > 0, got {self.dt}")
+        object.__setattr__(self, "u_min", tuple(float(v) for v in self.u_min))
+        object.__setattr__(self, "u_max", tuple(float(v) for v in self.u_max))
+        _check_bounds(self.u_min, self.u_max, 2, "Unicycle")
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One step: ``x`` (B, 3), ``u`` (B, 2) -> (B, 3)."""
+        p1, p2, theta = x.unbind(-1)
+        v, omega = u.unbind(-1)
+        dt = self.dt
+        return torch.stack(
+            [p1 + dt * v * torch.cos(theta), p2 + dt * v * torch.sin(theta), theta + dt * omega],
+            dim=-1,
+        )
+
+    def track(self, x0: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Turn towards the next planned position and drive the speed that reaches it in
+        one step (creeping while it lies behind), clipped to the bounds."""
+        T = positions.shape[1] - 1
+        x = np.array(x0, float)
+        lo, hi = np.asarray(self.u_min), np.asarray(self.u_max)
+        controls = np.empty((len(x0), T, 2))
+        for k in range(T):
+            d = positions[:, k + 1] - x[:, :2]
+            err = np.arctan2(d[:, 1], d[:, 0]) - x[:, 2]
+            err = np.arctan2(np.sin(err), np.cos(err))
+            speed = np.linalg.norm(d, axis=1) / self.dt * np.maximum(np.cos(err), 0.1)
+            u = np.clip(np.stack([speed, err / self.dt], 1), lo, hi)
+            controls[:, k] = u
+            x = x + self.dt * np.stack(
+                [u[:, 0] * np.cos(x[:, 2]), u[:, 0] * np.sin(x[:, 2]), u[:, 1]], 1
+            )
+        return controls
+
+    def step_casadi(self, x: Any, u: Any) -> Any:
+        """One step on CasADi columns (3, 1) and (2, 1)."""
+        return x + self.dt * casadi.vertcat(u[0] * casadi.cos(x[2]), u[0] * casadi.sin(x[2]), u[1])
