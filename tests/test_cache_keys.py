@@ -169,7 +169,9 @@ def test_every_key_has_another_valid_value_to_try():
         for i, leaf in enumerate(LEAVES)
         if not _changes("default", i) and not _changes("hybrid", i)
     }
-    assert untried <= ({"scenario.name"} if len(SCENARIOS) == 1 else set())
+    # Another scenario needs options of its own (a task its specification), so the name
+    # alone has no other valid value; tests/scenarios covers the other scenarios.
+    assert untried <= {"scenario.name"}
 
 
 def _in_use(config: ExperimentConfig, path: tuple[str, ...]) -> bool:

@@ -136,8 +136,21 @@ SHIPPED_CONTROLLERS = {
     "paper_b64": ControllerOptions(
         epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
     ),
+} | {
+    f"stlpy_{name}": ControllerOptions(
+        epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64
+    )
+    for name in (
+        "reach_avoid",
+        "either_or",
+        "narrow_passage",
+        "random_multitarget",
+        "nonlinear_reach_avoid",
+    )
 }
-SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000}
+SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000} | {
+    name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith("stlpy_")
+}
 
 
 def test_shipped_configs_train_the_controllers_they_trained_before_the_nesting():

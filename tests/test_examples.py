@@ -43,7 +43,7 @@ def test_own_scenario_runs_every_stage_reports_and_exports(tmp_path, monkeypatch
     from stlsynth.export import export_run, read_metadata
 
     path = export_run(tmp_path / "run", "clustered")
-    assert read_metadata(path)["scenario"] == "reach_avoid"
+    assert read_metadata(path)["scenario"] == "own_scenario:ReachAvoid"  # as the config names it
 
 
 @pytest.mark.parametrize(
@@ -66,3 +66,25 @@ def test_a_scenario_named_by_import_path_is_checked_in_one_line(monkeypatch, sce
         config_from_dict({"scenario": scenario})
     assert str(info.value).startswith(message) or message in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_custom_scenario_defines_a_system_and_a_scenario_and_runs_every_stage(
+    tmp_path, monkeypatch
+):
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    module = importlib.import_module("custom_scenario")
+    accuracy = module.main(out=str(tmp_path / "run"))
+    assert set(accuracy) == {"single", "clustered"}
+    assert all(0.0 <= a <= 1.0 for a in accuracy.values())
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "F[0,20] goal & G[0,20] !walls" in report
+    # Neither discs nor the vehicle: two box walls and two points, pooled set by set.
+    from stlsynth.stages import load_policy
+
+    policy = load_policy(tmp_path / "run", "clustered")
+    assert [s.kind for s in policy.classifier.environment.sets] == ["box", "point"]
+    pytest.importorskip("onnxruntime")
+    from stlsynth.export import export_run, read_metadata
+
+    path = export_run(tmp_path / "run", "clustered")
+    assert read_metadata(path)["scenario"] == "hovercraft_walls"

@@ -165,3 +165,50 @@ def test_reading_a_file_that_is_not_an_exported_policy_is_one_line(tmp_path, con
     with pytest.raises(StlsynthError, match=r"bad\.onnx") as info:
         export.read_metadata(path)
     assert "\n" not in str(info.value)
+
+
+def test_a_policy_over_several_object_sets_exports_with_torchs_controls(tmp_path):
+    from stlsynth.builtin_configs import config_path
+    from stlsynth.config import load_config
+
+    scenario = load_config(config_path("stlpy_random_multitarget")).scenario.build()
+    env = scenario.environment()
+    inst = scenario.sample(300, np.random.default_rng(2))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
+    params = torch.as_tensor(inst.params, dtype=torch.float32)
+    controllers = []
+    for seed in range(2):
+        options = ControllerOptions(seed=seed, hidden=8)
+        c = RNNController.for_system(scenario.system, options, env)
+        c.fit_normalization(x0, params)
+        controllers.append(c.eval())
+    torch.manual_seed(1)
+    described = env.describe()
+    classifier = DeepSetsClassifier(4, 2, hidden_a=(8,), environment=described)
+    classifier.fit_normalization(x0, params)
+    policy = ClassifierSwitch(classifier.eval(), controllers)
+    path = export.to_onnx(policy, tmp_path / "p.onnx", n_x=4, n_param=4, n_rows=env.n_rows)
+    with torch.no_grad():
+        X, U = rollout(policy, scenario.system, x0, params, scenario.horizon)
+    np.testing.assert_allclose(_onnx_controls(path, X, params), U.numpy(), rtol=0, atol=1e-5)
+
+
+def test_a_changed_file_and_a_file_for_another_scenario_are_refused(switch, tmp_path):
+    import onnx
+
+    from stlsynth.runtime import OnnxRuntime
+
+    model = onnx.load(str(switch[1]))
+    init = model.graph.initializer[0]
+    values = onnx.numpy_helper.to_array(init).copy()
+    values.flat[0] += 1.0
+    init.CopyFrom(onnx.numpy_helper.from_array(values, init.name))
+    changed = tmp_path / "changed.onnx"
+    changed.write_bytes(model.SerializeToString())
+    with pytest.raises(StlsynthError, match="does not match the digest") as info:
+        export.read_metadata(changed)
+    assert "\n" not in str(info.value)
+    other = make_scenario("reach_via_transit", horizon=20)
+    params = SCENARIO.sample(1, np.random.default_rng(0)).params[0]
+    with pytest.raises(StlsynthError, match=r"another scenario \(spec"):
+        OnnxRuntime(switch[1], other, params)

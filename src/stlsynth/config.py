@@ -29,7 +29,7 @@ import os
 import tomllib
 import typing
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -51,6 +51,7 @@ from stlsynth.validation import (
     check_fields,
     each,
     field_key_role,
+    frozen,
     is_inline,
     nested,
     option,
@@ -80,9 +81,7 @@ __all__ = [
 
 
 def _freeze(value: Any) -> Any:
-    if isinstance(value, list | tuple):
-        return tuple(_freeze(v) for v in value)
-    return value
+    return frozen(value)
 
 
 @dataclass(frozen=True)
@@ -578,7 +577,7 @@ def _table(options: Any) -> dict[str, Any]:
 def _thaw(value: Any) -> Any:
     if isinstance(value, tuple | list):
         return [_thaw(v) for v in value]
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):
         return {k: _thaw(v) for k, v in value.items()}
     return value
 

@@ -23,13 +23,14 @@ configuration hash of the run the policy came from (:func:`read_metadata`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import logging
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
@@ -37,7 +38,10 @@ from torch import Tensor, nn
 from stlsynth.errors import StlsynthError
 from stlsynth.models import ClassifierSwitch, Controller, Policy, SinglePolicy
 
-__all__ = ["EXPORTABLE", "PolicyStep", "export_run", "read_metadata", "to_onnx"]
+if TYPE_CHECKING:
+    from stlsynth.scenarios import Scenario
+
+__all__ = ["EXPORTABLE", "PolicyStep", "check_scenario", "export_run", "read_metadata", "to_onnx"]
 
 #: The policies of a run folder that export (see :func:`export_run`).
 EXPORTABLE = ("single", "clustered", "refined")
@@ -145,6 +149,7 @@ def to_onnx(
     *,
     n_x: int,
     n_param: int,
+    n_rows: int | None = None,
     metadata: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``policy`` as one ONNX model (see the module docstring for its inputs).
@@ -157,6 +162,9 @@ def to_onnx(
         The ``.onnx`` file to write (replaced whole, or not at all).
     n_x, n_param
         State size and parameters per obstacle of the instances.
+    n_rows
+        The number of environment rows the model takes, where the policy needs exactly
+        that many (several object sets); ``None``: any number (one set of objects).
     metadata
         Stored in the file's ``metadata_props`` beside ``state_size``, ``n_controllers``
         and the stlsynth version; values that are not strings are written as JSON.
@@ -172,9 +180,11 @@ def to_onnx(
     from stlsynth.data import atomic_write_bytes
 
     step = PolicyStep(policy, n_x, n_param).eval()
-    example = (torch.zeros(2, n_x), torch.zeros(2, 3, n_param), step.initial_state(2))
-    batch, n_obs = torch.export.Dim("batch"), torch.export.Dim("n_obs")
-    dynamic = {"x": {0: batch}, "environment": {0: batch, 1: n_obs}, "state": {0: batch}}
+    rows = 3 if n_rows is None else n_rows
+    example = (torch.zeros(2, n_x), torch.zeros(2, rows, n_param), step.initial_state(2))
+    batch = torch.export.Dim("batch")
+    environment = {0: batch} if n_rows is not None else {0: batch, 1: torch.export.Dim("n_obs")}
+    dynamic = {"x": {0: batch}, "environment": environment, "state": {0: batch}}
     # The exporter reports its progress on stdout and warns about its own internals.
     with _quiet_exporter():
         program = torch.onnx.export(
@@ -185,6 +195,7 @@ def to_onnx(
     props = {"state_size": step.state_size, "n_controllers": len(step.controllers)}
     props |= {"stlsynth_version": __version__, "n_x": n_x, "n_param": n_param}
     props |= dict(metadata or {})
+    props["graph_sha256"] = _digest(model)
     text = {k: v if isinstance(v, str) else json.dumps(v) for k, v in props.items()}
     onnx.helper.set_model_props(model, text)
     path = Path(path)
@@ -226,11 +237,12 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
     config = load_config(rundir.config)
     scenario = config.scenario.build()
     loaded = load_policy(rundir, policy, keys=policy_keys(config))
-    n_param = scenario.params_shape()[1]
+    n_rows, n_param = scenario.params_shape()
+    fixed = n_rows if len(scenario.environment().sets) > 1 else None
     system = scenario.system
     meta = {
         "policy": policy,
-        "scenario": scenario.name,
+        "scenario": config.scenario.name,
         "spec": scenario.spec_text(),
         "horizon": scenario.horizon,
         "system": type(system).__name__,
@@ -239,7 +251,7 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
         "config_hash": stage_key(config, "refine" if policy == "refined" else "train"),
     }
     target = Path(path) if path is not None else rundir.path / f"{policy}.onnx"
-    return to_onnx(loaded, target, n_x=system.n_x, n_param=n_param, metadata=meta)
+    return to_onnx(loaded, target, n_x=system.n_x, n_param=n_param, n_rows=fixed, metadata=meta)
 
 
 def _onnx() -> Any:
@@ -283,6 +295,40 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     except Exception as exc:  # onnx raises protobuf's DecodeError and others
         raise StlsynthError(f"{path}: not an ONNX model ({type(exc).__name__})") from None
     props = {p.key: p.value for p in model.metadata_props}
-    if "state_size" not in props:
+    if "state_size" not in props or "graph_sha256" not in props:
         raise StlsynthError(f"{path}: an ONNX model without stlsynth's metadata")
+    if props["graph_sha256"] != _digest(model):
+        raise StlsynthError(
+            f"{path}: its graph does not match the digest recorded at export (the file was "
+            "changed since)"
+        )
     return props
+
+
+def check_scenario(metadata: Mapping[str, str], scenario: Scenario, path: Any = "") -> None:
+    """Refuse an exported policy (its :func:`read_metadata`) made for another scenario.
+
+    Raises
+    ------
+    StlsynthError
+        Naming the first of the specification, horizon, state size or parameter width
+        that differs.
+    """
+    width = scenario.params_shape()[1]
+    wanted = {
+        "spec": scenario.spec_text(),
+        "horizon": str(scenario.horizon),
+        "n_x": str(scenario.system.n_x),
+        "n_param": str(width),
+    }
+    for key, value in wanted.items():
+        if key in metadata and metadata[key] != value:
+            raise StlsynthError(
+                f"{path}: exported for another scenario ({key} {metadata[key]!r}, the "
+                f"scenario's is {value!r})"
+            )
+
+
+def _digest(model: Any) -> str:
+    """SHA-256 of the model's graph (its weights and operators), in hex."""
+    return hashlib.sha256(model.graph.SerializeToString(deterministic=True)).hexdigest()

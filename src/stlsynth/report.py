@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
+from stlsynth.config import config_to_dict
 from stlsynth.data import OptimalSet, atomic_write_bytes, atomic_write_text
 from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
@@ -436,7 +437,9 @@ def render_header(title: str) -> str:
 
 def render_configuration(config: ExperimentConfig, scenario: Scenario, solve: SolveSummary) -> str:
     """The scenario, the specification and each stage's main options (markdown)."""
-    given = [(k, v) for k, v in config.scenario.options if k not in ("horizon", "gamma")]
+    plain = config_to_dict(config)["scenario"]
+    skip = ("name", "horizon", "gamma", "specification")
+    given = [(k, v) for k, v in plain.items() if k not in skip]
     options = f", horizon T = {scenario.horizon}, gamma = {scenario.gamma}"
     options += "".join(f", {k} = {json.dumps(v)}" for k, v in given)
     ctl = config.train.controller

@@ -209,7 +209,8 @@ def _initial_choice(
 class OnnxRuntime:
     """An exported policy (:func:`stlsynth.export.to_onnx`) run step by step with
     onnxruntime, with the same monitor as :class:`Runtime` (no backup: the file holds the
-    policy, not its controllers one by one).
+    policy, not its controllers one by one). A file changed since its export, or exported
+    for another scenario, is refused (:class:`~stlsynth.errors.StlsynthError`).
 
     Parameters
     ----------
@@ -224,9 +225,11 @@ class OnnxRuntime:
     def __init__(self, path: Any, scenario: Scenario, environment: Any):
         import onnxruntime
 
-        from stlsynth.export import read_metadata
+        from stlsynth.export import check_scenario, read_metadata
 
-        size = int(read_metadata(path)["state_size"])
+        metadata = read_metadata(path)
+        check_scenario(metadata, scenario, path)
+        size = int(metadata["state_size"])
         self._session = onnxruntime.InferenceSession(str(path))
         self._environment = np.asarray(environment, dtype=np.float32)[None]
         self._state = np.zeros((1, size), np.float32)

@@ -42,7 +42,7 @@ import numbers
 import reprlib
 import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -60,6 +60,7 @@ __all__ = [
     "NonEmpty",
     "Ordered",
     "Rule",
+    "Table",
     "at_least",
     "at_most",
     "between",
@@ -496,9 +497,59 @@ def _str(value: Any, key: str) -> str:
     return value
 
 
+class Table(Mapping[str, Any]):
+    """A TOML table as an immutable, hashable mapping that keeps its order.
+
+    Configurations freeze nested tables of scenario options into tables, so a configuration
+    stays hashable; lists inside become tuples.
+    """
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping[str, Any] | None = None):
+        self._items = tuple((str(k), frozen(v)) for k, v in (items or {}).items())
+
+    def __getitem__(self, key: str) -> Any:
+        for k, v in self._items:
+            if k == key:
+                return v
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        return (k for k, _ in self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(self._items)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Mapping) and dict(self.items()) == dict(other.items())
+
+    def __repr__(self) -> str:
+        return f"Table({dict(self._items)!r})"
+
+
+def frozen(value: Any) -> Any:
+    """``value`` with lists as tuples and tables as :class:`Table` (hashable), recursively."""
+    if isinstance(value, list | tuple):
+        return tuple(frozen(v) for v in value)
+    if isinstance(value, Mapping) and not isinstance(value, Table):
+        return Table(value)
+    return value
+
+
+def _table(value: Any, key: str) -> Table:
+    if not isinstance(value, Mapping):
+        raise FieldError(key, f"must be a table, got {show(value)}")
+    return Table(value)
+
+
 _SCALARS: dict[Any, Callable[[Any, str], Any]] = {
     bool: _bool,
     int: _int,
     float: _float,
     str: _str,
+    Table: _table,
 }

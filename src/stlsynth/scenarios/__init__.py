@@ -1,26 +1,109 @@
 """Scenarios: families of optimal-control problems, named in configurations.
 
-A configuration names a built-in scenario (:data:`SCENARIOS`) or a scenario class of the
-user's, ``"package.module:Class"``: a concrete :class:`Scenario` that is a dataclass, whose
-fields are the scenario's options (see :func:`scenario_class`).
+A configuration names a scenario by:
+
+- a built-in name (:data:`SCENARIOS`): ``"reach_via_transit"`` (the paper's) or ``"task"``
+  (a whole task defined by data, :class:`Task`);
+- a name registered with :func:`register_scenario` in an imported module;
+- a name an installed package declares in the entry-point group ``stlsynth.scenarios``;
+- or an import path, ``"package.module:Class"``.
+
+Each is a concrete :class:`Scenario` that is a dataclass, whose fields are the scenario's
+options (see :func:`scenario_class`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from importlib import metadata
 from types import MappingProxyType
 from typing import Any
 
 from stlsynth.errors import ConfigError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import Scenario
+from stlsynth.scenarios.environment import KINDS, Environment, ObjectSet, object_inputs
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
+from stlsynth.scenarios.task import SYSTEMS, ObjectSampler, Task
 
-__all__ = ["SCENARIOS", "ReachViaTransit", "Scenario", "make_scenario", "scenario_class"]
+__all__ = [
+    "KINDS",
+    "SCENARIOS",
+    "SYSTEMS",
+    "Environment",
+    "ObjectSampler",
+    "ObjectSet",
+    "ReachViaTransit",
+    "Scenario",
+    "Task",
+    "make_scenario",
+    "object_inputs",
+    "register_scenario",
+    "scenario_class",
+]
+
+#: The entry-point group in which installed packages declare scenarios.
+ENTRY_POINTS = "stlsynth.scenarios"
 
 #: Built-in scenarios by name (read-only).
-SCENARIOS: Mapping[str, type[Scenario]] = MappingProxyType({ReachViaTransit.name: ReachViaTransit})
+SCENARIOS: Mapping[str, type[Scenario]] = MappingProxyType(
+    {ReachViaTransit.name: ReachViaTransit, Task.name: Task}
+)
+
+# Filled only by the decorator as scenario modules are imported, like the model kinds of
+# stlsynth.models: a name then means one class for the whole process.
+_registered: dict[str, type[Scenario]] = {}
+
+
+def register_scenario(name: str) -> Callable[[type[Scenario]], type[Scenario]]:
+    """A class decorator that makes a scenario class known by ``name`` to configurations.
+
+    Raises
+    ------
+    ValueError
+        For a name already taken (built-in or registered by another class), or a class
+        that is not a concrete :class:`Scenario` dataclass.
+    """
+
+    def register(cls: type[Scenario]) -> type[Scenario]:
+        problem = _not_usable(cls)
+        if problem:
+            raise ValueError(f"register_scenario({name!r}): {problem}")
+        taken = SCENARIOS.get(name) or _registered.get(name)
+        if taken is not None and taken is not cls:
+            raise ValueError(f"register_scenario: the name {name!r} is taken by {taken.__name__}")
+        _registered[name] = cls
+        return cls
+
+    return register
+
+
+def _not_usable(cls: object) -> str:
+    """What keeps ``cls`` from being a configurable scenario ('' when nothing)."""
+    if not (isinstance(cls, type) and issubclass(cls, Scenario)):
+        return f"{cls!r} is not a Scenario class"
+    if getattr(cls, "__abstractmethods__", None):
+        return f"{cls.__name__} is abstract ({', '.join(sorted(cls.__abstractmethods__))})"
+    if not dataclasses.is_dataclass(cls):
+        return f"{cls.__name__} must be a dataclass (its fields: options)"
+    return ""
+
+
+def _entry_point(name: str) -> type[Scenario] | None:
+    """The scenario class an installed package declares as ``name``, or ``None``."""
+    found = metadata.entry_points(group=ENTRY_POINTS, name=name)
+    if not found:
+        return None
+    point = next(iter(found))
+    try:
+        cls = point.load()
+    except Exception as exc:  # any import error of the user's package
+        raise ConfigError(f"scenario.name: entry point {name!r} ({point.value}): {exc}") from None
+    problem = _not_usable(cls)
+    if problem:
+        raise ConfigError(f"scenario.name: entry point {name!r} ({point.value}): {problem}")
+    return cls
 
 
 def scenario_class(name: str) -> type[Scenario]:
@@ -29,9 +112,11 @@ def scenario_class(name: str) -> type[Scenario]:
     Parameters
     ----------
     name
-        A built-in name (:data:`SCENARIOS`), or ``"package.module:Class"``: the module is
-        imported and ``Class`` taken from it; it must be a concrete :class:`Scenario` and a
-        dataclass (its fields are the options a configuration may set).
+        A built-in name (:data:`SCENARIOS`), a name given to :func:`register_scenario`, a
+        name in the entry-point group ``stlsynth.scenarios`` of an installed package, or
+        ``"package.module:Class"``: the module is imported and ``Class`` taken from it. It
+        must be a concrete :class:`Scenario` and a dataclass (its fields are the options a
+        configuration may set).
 
     Raises
     ------
@@ -39,9 +124,12 @@ def scenario_class(name: str) -> type[Scenario]:
         One line naming ``scenario.name`` and what is wrong.
     """
     if ":" not in name:
-        if name in SCENARIOS:
-            return SCENARIOS[name]
-        known = ", ".join(sorted(SCENARIOS))
+        found = SCENARIOS.get(name) or _registered.get(name) or _entry_point(name)
+        if found is not None:
+            return found
+        names = set(SCENARIOS) | set(_registered)
+        names |= {p.name for p in metadata.entry_points(group=ENTRY_POINTS)}
+        known = ", ".join(sorted(names))
         raise ConfigError(
             f"scenario.name: unknown scenario {name!r} (known: {known}; or give "
             "'package.module:Class')"

@@ -1,0 +1,265 @@
+"""Tasks defined by data: the same draws and specification as a Python scenario, the built-in
+stlpy family against stlpy's own robustness, and every bad input one line naming its key."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from stlsynth.builtin_configs import config_path
+from stlsynth.config import load_config
+from stlsynth.errors import ConfigError
+from stlsynth.scenarios import ReachViaTransit, Task
+from stlsynth.stl import robustness
+from stlsynth.systems import DoubleIntegrator
+
+DATA = Path(__file__).parent / "data"
+STLPY = [
+    "reach_avoid",
+    "either_or",
+    "narrow_passage",
+    "random_multitarget",
+    "nonlinear_reach_avoid",
+]
+
+
+def _task(path) -> Task:
+    return load_config(path).scenario.build()
+
+
+def _signals(scenario, n, seed):
+    """Random walks over the workspace: every predicate takes both signs on some of them."""
+    rng = np.random.default_rng(seed)
+    (x0, y0), (x1, y1) = scenario.workspace
+    T, n_x = scenario.horizon, scenario.system.n_x
+    start = rng.uniform([x0, y0], [x1, y1], (n, 1, 2))
+    steps = rng.normal(0, (x1 - x0) / 10, (n, T + 1, 2))
+    steps[:, 0] = 0
+    X = rng.normal(0, 1, (n, T + 1, n_x))
+    X[..., :2] = start + np.cumsum(steps, 1)
+    return X
+
+
+def test_the_paper_scenario_as_data_draws_the_same_instances_and_specification():
+    python, data = ReachViaTransit(), _task(DATA / "reach_via_transit_task.toml")
+    a = python.instances(7, "solve", range(300))
+    b = data.instances(7, "solve", range(300))
+    np.testing.assert_array_equal(a.x0, b.x0)
+    np.testing.assert_array_equal(a.params, b.params)
+    assert data.spec_text() == python.spec_text()
+    X = torch.as_tensor(_signals(python, 64, 1))
+    P = torch.as_tensor(a.params[:64])
+    torch.testing.assert_close(
+        robustness(data.spec(P), X), robustness(python.spec(P), X), rtol=0, atol=1e-12
+    )
+    u = torch.randn(8, 25, 2, dtype=torch.float64)
+    torch.testing.assert_close(data.control_cost(u), python.control_cost(u))
+    np.testing.assert_array_equal(
+        data.proven_infeasible(a.x0, a.params), python.proven_infeasible(a.x0, a.params)
+    )
+
+
+def test_the_same_task_in_python_and_in_toml_is_the_same_scenario():
+    toml = _task(config_path("stlpy_reach_avoid"))
+    python = Task(
+        specification="F[0,15] goal & G[0,15] !obstacle",
+        system=DoubleIntegrator(2, 0.5),
+        horizon=15,
+        initial={"low": [0, 1, 0, 0], "high": [2, 3, 0, 0]},
+        regions={"goal": {"box": [[7, 8], [8, 9]]}},
+        workspace=((0, 0), (10, 10)),
+        distance_to="goal",
+        guide=[["goal"]],
+        objects={
+            "obstacle": {
+                "kind": "box",
+                "center": [[3, 4], [5, 6]],
+                "size": [[2, 2], [2, 2]],
+                "clear_of": ["goal"],
+                "gap": 0.5,
+                "start_clearance": 0.5,
+                "obstacle": True,
+            }
+        },
+    )
+    a, b = toml.instances(3, "solve", range(100)), python.instances(3, "solve", range(100))
+    np.testing.assert_array_equal(a.x0, b.x0)
+    np.testing.assert_array_equal(a.params, b.params)
+    X = torch.as_tensor(_signals(toml, 32, 2))
+    P = torch.as_tensor(a.params[:32])
+    torch.testing.assert_close(robustness(python.spec(P), X), robustness(toml.spec(P), X))
+
+
+def _corners(row):
+    """stlpy's (x_min, x_max, y_min, y_max) of a box row [lo_x, lo_y, hi_x, hi_y]."""
+    return (row[0], row[2], row[1], row[3])
+
+
+def _stlpy_spec(name, params):
+    """stlpy's specification of its benchmark ``name`` on the map of one instance."""
+    bench = pytest.importorskip("stlpy.benchmarks")
+    if name == "reach_avoid":
+        return bench.ReachAvoid((7, 8, 8, 9), _corners(params[0]), 15).GetSpecification()
+    if name == "either_or":
+        spec = bench.EitherOr(
+            (7, 8, 8, 9), (1, 2, 6, 7), (7, 8, 4.5, 5.5), _corners(params[0]), 20, 5
+        )
+        return spec.GetSpecification()
+    if name == "narrow_passage":
+        scenario = bench.NarrowPassage(25)
+        scenario.obstacles = [_corners(r) for r in params]
+        return scenario.GetSpecification()
+    if name == "random_multitarget":
+        scenario = bench.RandomMultitarget(1, 3, 2, 25, seed=0)
+        scenario.obstacles = [_corners(params[0])]
+        scenario.targets = [[_corners(params[1 + 2 * g + j]) for j in range(2)] for g in range(3)]
+        return scenario.GetSpecification()
+    # stlpy's disc predicate is r^2 - |p - c|^2; stlsynth's the signed distance r - |p - c|:
+    # the same specification over stlpy's nonlinear predicates of stlsynth's function.
+    from stlpy.STL import NonlinearPredicate
+
+    def disc(c, r):
+        return NonlinearPredicate(lambda y: r - math.hypot(y[0] - c[0], y[1] - c[1]), 3)
+
+    obstacle = disc(params[0, :2], params[0, 2])
+    return obstacle.negation().always(0, 20) & disc((7.5, 8.5), 0.75).eventually(0, 20)
+
+
+@pytest.mark.parametrize("name", STLPY)
+def test_every_stlpy_scenario_has_stlpys_robustness(name):
+    scenario = _task(config_path(f"stlpy_{name}"))
+    inst = scenario.instances(0, "solve", range(6))
+    X = _signals(scenario, 40, 3)
+    for i in range(len(inst.x0)):
+        spec = _stlpy_spec(name, inst.params[i])
+        # stlpy's signals are the outputs y = [x, u] of its systems (the double integrator's).
+        y = np.concatenate([X, np.zeros((*X.shape[:2], 2))], -1) if X.shape[2] == 4 else X
+        want = np.array([float(np.ravel(spec.robustness(s.T, 0))[0]) for s in y])
+        got = robustness(scenario.spec(inst.params[i]), torch.as_tensor(X)).numpy()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+        assert np.isfinite(want).all() and np.ptp(want) > 0.1
+
+
+def test_stlpys_own_unicycle_reach_avoid_agrees_on_satisfaction():
+    bench = pytest.importorskip("stlpy.benchmarks")
+    scenario = _task(config_path("stlpy_nonlinear_reach_avoid"))
+    params = np.array([[3.5, 5.0, 1.5]])
+    theirs = bench.NonlinearReachAvoid((7.5, 8.5), 0.75, (3.5, 5.0), 1.5, 20).GetSpecification()
+    X = _signals(scenario, 200, 4)
+    want = np.array([float(np.ravel(theirs.robustness(s.T, 0))[0]) for s in X])
+    got = robustness(scenario.spec(params), torch.as_tensor(X)).numpy()
+    sure = np.abs(got) > 1e-6
+    np.testing.assert_array_equal(np.sign(got[sure]), np.sign(want[sure]))
+
+
+def test_the_unicycle_steps_as_stlpys():
+    systems = pytest.importorskip("stlpy.systems")
+    theirs = systems.Unicycle(dt=0.1)
+    ours = _task(config_path("stlpy_nonlinear_reach_avoid")).system
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(20, 3)), rng.normal(size=(20, 2)) * 3
+    got = ours.step(torch.as_tensor(x), torch.as_tensor(u)).numpy()
+    want = np.stack([theirs.f(xi, ui) for xi, ui in zip(x, u)])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", STLPY)
+def test_the_sampler_keeps_every_gap_it_promises(name):
+    scenario = _task(config_path(f"stlpy_{name}"))
+    inst = scenario.sample(200, np.random.default_rng(1))
+    pos = inst.x0[:, :2]
+    env = scenario.environment()
+    for n, sampler in scenario._samplers.items():
+        rows = inst.params[:, env.rows(n)]
+        if sampler.kind == "box":
+            lo, hi = rows[..., :2], rows[..., 2:4]
+            gap = np.maximum(np.maximum(lo - pos[:, None], pos[:, None] - hi), 0)
+            inside = ((pos[:, None] > lo) & (pos[:, None] < hi)).all(-1)
+            assert not inside.any()
+            assert (np.linalg.norm(gap, axis=-1) >= sampler.start_clearance).all()
+        else:
+            dist = np.linalg.norm(rows[..., :2] - pos[:, None], axis=-1) - rows[..., 2]
+            assert (dist >= sampler.start_clearance).all()
+
+
+def test_double_integrator_positions_are_its_first_dim_components():
+    assert [DoubleIntegrator(d).position_dims for d in (1, 2, 3)] == [(0,), (0, 1), (0, 1, 2)]
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_double_integrator_reachable_boxes_contain_random_controls_and_their_corners_are_reached(
+    dim,
+):
+    system = DoubleIntegrator(dim, 0.5)
+    rng = np.random.default_rng(dim)
+    x0 = rng.normal(size=2 * dim)
+    hulls = system.position_hulls(x0, 6)
+    u = rng.uniform(-0.5, 0.5, (500, 6, dim))
+    x = torch.as_tensor(np.broadcast_to(x0, (500, 2 * dim)).copy())
+    for k in range(6):
+        x = system.step(x, torch.as_tensor(u[:, k]))
+        lo, hi = hulls[k].min(0), hulls[k].max(0)
+        assert ((x[:, :dim].numpy() >= lo - 1e-12) & (x[:, :dim].numpy() <= hi + 1e-12)).all()
+    # Full thrust one way reaches a corner exactly.
+    x = torch.as_tensor(x0[None])
+    for _ in range(6):
+        x = system.step(x, torch.full((1, dim), 0.5, dtype=torch.float64))
+    np.testing.assert_allclose(x[0, :dim].numpy(), hulls[5].max(0), rtol=0, atol=1e-12)
+
+
+def _config_text(**scenario):
+    base = {
+        "name": '"task"',
+        "horizon": "15",
+        "specification": '"F[0,15] goal & G[0,15] !obstacles"',
+        "system": '{kind = "double_integrator"}',
+        "regions": "{goal = {box = [[7, 8], [8, 9]]}}",
+        "objects": '{obstacles = {kind = "disc", count = 2, center = [[2, 2], [5, 5]]}}',
+    }
+    base.update(scenario)
+    return "[scenario]\n" + "".join(f"{k} = {v}\n" for k, v in base.items())
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"system": '{kind = "hovercraft"}'}, "scenario.system.kind: unknown system 'hovercraft'"),
+        ({"specification": '"F[0,15] goal & G[0,15] !lava"'}, "scenario.specification:"),
+        (
+            {"objects": '{obstacles = {kind = "blob", count = 1}}'},
+            "scenario.objects.obstacles.kind must be disc, box or point",
+        ),
+        ({"specification": '"F[0,30] goal"'}, "needs 30 steps, more than the horizon 15"),
+        (
+            {"objects": '{obstacles = {kind = "disc", count = -1}}'},
+            "scenario.objects.obstacles.count must be >= 0",
+        ),
+        ({"initial": "{low = [0, 0]}"}, "scenario.initial.low must be 4 finite numbers"),
+        ({"regions": "{goal = {ball = [1, 2, 3]}}"}, "scenario.regions.goal must be"),
+    ],
+)
+def test_bad_tasks_are_one_line_naming_the_key(tmp_path, change, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(_config_text(**change))
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    text = str(err.value)
+    assert message in text and "\n" not in text
+
+
+def test_a_sampler_that_cannot_place_its_objects_names_the_set():
+    scenario = Task(
+        specification="F[0,15] goal",
+        horizon=15,
+        regions={"goal": {"box": [[7, 8], [8, 9]]}},
+        objects={
+            "obstacles": {"kind": "disc", "count": 50, "center": [[2, 2], [3, 3]], "radius": [1, 1]}
+        },
+        max_tries=200,
+    )
+    with pytest.raises(ConfigError, match=r"scenario.objects.obstacles: could not place 50 discs"):
+        scenario.sample(1, np.random.default_rng(0))
