@@ -10,7 +10,7 @@ nav:
   - The STL toolkit: stl.md
   - Command line: cli.md
   - Configuration: configuration.md
-  - Writing your own scenario: own-scenario.md
+  - Your own task: own-scenario.md
   - The method: method.md
   - The paper's experiment: scenario.md
   - Results: results.md

@@ -3,6 +3,7 @@ written by ``docs/record_run.py``) with the report's own table renderers."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -11,6 +12,19 @@ from stlsynth.results import EvaluateResult
 
 RESULTS = Path(__file__).parent / "results"
 MARKER = "<!-- recorded runs -->"
+SCENARIOS = "<!-- scenario table -->"
+BENCH = Path(__file__).parents[1] / "benchmarks" / "bench_scenarios.py"
+
+
+def scenario_table() -> str:
+    """The table of the built-in scenarios' runs, as ``benchmarks/bench_scenarios.py
+    --table`` prints it from its record."""
+    spec = importlib.util.spec_from_file_location("bench_scenarios", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    record = json.loads(bench.RECORD.read_text(encoding="utf-8"))
+    how = f"`{record['command']}` at commit `{record['commit']}` on {record['machine']}:"
+    return how + "\n\n" + bench.table(record)
 
 
 def records() -> dict[str, dict]:
@@ -50,4 +64,5 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
     """Replace the marker of ``results.md`` by every recorded run."""
     if page.file.src_path != "results.md":
         return markdown
+    markdown = markdown.replace(SCENARIOS, scenario_table())
     return markdown.replace(MARKER, "\n".join(render(r) for r in records().values()))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import inspect
+import json
 import pkgutil
 import re
 from pathlib import Path
@@ -111,3 +112,16 @@ def test_the_readme_headline_table_is_the_recorded_quick_run():
     assert hooks.metrics_table(record) in readme
     for how in ("command", "commit", "wall"):
         assert record[how] in readme
+
+
+def test_the_readme_scenario_table_is_the_recorded_bench_of_every_built_in_scenario():
+    hooks = _hooks()
+    spec = importlib.util.spec_from_file_location("bench_scenarios", hooks.BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    record = json.loads(bench.RECORD.read_text(encoding="utf-8"))
+    assert [row["scenario"] for row in record["rows"]] == bench.scenario_names()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert bench.table(record) in readme and record["commit"] in readme
+    rendered = hooks.on_page_markdown("<!-- scenario table -->", _Page("results.md"), None, None)
+    assert bench.table(record) in rendered

@@ -2,7 +2,7 @@
 store with a manifest that makes long stages resumable and records each shard's SHA-256
 and instance numbers.
 
-Arrays are batch-first: ``x0`` (N, n_x), ``params`` (N, N_obs, 3), ``X`` (N, T+1, n_x),
+Arrays are batch-first: ``x0`` (N, n_x), ``params`` (N, N_rows, width), ``X`` (N, T+1, n_x),
 ``U`` (N, T, n_u). Files are ``.npz`` written atomically (a temporary file, then
 ``os.replace``) with the permissions the umask allows, and read with ``allow_pickle=False``;
 content that is not a readable archive raises a one-line error naming the file.
@@ -173,7 +173,8 @@ class Instances:
     x0
         Initial states, shape (N, n_x).
     params
-        Environment parameters, shape (N, N_obs, 3): one row ``[c1, c2, r]`` per obstacle.
+        Environment parameters, shape (N, N_rows, width): one row per object, laid out
+        by the scenario's environment schema (``Scenario.environment``).
     index
         The instance numbers (which seed each was drawn from), shape (N,).
     """
@@ -186,7 +187,7 @@ class Instances:
         n = len(self.x0)
         if self.x0.ndim != 2 or self.params.ndim != 3 or len(self.params) != n:
             raise StlsynthError(
-                f"Instances need x0 (N, n_x) and params (N, N_obs, 3); got {self.x0.shape} "
+                f"Instances need x0 (N, n_x) and params (N, N_rows, width); got {self.x0.shape} "
                 f"and {self.params.shape}"
             )
         if self.index.shape != (n,):
@@ -219,7 +220,7 @@ class OptimalSet:
     index
         Instance numbers, shape (N,).
     x0, params
-        The instances, shapes (N, n_x) and (N, N_obs, 3).
+        The instances, shapes (N, n_x) and (N, N_rows, width).
     X, U
         States (N, T+1, n_x), the rollout of ``U`` from ``x0``; controls (N, T, n_u).
     robustness

@@ -129,7 +129,7 @@ def evaluate_policy(scenario: Scenario, policy: Policy, instances: Instances) ->
         Any policy; one that picks a cluster by classifier (it has ``choose(x0, params)``,
         as :class:`~stlsynth.models.ClassifierSwitch`) has its choice recorded.
     instances
-        ``x0`` (N, n_x) and ``params`` (N, N_obs, n_param).
+        ``x0`` (N, n_x) and ``params`` (N, N_rows, width).
 
     Returns
     -------

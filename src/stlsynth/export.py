@@ -10,7 +10,7 @@ every controller and their environment encodings are all inside the one graph. I
 outputs (float32; ``B`` instances at once, any ``B``):
 
 - ``x`` (B, n_x): the current state;
-- ``environment`` (B, N_obs, n_param): the instance's parameters (its obstacles), the same
+- ``environment`` (B, N_rows, width): the instance's parameters (its obstacles), the same
   at every step;
 - ``state`` (B, state_size): the recurrent state, zeros at the first step;
 - ``u`` (B, n_u): the control; ``new_state`` (B, state_size): the next recurrent state.

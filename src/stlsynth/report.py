@@ -117,7 +117,7 @@ def plot_clusters(
     scenario
         Provides ``plot(ax, params)`` and ``system.position_dims``.
     optimal
-        The optimal set (``X`` (N, T+1, n_x), ``params`` (N, N_obs, 3)).
+        The optimal set (``X`` (N, T+1, n_x), ``params`` (N, N_rows, width)).
     labels
         Cluster of each trajectory, (N,).
     path
@@ -216,7 +216,7 @@ def plot_environment(scenario: Scenario, params: np.ndarray, path: str | Path) -
     scenario
         Provides ``plot(ax, params)``.
     params
-        The instance's parameters, (N_obs, n_param).
+        The instance's parameters, (N_rows, width).
     path
         Output file (``.png``).
     """

@@ -79,7 +79,7 @@ class Runtime:
         Gives the system (the model the backup simulates), the horizon and the
         specification of ``environment``.
     environment
-        The instance's parameters (N_obs, n_param).
+        The instance's parameters (N_rows, width).
     x0
         The initial state (n_x,).
     backup
@@ -113,7 +113,7 @@ class Runtime:
         x0 = torch.as_tensor(np.asarray(x0), dtype=like.dtype)[None]
         if self._params.ndim != 3 or x0.shape[1] != scenario.system.n_x:
             raise SignalError(
-                f"environment must be (N_obs, n_param) and x0 ({scenario.system.n_x},), got "
+                f"environment must be (N_rows, width) and x0 ({scenario.system.n_x},), got "
                 f"{tuple(self._params.shape[1:])} and {tuple(x0.shape[1:])}"
             )
         self.scenario, self.backup = scenario, backup
@@ -219,7 +219,7 @@ class OnnxRuntime:
     scenario
         Gives the horizon and the specification of ``environment``.
     environment
-        The instance's parameters (N_obs, n_param).
+        The instance's parameters (N_rows, width).
     """
 
     def __init__(self, path: Any, scenario: Scenario, environment: Any):

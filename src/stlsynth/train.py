@@ -446,7 +446,7 @@ def fit_controller(
     scenario
         Provides ``system``, ``horizon``, ``gamma``, ``spec(params)`` and ``control_cost``.
     x0, params
-        Training instances (N, n_x), (N, N_obs, n_param).
+        Training instances (N, n_x), (N, N_rows, width).
     options
         Hyperparameters (``hidden`` and ``cell`` are the model's business, not read here).
     normalize

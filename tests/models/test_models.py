@@ -187,7 +187,7 @@ def test_policies_refuse_misuse_in_one_line():
         rollout(torch.nn.Linear(2, 2), veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), 2)
     with pytest.raises(SignalError, match=r"x0 must have shape \(B, 5\), got \(1, 4\)"):
         rollout(ctl, veh, torch.zeros(1, 4), torch.zeros(1, 1, 3), 2)
-    with pytest.raises(SignalError, match=r"params must have shape \(2, N_obs, n_param\)"):
+    with pytest.raises(SignalError, match=r"params must have shape \(2, N_rows, width\)"):
         rollout(ctl, veh, torch.zeros(2, 5), torch.zeros(1, 1, 3), 2)
     with pytest.raises(ValueError, match="horizon must be an integer >= 0, got -1"):
         rollout(ctl, veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), -1)

@@ -263,3 +263,41 @@ def test_a_sampler_that_cannot_place_its_objects_names_the_set():
     )
     with pytest.raises(ConfigError, match=r"scenario.objects.obstacles: could not place 50 discs"):
         scenario.sample(1, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"system": '{kind = "hovercraft"}'}, "scenario.system.kind: unknown system"),
+        ({"specification": '"F[0,15] goal & G[0,15] !lava"'}, "unknown predicate 'lava'"),
+        ({"objects": '{obstacles = {kind = "blob"}}'}, "scenario.objects.obstacles.kind"),
+        ({"specification": '"F[0,30] goal"'}, "more than the horizon 15"),
+        (
+            {
+                "objects": '{obstacles = {kind = "disc", count = 40, center = [[2, 2], [3, 3]], '
+                "radius = [1, 1]}}",
+                "max_tries": "100",
+            },
+            "scenario.objects.obstacles: could not place 40 discs",
+        ),
+    ],
+)
+def test_a_bad_task_through_the_cli_is_one_line_exit_2_and_writes_nothing(
+    tmp_path, change, message
+):
+    import subprocess
+    import sys
+
+    path = tmp_path / "bad.toml"
+    path.write_text(_config_text(**change) + "[solve]\nn = 4\nworkers = 1\n")
+    run = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "stlsynth", "solve", "--config", str(path), "--out", str(run)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert not run.exists()

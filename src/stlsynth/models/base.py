@@ -102,8 +102,8 @@ class Model(nn.Module, ABC):
 class Controller(Model, abstract=True):
     """A feedback law with a recurrent state: ``u_k, s_k = step(x_k, params, s_{k-1})``.
 
-    Shapes: states ``x`` (B, n_x), the instance's parameters ``params`` (B, N_obs,
-    n_param), controls ``u`` (B, n_u). A controller is rolled out on a system by
+    Shapes: states ``x`` (B, n_x), the instance's parameters ``params`` (B, N_rows,
+    width), controls ``u`` (B, n_u). A controller is rolled out on a system by
     :func:`stlsynth.models.rollout`, trained by :func:`stlsynth.train.fit_controller`,
     saved and rebuilt by :mod:`stlsynth.checkpoints`, and used by any policy.
     """
@@ -117,7 +117,7 @@ class Controller(Model, abstract=True):
         x0
             Initial states (B, n_x).
         params
-            The instances' parameters (B, N_obs, n_param).
+            The instances' parameters (B, N_rows, width).
 
         Returns
         -------
@@ -134,7 +134,7 @@ class Controller(Model, abstract=True):
         Parameters
         ----------
         x, params
-            The current states (B, n_x) and the instances' parameters (B, N_obs, n_param).
+            The current states (B, n_x) and the instances' parameters (B, N_rows, width).
         state
             The recurrent state from :meth:`initial_state` or the previous step.
 
@@ -167,7 +167,7 @@ class Controller(Model, abstract=True):
         x0
             Initial states (N, n_x).
         params
-            Parameters (N, N_obs, n_param).
+            Parameters (N, N_rows, width).
         """
 
     def forward(

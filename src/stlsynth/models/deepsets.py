@@ -27,7 +27,7 @@ def mlp(
 
 
 def canonical_order(params: torch.Tensor) -> torch.Tensor:
-    """Obstacle rows (..., N_obs, n_param) sorted lexicographically by their parameters.
+    """Obstacle rows (..., N_rows, width) sorted lexicographically by their parameters.
 
     A sum over obstacles is order-invariant only up to floating-point rounding when there
     are more than two; summing in a canonical order makes the outputs exactly equal under

@@ -50,7 +50,7 @@ class Policy(nn.Module, ABC):
         self, system: System, x0: Tensor, params: Tensor, horizon: int, spec: Formula | None = None
     ) -> tuple[Tensor, Tensor]:
         """States (B, T+1, n_x) and controls (B, T, n_u) from ``x0`` (B, n_x) and
-        ``params`` (B, N_obs, n_param); ``spec`` is the batched formula of ``params``."""
+        ``params`` (B, N_rows, width); ``spec`` is the batched formula of ``params``."""
 
 
 def _closed_loop(
@@ -277,7 +277,7 @@ def _checked_inputs(
         raise SignalError(f"x0 must have shape (B, {system.n_x}), got {tuple(x0.shape)}")
     if params.ndim != 3 or params.shape[0] != x0.shape[0]:
         raise SignalError(
-            f"params must have shape ({x0.shape[0]}, N_obs, n_param), got {tuple(params.shape)}"
+            f"params must have shape ({x0.shape[0]}, N_rows, width), got {tuple(params.shape)}"
         )
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
         raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
@@ -303,7 +303,7 @@ def rollout(
     x0
         Initial states (B, n_x), array or tensor (converted to the model's dtype).
     params
-        The instances' parameters (B, N_obs, n_param).
+        The instances' parameters (B, N_rows, width).
     horizon
         Steps T.
     spec

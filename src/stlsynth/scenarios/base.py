@@ -39,7 +39,7 @@ class Scenario(ABC):
 
     @abstractmethod
     def sample(self, n: int, rng: np.random.Generator) -> Instances:
-        """Draw ``n`` instances (x0 (n, n_x), params (n, N_obs, 3)) from ``rng``."""
+        """Draw ``n`` instances (x0 (n, n_x), params (n, N_rows, width)) from ``rng``."""
 
     @abstractmethod
     def spec(self, params: Any) -> Formula:
@@ -48,8 +48,8 @@ class Scenario(ABC):
         Parameters
         ----------
         params
-            Torch tensor or array of shape (B, N_obs, 3) (batched predicates), an array of
-            shape (N_obs, 3), or a CasADi matrix (N_obs, 3) of symbols for an NLP.
+            Torch tensor or array of shape (B, N_rows, width) (batched predicates), an array of
+            shape (N_rows, width), or a CasADi matrix (N_rows, width) of symbols for an NLP.
         """
 
     def spec_text(self) -> str:
@@ -83,7 +83,7 @@ class Scenario(ABC):
         Parameters
         ----------
         x0, params
-            Instances (B, n_x), (B, N_obs, n_param).
+            Instances (B, n_x), (B, N_rows, width).
 
         Returns
         -------
@@ -94,7 +94,7 @@ class Scenario(ABC):
         return [], np.zeros((b, 0, T, nu)), np.zeros((b, 0), dtype=bool)
 
     def params_shape(self) -> tuple[int, int]:
-        """``(N_obs, n_param)``: the shape of one instance's parameters (default: that of
+        """``(N_rows, width)``: the shape of one instance's parameters (default: that of
         one sampled instance)."""
         n_obs, n_param = self.sample(1, np.random.default_rng(0)).params.shape[1:]
         return int(n_obs), int(n_param)
@@ -116,7 +116,7 @@ class Scenario(ABC):
         return torch.full((X.shape[0],), float("nan"), dtype=X.dtype)
 
     def plot(self, ax: Any, params: np.ndarray | None = None) -> Any:
-        """Draw the environment (for ``params`` (N_obs, 3) if given) on a matplotlib Axes."""
+        """Draw the environment (for ``params`` (N_rows, width) if given) on a matplotlib Axes."""
         return ax
 
     # ------------------------------------------------------------------ shared helpers
@@ -127,7 +127,7 @@ class Scenario(ABC):
         Parameters
         ----------
         x0, params
-            Instances (N, n_x), (N, N_obs, 3).
+            Instances (N, n_x), (N, N_rows, width).
 
         Returns
         -------

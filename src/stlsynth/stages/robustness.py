@@ -29,7 +29,7 @@ def robustness_matrix(
     controllers
         The controllers, C of them.
     x0, params
-        The instances, (N, n_x) and (N, N_obs, n_param).
+        The instances, (N, n_x) and (N, N_rows, width).
 
     Returns
     -------

@@ -41,7 +41,7 @@ class ControllerJob:
     scenario
         The scenario it is trained on.
     x0, params
-        Its training instances, (N, n_x) and (N, N_obs, n_param).
+        Its training instances, (N, n_x) and (N, N_rows, width).
     options
         How it is trained.
     checkpoint

@@ -204,7 +204,7 @@ class BatchedSolver(Solver):
     def screen(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
     ) -> list[Screening]:
-        """Optimise instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3), in chunks.
+        """Optimise instances ``x0`` (B, n_x), ``params`` (B, N_rows, width), in chunks.
 
         ``rngs`` holds one generator per instance (for its random starts).
 
@@ -228,7 +228,7 @@ class BatchedSolver(Solver):
     def solve_batch(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
     ) -> list[SolveResult]:
-        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3), in chunks.
+        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_rows, width), in chunks.
 
         ``rngs`` holds one generator per instance (for its random starts). An instance
         without starts is recorded as failed (``"error: no starts"``).
@@ -286,7 +286,7 @@ class HybridSolver(Solver):
     def solve_batch(
         self, x0: np.ndarray, params: np.ndarray, rngs: list[np.random.Generator]
     ) -> list[SolveResult]:
-        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_obs, 3).
+        """Solve instances ``x0`` (B, n_x), ``params`` (B, N_rows, width).
 
         ``rngs`` holds one generator per instance (for its random starts). An instance
         without starts is recorded as failed (``"error: no starts"``).
@@ -300,7 +300,7 @@ class HybridSolver(Solver):
         Parameters
         ----------
         x0, params
-            The instance: initial state (n_x,) and obstacles (N_obs, 3).
+            The instance: initial state (n_x,) and obstacles (N_rows, width).
         found
             Its batched screening.
         """

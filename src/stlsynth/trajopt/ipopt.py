@@ -75,7 +75,7 @@ class Nlp:
 
     Its variables are ``vec(X)`` (T+1, n_x), ``vec(U)`` (T, n_u) and, for the epigraph
     formulation, the epigraph variables; its parameters are ``x0`` (n_x,) and ``vec(P)`` of
-    the obstacles ``P`` (max(N_obs, 1), 3), both column-major.
+    the obstacles ``P`` (max(N_rows, 1), width), both column-major.
 
     Attributes
     ----------
@@ -108,7 +108,7 @@ def _dynamics(system: System, X: Any, U: Any, x0: Any) -> list:
 
 
 def _obstacle_matrix(params: np.ndarray, n_param: int) -> np.ndarray:
-    """The NLP parameter ``P`` for obstacles ``params``: (N_obs, n_param), or one zero row."""
+    """The NLP parameter ``P`` for obstacles ``params``: (N_rows, width), or one zero row."""
     return params.reshape(-1, n_param) if params.size else np.zeros((1, n_param))
 
 
@@ -209,7 +209,7 @@ class IpoptSolver(Solver):
         x0
             Initial state, shape (n_x,).
         params
-            Obstacles, shape (N_obs, 3).
+            Obstacles, shape (N_rows, width).
         rng
             Random generator for the random starts (default: seeded with 0).
         guesses

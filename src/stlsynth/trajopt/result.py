@@ -133,7 +133,7 @@ def best_result(
     Parameters
     ----------
     scenario, x0, params
-        The problem family and the instance: initial state (n_x,), obstacles (N_obs, 3).
+        The problem family and the instance: initial state (n_x,), obstacles (N_rows, width).
     controls
         The controls (T, n_u) each usable start ended at, by start name.
     starts
@@ -188,7 +188,7 @@ def evaluate_controls(
     Parameters
     ----------
     x0, params, controls
-        Shapes (B, n_x), (B, N_obs, 3), (B, T, n_u).
+        Shapes (B, n_x), (B, N_rows, width), (B, T, n_u).
 
     Returns
     -------
