@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # OpenMP threads that spin-wait make small kernels ~70x slower on 2-core machines.
 export OMP_WAIT_POLICY ?= passive
 
-.PHONY: install test test-slow test-wheel bench demo docs lint format clean
+.PHONY: install test test-slow test-wheel bench bench-scenarios demo docs lint format clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_cluster.py
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_runtime.py
+	$(PY) benchmarks/bench_stlpy.py
+
+bench-scenarios: $(VENV)/.installed
+	$(PY) benchmarks/bench_scenarios.py
 
 docs: $(VENV)/.installed
 	$(VENV)/bin/mkdocs build --strict --quiet

@@ -113,8 +113,10 @@ def main() -> None:
         row = run_one(name, args.out)
         print(json.dumps(row), flush=True)
         rows.append(row)
+    threads = os.environ.get("OMP_NUM_THREADS")
+    prefix = f"OMP_NUM_THREADS={threads} " if threads else ""
     record = {
-        "command": "python benchmarks/bench_scenarios.py",
+        "command": prefix + "python benchmarks/bench_scenarios.py",
         "commit": _commit(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "rows": rows,

@@ -117,3 +117,25 @@ def test_roll_out_is_a_deprecated_name_of_evaluate_policy():
     with pytest.warns(DeprecationWarning, match="use evaluate_policy"):
         old = roll_out(sc, policy, inst)
     np.testing.assert_array_equal(old.X, evaluate_policy(sc, policy, inst).X)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_an_evaluation_on_cuda_without_one_is_one_line_naming_the_key():
+    from stlsynth.config import config_from_dict
+    from stlsynth.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"evaluate": {"device": "cuda"}})
+    assert str(info.value).startswith("evaluate.device: is 'cuda' but torch sees no CUDA")
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_an_evaluation_on_cuda_scores_as_on_the_cpu_within_float32_rounding():
+    sc = ReachViaTransit()
+    inst = sc.instances(0, "test", range(64))
+    policy = ClassifierSwitch(DeepSetsClassifier(5, 2), _controllers(sc, 2))
+    cpu = evaluate_policy(sc, policy, inst)
+    gpu = evaluate_policy(sc, policy, inst, device="cuda")
+    np.testing.assert_allclose(gpu.X, cpu.X, rtol=1e-4, atol=1e-4)
+    assert next(policy.parameters()).device.type == "cpu"

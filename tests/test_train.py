@@ -353,3 +353,39 @@ def test_training_refuses_a_non_finite_loss_before_saving_it(tmp_path):
     with pytest.raises(StlsynthError, match=r"the loss is not finite at epoch 1"):
         _fit(replace(sc, gamma=float("inf")), x0, params, opts, checkpoint=ckpt)
     assert not ckpt.exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_a_cuda_device_without_one_is_one_line_naming_the_key():
+    from stlsynth.config import config_from_dict
+    from stlsynth.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"train": {"device": "cuda"}})
+    assert str(info.value).startswith("train.device: is 'cuda' but torch sees no CUDA device")
+    assert "\n" not in str(info.value)
+
+
+def test_auto_trains_where_torch_sees_a_device_and_returns_the_model_on_the_cpu():
+    from stlsynth.train import training_device
+
+    sc = ReachBox()
+    x0, params = sc.sample(32, 0)
+    auto = ControllerOptions(epochs=1, batch_size=16, hidden=8, device="auto")
+    model, _ = _fit(sc, x0, params, auto)
+    want = "cuda" if torch.cuda.is_available() else "cpu"
+    assert training_device("auto").type == want
+    assert {p.device.type for p in model.parameters()} == {"cpu"}
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_training_on_cuda_gives_the_cpus_weights_within_float32_rounding():
+    sc = ReachBox()
+    x0, params = sc.sample(64, 0)
+    cpu = ControllerOptions(epochs=2, batch_size=16, hidden=8)
+    gpu = ControllerOptions(epochs=2, batch_size=16, hidden=8, device="cuda")
+    a, _ = _fit(sc, x0, params, cpu)
+    b, _ = _fit(sc, x0, params, gpu)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)

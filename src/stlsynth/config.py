@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
+import torch
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
@@ -351,6 +352,10 @@ class EvaluateConfig:
         Process noise on the flown plant, per state component (empty: none), seeded by
         ``seed``: the disturbed world where an open-loop plan fails and feedback with a
         backup should not.
+    device
+        Where the policies are rolled out on the test instances: ``"cpu"``, ``"cuda"``
+        (refused where torch sees no CUDA device) or ``"auto"``; scored on the CPU in
+        float64 either way.
     """
 
     n_test: int = option(200, at_least(1))
@@ -363,9 +368,13 @@ class EvaluateConfig:
     backup: bool = option(False, omit_default=True)
     backup_margin: float = option(0.0, between(-1e6, 1e6), omit_default=True)
     noise_std: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)), omit_default=True)
+    device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "evaluate")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            problem = "is 'cuda' but torch sees no CUDA device here ('cpu', or 'auto': CUDA if any)"
+            raise FieldError("device", problem, "evaluate", colon=True)
         if self.flown > self.n_test:
             problem = f"must be <= n_test ({self.n_test}), got {self.flown}"
             raise FieldError("flown", problem, "evaluate")

@@ -23,6 +23,7 @@ from stlsynth.data import Instances
 from stlsynth.models import Policy, rollout
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
+from stlsynth.train import training_device
 
 __all__ = [
     "Metrics",
@@ -118,7 +119,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def evaluate_policy(scenario: Scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
+def evaluate_policy(
+    scenario: Scenario, policy: Policy, instances: Instances, device: str = "cpu"
+) -> PolicyRollouts:
     """Run ``policy`` on ``instances`` of ``scenario`` and score each rollout exactly.
 
     Parameters
@@ -130,18 +133,27 @@ def evaluate_policy(scenario: Scenario, policy: Policy, instances: Instances) ->
         as :class:`~stlsynth.models.ClassifierSwitch`) has its choice recorded.
     instances
         ``x0`` (N, n_x) and ``params`` (N, N_rows, width).
+    device
+        Where the rollouts run: ``"cpu"``, ``"cuda"`` or ``"auto"``
+        (:func:`~stlsynth.train.training_device`); the policy is back on the CPU after.
 
     Returns
     -------
     PolicyRollouts
-        The rollouts in float64, scored with the float64 specification.
+        The rollouts in float64, scored on the CPU with the float64 specification.
     """
-    x0 = torch.as_tensor(instances.x0, dtype=torch.float32)
-    params = torch.as_tensor(instances.params, dtype=torch.float32)
-    with torch.no_grad():
-        X, U = rollout(policy, scenario.system, x0, params, scenario.horizon, scenario.spec(params))
-        cluster = _chosen_clusters(policy, x0, params)
-    return score(scenario, X, U, instances, cluster)
+    where = training_device(device)
+    x0 = torch.as_tensor(instances.x0, dtype=torch.float32, device=where)
+    params = torch.as_tensor(instances.params, dtype=torch.float32, device=where)
+    policy.to(where)
+    try:
+        with torch.no_grad():
+            spec = scenario.spec(params)
+            X, U = rollout(policy, scenario.system, x0, params, scenario.horizon, spec)
+            cluster = _chosen_clusters(policy, x0, params)
+    finally:
+        policy.to("cpu")
+    return score(scenario, X.cpu(), U.cpu(), instances, cluster)
 
 
 def score(

@@ -269,6 +269,8 @@ class ControllerTraining:
         Fraction satisfied and mean exact robustness on its instances after the last epoch.
     fine_tuned_from_single
         Whether it started from the single controller's weights.
+    device
+        The torch device it trained on (``"cpu"``, ``"cuda"``).
     """
 
     n_instances: int
@@ -277,6 +279,7 @@ class ControllerTraining:
     final_satisfied: float
     final_robustness: float
     fine_tuned_from_single: bool
+    device: str = "cpu"
 
 
 @dataclass(frozen=True)

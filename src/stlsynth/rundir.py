@@ -170,6 +170,12 @@ class RunDir:
         return self.path / ARRAYS["evaluate"]
 
     @property
+    def flights(self) -> Path:
+        """``flown.npz``: the test episodes flown step by step (the monitor's interval at
+        every step, the backup's switches), when the evaluation flies any."""
+        return self.path / "flown.npz"
+
+    @property
     def report(self) -> Path:
         """``report.md``."""
         return self.path / "report.md"

@@ -289,13 +289,29 @@ class ProcessNoise:
 
 @dataclass(frozen=True)
 class Flights:
-    """Episodes flown step by step: states ``X`` (N, T+1, n_x), controls ``U`` (N, T, n_u),
-    backup ``switches`` (N,) and ``step_seconds`` (N, T), the wall time of each control."""
+    """Episodes flown step by step.
+
+    Attributes
+    ----------
+    X, U
+        States (N, T+1, n_x) and controls (N, T, n_u).
+    switches
+        Backup switches per episode (N,).
+    step_seconds
+        The wall time of each control (N, T).
+    intervals
+        The monitor's robustness interval ``(lo, hi)`` once each state is seen
+        (N, T+1, 2); at ``T`` both are the robustness of the whole trajectory.
+    switched
+        Whether the backup switched controller at each step (N, T).
+    """
 
     X: np.ndarray
     U: np.ndarray
     switches: np.ndarray
     step_seconds: np.ndarray
+    intervals: np.ndarray
+    switched: np.ndarray
 
 
 def fly(
@@ -316,18 +332,19 @@ def fly(
     episodes = [
         _episode(policy, scenario, instances, i, backup, noise) for i in range(len(instances.x0))
     ]
-    return Flights(*(np.stack([e[j] for e in episodes]) for j in range(4)))
+    return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
 
 
 def _episode(policy, scenario, instances, i, backup, noise) -> tuple:
-    """One instance: states, controls, switches, step seconds."""
+    """One instance: states, controls, switches, step seconds, intervals, switch steps."""
     runtime = Runtime(policy, scenario, instances.params[i], instances.x0[i], backup=backup)
     horizon, system = scenario.horizon, scenario.system
     w = None if noise is None or not noise.std else noise.draw(instances.index[i], horizon)
     x = torch.as_tensor(instances.x0[i], dtype=torch.float32)[None]
-    xs, us = [x], []
+    xs, us, bounds = [x], [], []
     for k in range(horizon):
         u = torch.as_tensor(runtime.step(x[0].numpy()))[None]
+        bounds.append(_interval(runtime.monitor))
         with torch.no_grad():
             x = system.step(x, u)
         if w is not None:
@@ -335,5 +352,14 @@ def _episode(policy, scenario, instances, i, backup, noise) -> tuple:
         xs.append(x)
         us.append(u)
     runtime.finish(x[0].numpy())
+    bounds.append(_interval(runtime.monitor))
     X, U = torch.cat(xs).numpy(), torch.cat(us).numpy()
-    return X, U, len(runtime.switches), np.asarray(runtime.step_seconds)
+    switched = np.zeros(horizon, dtype=bool)
+    switched[[s.step for s in runtime.switches]] = True
+    seconds = np.asarray(runtime.step_seconds)
+    return X, U, len(runtime.switches), seconds, np.array(bounds), switched
+
+
+def _interval(monitor: OnlineMonitor) -> tuple[float, float]:
+    lo, hi = monitor.interval()
+    return float(lo[0]), float(hi[0])

@@ -62,6 +62,7 @@ __all__ = [
     "lr_scale",
     "save_module",
     "split_by_cluster",
+    "training_device",
 ]
 
 
@@ -140,6 +141,8 @@ class ControllerOptions:
     ``controller_class``: the :class:`~stlsynth.models.Controller` a new controller is built
     as (:meth:`~stlsynth.models.Controller.for_system`), by registered kind or
     ``"package.module:Class"`` (see :func:`~stlsynth.models.controller_class`).
+    ``device``: where the controller trains, ``"cpu"``, ``"cuda"`` (refused where torch sees
+    no CUDA device) or ``"auto"`` (CUDA where there is one); see :func:`training_device`.
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -156,9 +159,13 @@ class ControllerOptions:
     threads: int | None = option(1, at_least(1), at_most(1024))
     warmup_epochs: float = option(0.0, at_least(0))
     controller_class: str = option("RNNController", omit_default=True)
+    device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            problem = "is 'cuda' but torch sees no CUDA device here ('cpu', or 'auto': CUDA if any)"
+            raise FieldError("device", problem, "train", colon=True)
         try:
             controller_class(self.controller_class)
         except ValueError as exc:
@@ -364,7 +371,7 @@ def _classifier_epoch(
     perm = instance_rng(options.seed, "classify-epoch", epoch).permutation(tr)
     total = 0.0
     for lo in range(0, len(perm), options.batch_size):
-        b = torch.as_tensor(perm[lo : lo + options.batch_size])
+        b = torch.as_tensor(perm[lo : lo + options.batch_size], device=X0.device)
         loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
         _check_loss(loss.detach(), epoch)
         opt.zero_grad(set_to_none=True)
@@ -418,6 +425,14 @@ def lr_scale(options: ControllerOptions, epochs_done: float, n: int) -> float:
     return scale
 
 
+def training_device(device: str) -> torch.device:
+    """The torch device that a ``device`` option names: ``"auto"`` is CUDA where torch sees
+    a CUDA device and the CPU elsewhere."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(device)
+
+
 def fit_controller(
     model: Controller,
     scenario: Any,
@@ -433,9 +448,8 @@ def fit_controller(
 ) -> tuple[Controller, TrainLog]:
     """Algorithm 4: train a controller on instances by BPTT through the dynamics.
 
-    Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (paper eq.
-    (16)), the smooth temperature following the schedule; Adam with gradient clipping; the
-    torch random state seeded with ``options.seed`` first.
+    Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (eq. (16)), the
+    smooth temperature following the schedule; Adam with gradient clipping; seeded first.
 
     Parameters
     ----------
@@ -464,12 +478,12 @@ def fit_controller(
     Returns
     -------
     tuple
-        ``model`` and its :class:`TrainLog` (exact robustness and fraction satisfied on
-        the training instances after every epoch).
+        ``model`` (back on the CPU after training on ``options.device``) and its
+        :class:`TrainLog` (exact robustness and fraction satisfied after every epoch).
     """
     if not isinstance(model, Controller):
         model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)
-    data = _training_data(model, x0, params, name)
+    data = _training_data(model.to(training_device(options.device)), x0, params, name)
     saving = _Checkpointing(checkpoint, config_hash, {"name": name}, progress, ("satisfied",) * 2)
     with torch_threads(options.threads):
         torch.manual_seed(options.seed)
@@ -477,7 +491,8 @@ def fit_controller(
             model.fit_normalization(*data)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
         run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name)
-        return model, _train_epochs(model, opt, options.epochs, run, saving)
+        log = _train_epochs(model, opt, options.epochs, run, saving)
+        return model.to("cpu"), log
 
 
 def _training_data(
@@ -530,7 +545,7 @@ def _controller_epoch(
         if options.lr_schedule == "cosine" or options.warmup_epochs:
             for group in opt.param_groups:
                 group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
-        b = torch.as_tensor(perm[lo : lo + options.batch_size])
+        b = torch.as_tensor(perm[lo : lo + options.batch_size], device=X0.device)
         X, U = rollout(model, scenario.system, X0[b], P[b], scenario.horizon)
         rho = robustness(scenario.spec(P[b]), X, sem)
         cost = scenario.control_cost(U, options.control_eps)

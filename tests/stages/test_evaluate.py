@@ -53,6 +53,35 @@ def test_flown_rows_on_the_exact_model_match_the_batched_evaluation(full, tmp_pa
     assert json.dumps(EvaluateResult.from_json(json.loads(text)).to_json()) == text
 
 
+def test_the_flown_episodes_keep_the_monitors_intervals_and_the_report_animates_them(
+    full, tmp_path
+):
+    from PIL import Image
+
+    copy = copy_folder(full, tmp_path)
+    cfg = config_from_dict(FLOWN)
+    result = evaluate.run(cfg, copy)
+    rundir = RunDir(copy)
+    arrays = rundir.read_npz(rundir.flights, stage_key(cfg, "evaluate"))
+    scored = rundir.read_npz(rundir.rollouts, stage_key(cfg, "evaluate"))
+    for name in result.flown.metrics:
+        bounds, switched = arrays[f"{name}.intervals"], arrays[f"{name}.switched"]
+        assert bounds.shape[:2] == (6, arrays[f"{name}.X"].shape[1])
+        final = bounds[:, -1]
+        # Every interval holds the completed trajectory's robustness; the last is exact.
+        assert np.all(bounds[..., 0] <= final[:, :1] + 1e-5)
+        assert np.all(bounds[..., 1] >= final[:, 1:] - 1e-5)
+        np.testing.assert_allclose(final[:, 0], final[:, 1], rtol=0, atol=1e-5)
+        assert switched.sum() / 6 == pytest.approx(result.flown.switches_per_episode[name])
+        if name.endswith("_flown"):  # the exact model: the batched rollout's robustness
+            batched = scored[f"{name.removesuffix('_flown')}.robustness"][:6]
+            np.testing.assert_allclose(final[:, 0], batched, rtol=0, atol=1e-3)
+    text = report.run(cfg, copy).read_text()
+    assert "(fig_episodes.gif)" in text
+    with Image.open(copy / "fig_episodes.gif") as gif:
+        assert gif.n_frames == arrays["single_flown.X"].shape[1]
+
+
 def test_process_noise_is_seeded_reaches_the_report_and_older_results_still_read(full, tmp_path):
     copy = copy_folder(full, tmp_path)
     noisy = {**FLOWN, "evaluate": {**FLOWN["evaluate"], "noise_std": NOISE, "backup": False}}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
@@ -47,7 +49,7 @@ def run(
     cfg = config.evaluate
     test = scenario.instances(cfg.seed, "test", range(cfg.n_test))
     chosen = policies(config, rundir, scenario)
-    runs = {name: evaluate_policy(scenario, p, test) for name, p in chosen.items()}
+    runs = {name: evaluate_policy(scenario, p, test, cfg.device) for name, p in chosen.items()}
     infeasible = scenario.proven_infeasible(test.x0, test.params)
     gamma = scenario.gamma
     result = EvaluateResult(
@@ -69,8 +71,12 @@ def run(
         },
         cases=_cases(runs, gamma, min(cfg.cases, cfg.n_test)),
         per_cluster=_per_cluster(runs),
-        flown=_flown(config, scenario, chosen, test) if cfg.flown else None,
+        flown=None,
     )
+    if cfg.flown:
+        flown, flights = _flown(config, scenario, chosen, test)
+        result = dataclasses.replace(result, flown=flown)
+        rundir.write_npz(rundir.flights, flights, key)
     rundir.write_npz(rundir.rollouts, _arrays(test, runs, infeasible), key)
     rundir.write_json(rundir.summary("evaluate"), result.to_json())
     return result
@@ -107,9 +113,10 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
 
 def _flown(
     config: ExperimentConfig, scenario: Scenario, chosen: dict[str, Policy], test: Instances
-) -> Flown:
+) -> tuple[Flown, dict[str, np.ndarray]]:
     """The single, clustered and refined policies flown step by step on the first
-    ``evaluate.flown`` test instances, with the backup if configured (common noise)."""
+    ``evaluate.flown`` test instances, with the backup if configured (common noise); and
+    the arrays of ``flown.npz`` (each flight's states, intervals and switches)."""
     cfg = config.evaluate
     n = cfg.flown
     first = Instances(test.x0[:n], test.params[:n], test.index[:n])
@@ -125,7 +132,10 @@ def _flown(
                 )
     no_cluster = np.full(n, -1)
     scored = {k: score(scenario, f.X, f.U, first, no_cluster) for k, f in rows.items()}
-    return Flown(
+    arrays = {"params": first.params, "index": first.index}
+    for k, f in rows.items():
+        arrays |= {f"{k}.X": f.X, f"{k}.intervals": f.intervals, f"{k}.switched": f.switched}
+    flown = Flown(
         n=n,
         noise_std=tuple(cfg.noise_std),
         metrics=compare(scored, scenario.gamma),
@@ -133,6 +143,7 @@ def _flown(
         median_step_s={k: float(np.median(f.step_seconds)) for k, f in rows.items()},
         worst_step_s={k: float(f.step_seconds.max()) for k, f in rows.items()},
     )
+    return flown, arrays
 
 
 def _cases(runs: dict[str, PolicyRollouts], gamma: float, n: int) -> tuple[Case, ...]:

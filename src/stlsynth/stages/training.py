@@ -24,7 +24,7 @@ from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
-from stlsynth.train import ControllerOptions, fit_controller
+from stlsynth.train import ControllerOptions, fit_controller, training_device
 
 __all__ = ["ControllerJob", "train_controller", "train_controllers"]
 
@@ -98,6 +98,7 @@ def train_controller(
         final_satisfied=log.epochs[-1].satisfied,
         final_robustness=log.epochs[-1].robustness,
         fine_tuned_from_single=job.init is not None,
+        device=training_device(job.options.device).type,
     )
     return row, log.to_json_lines()
 
