@@ -312,3 +312,34 @@ def test_restore_optimizer_refuses_state_that_does_not_fit_the_parameters(saved)
     for tensors, why in bad:
         with pytest.raises(StlsynthError, match=f"cluster-1.safetensors.*{why}"):
             restore_optimizer(torch.optim.Adam(ctl.parameters()), tensors, saved)
+
+
+@pytest.mark.parametrize("kind", ["controller", "classifier"])
+def test_a_model_file_from_before_object_sets_loads_with_the_same_outputs(tmp_path, kind):
+    from stlsynth.models import DeepSetsClassifier, RNNController
+
+    torch.manual_seed(0)
+    if kind == "controller":
+        model = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=6, heading_dim=2)
+    else:
+        model = DeepSetsClassifier(5, 3, hidden_a=(6,), hidden_b=(4,))
+    # Written as stlsynth wrote it before: one encoder, no set number, no "environment".
+    old_arch = {k: v for k, v in model.architecture().items() if k != "environment"}
+    old_state = {
+        k.replace("norm_p.0.", "norm_p.").replace("phi.0.", "phi.").replace("nn_a.0.", "nn_a."): v
+        for k, v in model.state_dict().items()
+    }
+    model.architecture = lambda: old_arch
+    model.state_dict = lambda: old_state
+    path = tmp_path / "old.safetensors"
+    save_module(path, model, META)
+    loaded, _, _ = load_module(path)
+    x0, params = torch.randn(4, 5), torch.rand(4, 3, 3) * 5
+    del model.state_dict, model.architecture
+    if kind == "controller":
+        state = model.initial_state(x0, params)
+        torch.testing.assert_close(
+            loaded.step(x0, params, state)[0], model.step(x0, params, state)[0]
+        )
+    else:
+        torch.testing.assert_close(loaded(x0, params), model(x0, params))

@@ -6,6 +6,7 @@ import importlib
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -88,3 +89,14 @@ def test_custom_scenario_defines_a_system_and_a_scenario_and_runs_every_stage(
 
     path = export_run(tmp_path / "run", "clustered")
     assert read_metadata(path)["scenario"] == "hovercraft_walls"
+    import dataclasses
+
+    from stlsynth.errors import StlsynthError
+    from stlsynth.runtime import OnnxRuntime
+
+    scenario = module.HovercraftWalls()
+    params = scenario.sample(1, np.random.default_rng(0)).params[0]
+    OnnxRuntime(path, scenario, params)  # its own scenario: accepted
+    other = dataclasses.replace(scenario, gamma=0.5)  # same text, sizes and sets
+    with pytest.raises(StlsynthError, match=r"another scenario \(scenario_fingerprint"):
+        OnnxRuntime(path, other, params)

@@ -212,3 +212,27 @@ def test_a_changed_file_and_a_file_for_another_scenario_are_refused(switch, tmp_
     params = SCENARIO.sample(1, np.random.default_rng(0)).params[0]
     with pytest.raises(StlsynthError, match=r"another scenario \(spec"):
         OnnxRuntime(switch[1], other, params)
+
+
+def test_the_readme_control_loop_runs_an_exported_policy_as_the_rollout_does(switch):
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## A controller in a control loop") :]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    policy, path = switch
+    x0, params = _instances(1, 9)
+    system = SCENARIO.system
+    controls = []
+
+    def plant_step(x, u):
+        controls.append(u[0])
+        with torch.no_grad():
+            return system.step(torch.as_tensor(x), torch.as_tensor(u)).numpy()
+
+    scope = {"obstacles": params[0].numpy(), "x0": x0[0].numpy(), "plant_step": plant_step}
+    exec(code.replace("runs/quick/refined.onnx", str(path)), scope)
+    with torch.no_grad():
+        _, U = rollout(policy, system, x0, params, SCENARIO.horizon)
+    np.testing.assert_allclose(np.stack(controls), U[0].numpy(), rtol=0, atol=1e-5)

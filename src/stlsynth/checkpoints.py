@@ -309,6 +309,7 @@ def load_module(path: str | Path, kind: type[Model] | None = None) -> tuple[Mode
         raise StlsynthError(f"model file {str(path)!r} {what}")
     try:
         arch, meta, tensors = _read_verified(path)
+        tensors = _single_set_names(arch, tensors)
         _check_tensors(_build(arch, kind, "meta"), tensors)
         module = _build(arch, kind)
     except ValueError as err:
@@ -322,6 +323,25 @@ def load_module(path: str | Path, kind: type[Model] | None = None) -> tuple[Mode
         ) from None
     optim = {k[6:]: v for k, v in tensors.items() if k.startswith("optim.")}
     return module, meta, optim
+
+
+# The encoders of the environment's object sets, one per set, whose names model files
+# written before object sets existed (one set, and no "environment" in the architecture)
+# give without the set's number.
+_PER_SET = {"norm_p": 2, "phi": 3, "nn_a": 3}
+
+
+def _single_set_names(arch: dict, tensors: dict) -> dict:
+    """``tensors`` with the names of a model file from before object sets upgraded."""
+    if "environment" in arch or arch.get("kind") not in ("RNNController", "DeepSetsClassifier"):
+        return tensors
+    out = {}
+    for name, tensor in tensors.items():
+        parts = name.split(".")
+        if parts[0] == "model" and _PER_SET.get(parts[1]) == len(parts) - 1:
+            name = ".".join([*parts[:2], "0", *parts[2:]])
+        out[name] = tensor
+    return out
 
 
 def _optimizer_state(optimizer: torch.optim.Optimizer, tensors: dict) -> dict:

@@ -41,7 +41,15 @@ from stlsynth.models import ClassifierSwitch, Controller, Policy, SinglePolicy
 if TYPE_CHECKING:
     from stlsynth.scenarios import Scenario
 
-__all__ = ["EXPORTABLE", "PolicyStep", "check_scenario", "export_run", "read_metadata", "to_onnx"]
+__all__ = [
+    "EXPORTABLE",
+    "PolicyStep",
+    "check_scenario",
+    "export_run",
+    "read_metadata",
+    "scenario_fingerprint",
+    "to_onnx",
+]
 
 #: The policies of a run folder that export (see :func:`export_run`).
 EXPORTABLE = ("single", "clustered", "refined")
@@ -249,6 +257,8 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
         "u_min": [float(v) for v in system.u_min],
         "u_max": [float(v) for v in system.u_max],
         "config_hash": stage_key(config, "refine" if policy == "refined" else "train"),
+        "environment": json.dumps(scenario.environment().describe()),
+        "scenario_fingerprint": scenario_fingerprint(scenario),
     }
     target = Path(path) if path is not None else rundir.path / f"{policy}.onnx"
     return to_onnx(loaded, target, n_x=system.n_x, n_param=n_param, n_rows=fixed, metadata=meta)
@@ -295,8 +305,13 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     except Exception as exc:  # onnx raises protobuf's DecodeError and others
         raise StlsynthError(f"{path}: not an ONNX model ({type(exc).__name__})") from None
     props = {p.key: p.value for p in model.metadata_props}
-    if "state_size" not in props or "graph_sha256" not in props:
+    if "state_size" not in props:
         raise StlsynthError(f"{path}: an ONNX model without stlsynth's metadata")
+    if "graph_sha256" not in props:
+        raise StlsynthError(
+            f"{path}: exported by an earlier stlsynth, without a digest of its graph to "
+            "verify; export it again"
+        )
     if props["graph_sha256"] != _digest(model):
         raise StlsynthError(
             f"{path}: its graph does not match the digest recorded at export (the file was "
@@ -311,15 +326,16 @@ def check_scenario(metadata: Mapping[str, str], scenario: Scenario, path: Any = 
     Raises
     ------
     StlsynthError
-        Naming the first of the specification, horizon, state size or parameter width
-        that differs.
+        Naming the first of the specification, horizon, state size, parameter width,
+        environment schema or scenario options (:func:`scenario_fingerprint`) that differs.
     """
-    width = scenario.params_shape()[1]
     wanted = {
         "spec": scenario.spec_text(),
         "horizon": str(scenario.horizon),
         "n_x": str(scenario.system.n_x),
-        "n_param": str(width),
+        "n_param": str(scenario.params_shape()[1]),
+        "environment": json.dumps(scenario.environment().describe()),
+        "scenario_fingerprint": scenario_fingerprint(scenario),
     }
     for key, value in wanted.items():
         if key in metadata and metadata[key] != value:
@@ -327,6 +343,13 @@ def check_scenario(metadata: Mapping[str, str], scenario: Scenario, path: Any = 
                 f"{path}: exported for another scenario ({key} {metadata[key]!r}, the "
                 f"scenario's is {value!r})"
             )
+
+
+def scenario_fingerprint(scenario: Scenario) -> str:
+    """A short digest of a scenario's class and options (its dataclass ``repr``): two
+    scenarios with the same fingerprint pose the same problems."""
+    text = f"{type(scenario).__module__}.{type(scenario).__qualname__}:{scenario!r}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _digest(model: Any) -> str:

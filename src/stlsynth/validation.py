@@ -78,6 +78,7 @@ __all__ = [
     "same_as",
     "seed_option",
     "show",
+    "typed_value",
 ]
 
 #: The largest seed: every random generator the project seeds takes it.
@@ -425,6 +426,18 @@ def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
+def typed_value(value: Any, tp: Any, key: str) -> Any:
+    """``value`` checked against the type hint ``tp`` and normalised (lists as tuples,
+    ``float`` for a number in a ``float`` field), as :func:`check_fields` checks a field.
+
+    Raises
+    ------
+    FieldError
+        Naming ``key``, for a value of the wrong type.
+    """
+    return _typed(value, tp, key)
+
+
 def _typed(value: Any, tp: Any, key: str) -> Any:
     """``value`` checked against type hint ``tp`` and normalised."""
     origin = typing.get_origin(tp)
@@ -525,7 +538,10 @@ class Table(Mapping[str, Any]):
         return hash(self._items)
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Mapping) and dict(self.items()) == dict(other.items())
+        # Order counts (it is the drawing order of a task's object sets), as in the hash.
+        return isinstance(other, Mapping) and tuple(self.items()) == tuple(
+            (k, frozen(v)) for k, v in other.items()
+        )
 
     def __repr__(self) -> str:
         return f"Table({dict(self._items)!r})"

@@ -236,7 +236,7 @@ def _config_text(**scenario):
         ({"specification": '"F[0,30] goal"'}, "needs 30 steps, more than the horizon 15"),
         (
             {"objects": '{obstacles = {kind = "disc", count = -1}}'},
-            "scenario.objects.obstacles.count must be >= 0",
+            "scenario.objects.obstacles.count must be a number 0..1000 or [min, max]",
         ),
         ({"initial": "{low = [0, 0]}"}, "scenario.initial.low must be 4 finite numbers"),
         ({"regions": "{goal = {ball = [1, 2, 3]}}"}, "scenario.regions.goal must be"),
@@ -301,3 +301,128 @@ def test_a_bad_task_through_the_cli_is_one_line_exit_2_and_writes_nothing(
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
     assert not run.exists()
+
+
+def _box_task(spec, obstacle=True, **extra):
+    return Task(
+        specification=spec,
+        horizon=10,
+        system={"kind": "double_integrator", "dim": 2, "bound": 0.1},
+        initial={"low": [0, 0, 3, 3], "high": [0, 0, 3, 3]},
+        regions={"goal": {"box": [[9, 9], [10, 10]]}},
+        objects={
+            "o": {
+                "kind": "box",
+                "center": [[3, 3], [3, 3]],
+                "size": [[1, 1], [1, 1]],
+                "obstacle": obstacle,
+            }
+        },
+        reject_infeasible=False,
+        **extra,
+    )
+
+
+def test_an_infeasibility_proof_holds_only_where_the_specification_forbids_the_obstacle():
+    # From the origin at velocity (3, 3) with thrust 0.1 the robot is inside the box at
+    # step 1 whatever it does: infeasible if the box is forbidden then, not if only later.
+    x0, params = np.array([[0.0, 0, 3, 3]]), np.array([[[2.5, 2.5, 3.5, 3.5]]])
+    always = _box_task("F[0,10] goal & G[0,10] !o")
+    later = _box_task("F[0,10] goal & G[5,10] !o")
+    assert always.proven_infeasible(x0, params).tolist() == [True]
+    assert later.proven_infeasible(x0, params).tolist() == [False]
+    with pytest.raises(ConfigError, match=r"objects\.o\.obstacle is true but the spec"):
+        _box_task("F[0,10] goal & F[0,10] !o")
+
+
+def test_a_set_name_is_one_predicate_and_errors_point_into_the_text_as_written():
+    task = _box_task("F[0,10] goal & G[0,10] !o")
+    assert str(task.spec(np.array([[2.5, 2.5, 3.5, 3.5]]))) == "F[0,10] goal & G[0,10] !o"
+    with pytest.raises(ConfigError, match="column 25"):  # the n of nope, as written
+        _box_task("F[0,10] goal & G[0,10] !nope", obstacle=False)
+    for reserved in ("F", "x", "inf"):
+        with pytest.raises(ConfigError, match=f"name '{reserved}' is not a predicate name"):
+            Task(specification="F[0,5] x[0] > 1", objects={reserved: {"kind": "disc"}})
+
+
+def test_tables_compare_and_hash_in_order():
+    from stlsynth.validation import Table
+
+    ab, ba = Table({"a": 1, "b": [2]}), Table({"b": [2], "a": 1})
+    assert ab != ba and ab == Table({"a": 1, "b": (2,)}) and ab == {"a": 1, "b": [2]}
+    assert len({ab, ba, Table({"a": 1, "b": [2]})}) == 2
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"system": {"kind": "double_integrator", "dim": 2.5}}, "scenario.system.dim must be"),
+        ({"system": {"kind": "double_integrator", "bound": "x"}}, "system.bound must be a number"),
+        ({"system": {"kind": "unicycle", "u_min": 3}}, "system.u_min must be a list"),
+        ({"initial": {"high": [-1, -1, 0, 0]}}, "initial: low [0.0, 0.0, 0.0, 0.0] exceeds"),
+        ({"guide": [["none"]], "objects": {"none": {"count": 0}}}, "guide[0] names the object"),
+        ({"specification": "F[0,5] t1", "objects": {"t": {"kind": "point"}}}, "points and empty"),
+    ],
+)
+def test_wrong_types_and_unusable_names_are_one_line_naming_the_key(options, message):
+    from stlsynth.config import config_from_dict
+
+    scenario = {"name": "task", "specification": "F[0,5] x[0] > 1", **options}
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"scenario": scenario})
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_discs_beside_boxes_are_drawn_with_their_radius_and_3d_discs_need_no_size():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    task = Task(
+        specification="F[0,10] goal",
+        horizon=10,
+        regions={"goal": {"box": [[9, 9], [10, 10]]}},
+        objects={
+            "rock": {"kind": "disc", "center": [[5, 5], [5, 5]], "radius": [0.7, 0.7]},
+            "wall": {"kind": "box", "center": [[1, 8], [1, 8]], "size": [[1, 1], [1, 1]]},
+        },
+    )
+    fig, ax = plt.subplots()
+    task.plot(ax, task.sample(1, np.random.default_rng(0)).params[0])
+    radii = [p.radius for p in ax.patches if hasattr(p, "radius")]
+    plt.close(fig)
+    assert radii == [pytest.approx(0.7)]
+    three = Task(
+        specification="F[0,5] rock",
+        horizon=5,
+        system={"kind": "double_integrator", "dim": 3},
+        initial={"low": [0] * 6, "high": [0] * 6},
+        objects={"rock": {"kind": "disc", "center": [[1, 1, 1], [2, 2, 2]]}},
+    )
+    assert three.params_shape() == (1, 4)
+
+
+def test_a_variable_count_repeats_the_first_object_which_changes_no_robustness():
+    from stlsynth.stl import AnyOf, Box, Circle, parse
+
+    task = Task(
+        specification="F[0,10] goal & G[0,10] !rocks",
+        horizon=10,
+        regions={"goal": {"box": [[9, 9], [10, 10]]}},
+        objects={"rocks": {"kind": "disc", "count": [1, 4], "center": [[2, 2], [8, 8]]}},
+    )
+    assert task.params_shape() == (4, 3)
+    inst = task.sample(200, np.random.default_rng(0))
+    rows = inst.params
+    distinct = [len(np.unique(r, axis=0)) for r in rows]
+    assert set(distinct) == {1, 2, 3, 4}  # every number in the range is drawn
+    X = torch.as_tensor(_signals(task, 16, 5))
+    goal = Box((9.0, 9.0), (10.0, 10.0))
+    for r, n in zip(rows[:20], distinct[:20]):
+        np.testing.assert_array_equal(r[n:], np.repeat(r[:1], 4 - n, 0))
+        rocks = AnyOf(tuple(Circle(row[:2], row[2]) for row in r[:n]))
+        alone = parse("F[0,10] goal & G[0,10] !rocks", {"goal": goal, "rocks": rocks})
+        torch.testing.assert_close(robustness(task.spec(r), X), robustness(alone, X))
+    with pytest.raises(ConfigError, match=r"rocks\.count must be a number 0\.\.1000 or \[min"):
+        Task(specification="F[0,5] x[0] > 1", objects={"rocks": {"count": [0, 3]}})

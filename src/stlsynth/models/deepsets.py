@@ -60,8 +60,11 @@ class Normalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, x: torch.Tensor) -> Normalizer:
-        """Set the statistics from samples ``x`` (..., dim); constant features keep std 1."""
+        """Set the statistics from samples ``x`` (..., dim); constant features keep std 1,
+        and no samples keep mean 0 and std 1."""
         flat = x.reshape(-1, x.shape[-1]).to(self.mean)
+        if not len(flat):  # no samples (an empty object set): keep the identity
+            return self
         self.mean.copy_(flat.mean(0))
         std = flat.std(0) if len(flat) > 1 else torch.ones_like(self.mean)
         self.std.copy_(torch.where(std > 1e-8, std, torch.ones_like(std)))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import re
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -42,7 +43,8 @@ from stlsynth.errors import ConfigError, SpecError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import Scenario
 from stlsynth.scenarios.environment import Environment, ObjectSet
-from stlsynth.stl import Box, Circle, Formula, parse
+from stlsynth.stl import Always, And, AnyOf, Box, Circle, Formula, Not, Or, Predicate, parse
+from stlsynth.stl.formula import RESERVED_NAMES
 from stlsynth.systems import DoubleIntegrator, System, Unicycle, Vehicle
 from stlsynth.validation import (
     FieldError,
@@ -56,6 +58,7 @@ from stlsynth.validation import (
     option,
     ordered,
     show,
+    typed_value,
 )
 
 __all__ = ["SYSTEMS", "ObjectSampler", "Task"]
@@ -71,6 +74,7 @@ _PLACE = between(-1e6, 1e6)
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _Corners = tuple[tuple[float, ...], tuple[float, ...]]
 _SHAPES = ("box", "disc")
+_PLURAL = {"box": "boxes", "disc": "discs", "point": "points"}
 
 
 def _plain(value: Any) -> Any:
@@ -87,7 +91,10 @@ class ObjectSampler:
     kind
         ``"disc"``, ``"box"`` or ``"point"``.
     count
-        Objects per instance (0 to 1000).
+        Objects per instance: a number (0 to 1000), or ``[min, max]`` (1 <= min <= max):
+        a number drawn uniformly per instance. The set keeps ``max`` rows; those past the
+        drawn number repeat the set's first object, which changes no robustness (a max or
+        a min over a set is the same with an object twice).
     center
         ``[lower corner, upper corner]`` of the box the centres are drawn from, uniformly.
     radius
@@ -107,7 +114,7 @@ class ObjectSampler:
     """
 
     kind: Literal["disc", "box", "point"] = "disc"
-    count: int = option(1, at_least(0), at_most(1000))
+    count: Any = 1
     center: _Corners = option(((0.0, 0.0), (1.0, 1.0)), each(each(_PLACE)))  # noqa: RUF009
     radius: tuple[float, float] = option((0.5, 0.5), each(at_least(0), at_most(1e6)), ordered())
     size: _Corners = option(((1.0, 1.0), (1.0, 1.0)), each(each(at_least(0), at_most(1e6))))  # noqa: RUF009
@@ -118,12 +125,14 @@ class ObjectSampler:
 
     def __post_init__(self) -> None:
         check_fields(self, None)
+        object.__setattr__(self, "count", _count(self.count))
         lo, hi = self.center
         if len(lo) != len(hi) or any(a > b for a, b in zip(lo, hi)):
             problem = f"must be [lower, upper] with lower <= upper, got {show(self.center)}"
             raise FieldError("center", problem)
         slo, shi = self.size
-        if len(slo) != len(lo) or len(shi) != len(lo) or any(a > b for a, b in zip(slo, shi)):
+        wrong = len(slo) != len(lo) or len(shi) != len(lo) or any(a > b for a, b in zip(slo, shi))
+        if self.kind == "box" and wrong:
             problem = f"must be [min, max] sides, {len(lo)} each, min <= max, got {show(self.size)}"
             raise FieldError("size", problem)
 
@@ -131,6 +140,17 @@ class ObjectSampler:
     def dim(self) -> int:
         """Dimension of the positions."""
         return len(self.center[0])
+
+    @property
+    def rows(self) -> int:
+        """The set's rows of the environment parameters: its largest number of objects."""
+        return self.count if isinstance(self.count, int) else self.count[1]
+
+    def number(self, rng: np.random.Generator) -> int:
+        """How many objects an instance gets (drawn from ``rng`` for a range only)."""
+        if isinstance(self.count, int):
+            return self.count
+        return int(rng.integers(self.count[0], self.count[1] + 1))
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """One object's features: the centre, then the radius or the sides (box corners)."""
@@ -141,6 +161,21 @@ class ObjectSampler:
             half = np.array([rng.uniform(a, b) for a, b in zip(*self.size)]) / 2
             return np.concatenate([c - half, c + half])
         return c
+
+
+def _count(value: Any) -> int | tuple[int, int]:
+    """A ``count`` option checked: a number 0..1000 or ``[min, max]``, 1 <= min <= max."""
+    if isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1000:
+        return value
+    if (
+        isinstance(value, tuple | list)
+        and len(value) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        and 1 <= value[0] <= value[1] <= 1000
+    ):
+        return (value[0], value[1])
+    problem = "must be a number 0..1000 or [min, max] with 1 <= min <= max <= 1000, got "
+    raise FieldError("count", problem + show(value))
 
 
 def _distance(kind_a: str, a: np.ndarray, kind_b: str, b: np.ndarray, d: int) -> float:
@@ -213,7 +248,11 @@ def _system(table: Any) -> System:
             raise FieldError("system.kind", str(exc), colon=True) from None
     else:
         raise FieldError("system.kind", f"unknown system {kind!r} (known: {known})", colon=True)
-    options = {k: _plain(v) for k, v in options.items()}
+    hints = typing.get_type_hints(cls)
+    options = {
+        k: typed_value(_plain(v), hints[k], f"system.{k}") if k in hints else v
+        for k, v in options.items()
+    }
     try:
         return cls(**options)
     except TypeError as exc:
@@ -252,6 +291,31 @@ def _rows(p: Any, row: int, cols: slice | int) -> Any:
     raise ConfigError(
         f"params must have shape (B, N_rows, width) or (N_rows, width), got {tuple(p.shape)}"
     )
+
+
+def _forbidden_windows(formula: Formula) -> dict[str, list[tuple[int, int]]]:
+    """The steps at which the specification forbids each named predicate: the windows
+    ``[a, b]`` of its top-level conjuncts ``G[a,b] !P`` (``P`` a predicate, an
+    :class:`~stlsynth.stl.AnyOf` of predicates, or a disjunction of them), by name of
+    each predicate so forbidden. Entering one in its window violates the specification."""
+    conjuncts = formula.args if isinstance(formula, And) else (formula,)
+    windows: dict[str, list[tuple[int, int]]] = {}
+    for c in conjuncts:
+        if not (isinstance(c, Always) and isinstance(c.arg, Not)):
+            continue
+        inner = c.arg.arg
+        parts = inner.args if isinstance(inner, Or) else (inner,)
+        names: list[str] = []
+        for part in parts:
+            leaves = part.members if isinstance(part, AnyOf) else (part,)
+            if not all(isinstance(p, Predicate) and p.name for p in leaves):
+                names = []
+                break
+            names += [str(p.name) for p in leaves]
+        end = c.interval.end if c.interval.end is not None else 10**9
+        for name in names:
+            windows.setdefault(name, []).append((c.interval.start, end))
+    return windows
 
 
 @dataclass(frozen=True)
@@ -341,6 +405,9 @@ class Task(Scenario):
                 if name not in regions and name not in self._samplers:
                     problem = f"names neither a region nor an object set: {name!r}"
                     raise FieldError(f"guide[{i}]", problem)
+                if name in self._samplers and not self._samplers[name].rows:
+                    problem = f"names the object set {name!r}, which has no objects"
+                    raise FieldError(f"guide[{i}]", problem)
         self._check_specification()
 
     # ------------------------------------------------------------------ construction
@@ -361,7 +428,7 @@ class Task(Scenario):
                 raise FieldError(f"initial.{key}", problem + show(value))
             out.append(arr)
         if np.any(out[0] > out[1]):
-            problem = f"low {show(self.initial['low'])} exceeds high in some entry"
+            problem = f"low {show(out[0].tolist())} exceeds high in some entry"
             raise FieldError("initial", problem, colon=True)
         return out[0], out[1]
 
@@ -391,11 +458,14 @@ class Task(Scenario):
 
     def _check_names(self) -> None:
         names = list(self._regions) + list(self._samplers)
-        members = [f"{n}{i + 1}" for n, s in self._samplers.items() for i in range(s.count)]
+        members = [f"{n}{i + 1}" for n, s in self._samplers.items() for i in range(s.rows)]
         for name in names:
-            if not _NAME.match(name):
+            if not _NAME.match(name) or name in RESERVED_NAMES:
                 where = "regions" if name in self._regions else "objects"
-                problem = f"name {name!r} is not a predicate name (letters, digits, _)"
+                reserved = ", ".join(sorted(RESERVED_NAMES))
+                problem = (
+                    f"name {name!r} is not a predicate name (letters, digits, _; not {reserved})"
+                )
                 raise FieldError(where, problem, colon=True)
         seen: set[str] = set()
         for name in names + members:
@@ -411,11 +481,25 @@ class Task(Scenario):
         try:
             formula = self.spec(np.zeros(self.params_shape()) + self._placeholder_row())
         except SpecError as exc:
-            raise FieldError("specification", str(exc), colon=True) from None
+            unusable = [n for n, s in self._samplers.items() if s.kind == "point" or not s.rows]
+            hint = f" (points and empty sets are no regions: {', '.join(unusable)})" * bool(
+                unusable
+            )
+            raise FieldError("specification", f"{exc}{hint}", colon=True) from None
         if formula.horizon is None or formula.horizon > self.horizon:
             steps = formula.horizon or "an unbounded number of"
             problem = f"needs {steps} steps, more than the horizon {self.horizon}"
             raise FieldError("specification", problem, colon=True)
+        windows = _forbidden_windows(formula)
+        object.__setattr__(self, "_windows", windows)
+        for name, sampler in self._samplers.items():
+            members = [f"{name}{i + 1}" for i in range(sampler.rows)]
+            if sampler.obstacle and not all(m in windows for m in members):
+                problem = (
+                    f"is true but the specification has no top-level G[a,b] !{name} (or "
+                    f"G[a,b] !{name}1 ...): nothing forbids entering these objects"
+                )
+                raise FieldError(f"objects.{name}.obstacle", problem)
 
     def _placeholder_row(self) -> np.ndarray:
         """A valid row for every kind (corners 0 and 1, radius 1), to check the text."""
@@ -429,7 +513,7 @@ class Task(Scenario):
     def environment(self) -> Environment:
         """One set per entry of ``objects``, in order."""
         d = len(self.system.position_dims)
-        sets = tuple(ObjectSet(n, s.kind, s.count, d) for n, s in self._samplers.items())
+        sets = tuple(ObjectSet(n, s.kind, s.rows, d) for n, s in self._samplers.items())
         return Environment(sets)
 
     def params_shape(self) -> tuple[int, int]:
@@ -441,19 +525,10 @@ class Task(Scenario):
         """The specification as written."""
         return self.specification
 
-    def _expanded_text(self) -> str:
-        """The specification with each set name replaced by the disjunction of its objects."""
-        text = self.specification
-        for name, s in self._samplers.items():
-            members = " | ".join(f"{name}{i + 1}" for i in range(s.count))
-            pattern = re.compile(rf"(?<![A-Za-z0-9_\[]){re.escape(name)}(?![A-Za-z0-9_])")
-            if pattern.search(text) and not s.count:
-                raise SpecError(f"the object set {name!r} has no objects (count = 0)")
-            text = pattern.sub(f"({members})", text)
-        return text
-
     def predicates(self, params: Any) -> dict[str, Any]:
-        """Every named predicate for parameters ``params`` ((B, N, W), (N, W) or CasADi)."""
+        """Every named predicate for parameters ``params`` ((B, N, W), (N, W) or CasADi):
+        the regions, each disc or box object (``NAME1``, ...) and each set of them
+        (``NAME``, :class:`~stlsynth.stl.AnyOf` its objects). Points are no predicates."""
         dims = self.system.position_dims
         d = len(dims)
         preds: dict[str, Any] = {}
@@ -464,19 +539,22 @@ class Task(Scenario):
                 preds[name] = Circle(arr[:d], arr[d], dims)
         row = 0
         for name, s in self._samplers.items():
-            for i in range(s.count):
+            for i in range(s.rows):
                 if s.kind == "disc":
                     c, r = _rows(params, row, slice(0, d)), _rows(params, row, d)
-                    preds[f"{name}{i + 1}"] = Circle(c, r, dims)
+                    preds[f"{name}{i + 1}"] = Circle(c, r, dims, name=f"{name}{i + 1}")
                 elif s.kind == "box":
                     lo, hi = _rows(params, row, slice(0, d)), _rows(params, row, slice(d, 2 * d))
-                    preds[f"{name}{i + 1}"] = Box(lo, hi, dims)
+                    preds[f"{name}{i + 1}"] = Box(lo, hi, dims, name=f"{name}{i + 1}")
                 row += 1
+            members = [preds[f"{name}{i + 1}"] for i in range(s.rows) if s.kind != "point"]
+            if members:
+                preds[name] = AnyOf(tuple(members))
         return preds
 
     def spec(self, params: Any) -> Formula:
         """The specification for environment parameters ``params``."""
-        return parse(self._expanded_text(), predicates=self.predicates(params))
+        return parse(self.specification, predicates=self.predicates(params))
 
     # ---------------------------------------------------------------------- sampling
 
@@ -534,7 +612,8 @@ class Task(Scenario):
         d = sampler.dim
         start = x[list(self.system.position_dims)]
         members: list[np.ndarray] = []
-        while len(members) < sampler.count and budget[0] > 0:
+        wanted = sampler.number(rng)
+        while len(members) < wanted and budget[0] > 0:
             budget[0] -= 1
             obj = sampler.draw(rng)
             if sampler.kind == "box":
@@ -545,13 +624,13 @@ class Task(Scenario):
             if too_close or self._blocked(sampler, obj, members, placed):
                 continue
             members.append(obj)
-        if len(members) < sampler.count:
+        if len(members) < wanted:
             raise ConfigError(
-                f"scenario.objects.{name}: could not place {sampler.count} {sampler.kind}s "
+                f"scenario.objects.{name}: could not place {wanted} {_PLURAL[sampler.kind]} "
                 f"within max_tries={self.max_tries} draws (keeping their gaps from each other, "
                 f"{', '.join(sampler.clear_of) or 'nothing else'} and the initial position)"
             )
-        return members
+        return members + members[:1] * (sampler.rows - wanted)
 
     def _blocked(
         self,
@@ -584,23 +663,29 @@ class Task(Scenario):
         return rows
 
     def _trapped(self, x0: np.ndarray, rows: np.ndarray) -> bool:
-        """Whether every position reachable at some step lies inside one obstacle."""
-        env = self.environment()
-        obstacles = [(s, env.rows(n)) for n, s in self._samplers.items() if s.obstacle]
+        """Whether, at some step the specification forbids an obstacle, every position the
+        system can reach lies inside it."""
+        env, windows = self.environment(), self._windows  # type: ignore[attr-defined]
+        obstacles = [(n, s, env.rows(n)) for n, s in self._samplers.items() if s.obstacle]
         if not obstacles:
             return False
-        for points in self.system.position_hulls(x0, min(8, self.horizon)):
-            for sampler, rws in obstacles:
-                if any(_inside(points, sampler.kind, obj, sampler.dim) for obj in rows[rws]):
-                    return True
+        for k, points in enumerate(self.system.position_hulls(x0, min(8, self.horizon)), 1):
+            for name, sampler, rws in obstacles:
+                for i, obj in enumerate(rows[rws]):
+                    forbidden = any(a <= k <= b for a, b in windows[f"{name}{i + 1}"])
+                    if forbidden and _inside(points, sampler.kind, obj, sampler.dim):
+                        return True
         return False
 
     def proven_infeasible(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray | None:
         """Instances where an obstacle set covers every reachable position at some step
-        (``None`` without obstacle sets: nothing to prove)."""
+        (``None`` without obstacle sets, or for a system that bounds no reachable
+        positions: nothing to prove)."""
         if not any(s.obstacle for s in self._samplers.values()):
             return None
         x0, params = np.asarray(x0, float), np.asarray(params, float)
+        if len(x0) and not self.system.position_hulls(x0[0], 1):
+            return None  # the system bounds no reachable positions: nothing to prove
         return np.array([self._trapped(x, p) for x, p in zip(x0, params)], dtype=bool)
 
     # --------------------------------------------------------------------------- costs
@@ -684,14 +769,15 @@ class Task(Scenario):
         (the first two position components)."""
         colors = ["tab:green", "yellowgreen", "tab:olive", "tab:cyan", "tab:purple"]
         for i, (name, (kind, arr)) in enumerate(self._regions.items()):
-            _patch(ax, kind, arr, color=colors[i % len(colors)], alpha=0.45, label=name)
+            d = len(self.system.position_dims)
+            _patch(ax, kind, arr, d, color=colors[i % len(colors)], alpha=0.45, label=name)
         if params is not None:
             params = np.asarray(params, float)
             for j, (name, sampler) in enumerate(self._samplers.items()):
                 color = "0.45" if sampler.obstacle else f"C{j % 10}"
                 for k, obj in enumerate(params[self.environment().rows(name)]):
                     label = name if k == 0 else None
-                    _patch(ax, sampler.kind, obj, color=color, alpha=0.6, label=label)
+                    _patch(ax, sampler.kind, obj, sampler.dim, color=color, alpha=0.6, label=label)
         (x0, y0), (x1, y1) = self.workspace
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
@@ -699,12 +785,11 @@ class Task(Scenario):
         return ax
 
 
-def _patch(ax: Any, kind: str, arr: np.ndarray, **style: Any) -> None:
-    """One shape on a matplotlib Axes (its first two coordinates)."""
+def _patch(ax: Any, kind: str, arr: np.ndarray, d: int, **style: Any) -> None:
+    """One shape of dimension ``d`` on a matplotlib Axes (its first two coordinates)."""
     from matplotlib.patches import Circle as DiscPatch
     from matplotlib.patches import Rectangle
 
-    d = len(arr) // 2 if kind == "box" else (len(arr) - 1 if kind == "disc" else len(arr))
     if kind == "box":
         lo, hi = arr[:d], arr[d:]
         ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], **style))

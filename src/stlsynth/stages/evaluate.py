@@ -77,6 +77,8 @@ def run(
         flown, flights = _flown(config, scenario, chosen, test)
         result = dataclasses.replace(result, flown=flown)
         rundir.write_npz(rundir.flights, flights, key)
+    else:
+        rundir.flights.unlink(missing_ok=True)  # an earlier evaluation's: not this one
     rundir.write_npz(rundir.rollouts, _arrays(test, runs, infeasible), key)
     rundir.write_json(rundir.summary("evaluate"), result.to_json())
     return result

@@ -28,7 +28,7 @@ from stlsynth.stl.formula import (
 )
 from stlsynth.stl.monitor import OnlineMonitor, Verdict
 from stlsynth.stl.parse import MAX_LENGTH, parse
-from stlsynth.stl.predicates import Box, Circle, FunctionPredicate, Halfspace, comparison
+from stlsynth.stl.predicates import AnyOf, Box, Circle, FunctionPredicate, Halfspace, comparison
 from stlsynth.stl.robustness import check_signal, robustness, robustness_trace, satisfied
 from stlsynth.stl.semantics import Exact, Semantics, Smooth, check_evaluation
 
@@ -38,6 +38,7 @@ __all__ = [
     "MAX_NODES",
     "Always",
     "And",
+    "AnyOf",
     "Box",
     "Circle",
     "Eventually",

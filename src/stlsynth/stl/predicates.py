@@ -27,7 +27,7 @@ import torch
 from stlsynth.errors import SignalError, SpecError
 from stlsynth.stl.formula import Predicate, real_float64
 
-__all__ = ["Box", "Circle", "FunctionPredicate", "Halfspace", "comparison"]
+__all__ = ["AnyOf", "Box", "Circle", "FunctionPredicate", "Halfspace", "comparison"]
 
 _CASADI_TYPES = (casadi.SX, casadi.MX, casadi.DM)
 
@@ -419,3 +419,46 @@ class FunctionPredicate(Predicate):
 
     def describe(self) -> str:
         return f"function({getattr(self.fn, '__name__', 'h')})"
+
+
+@dataclass(frozen=True, eq=False)
+class AnyOf(Predicate):
+    """``h(x) = max_i h_i(x)``: inside any of several regions (their union).
+
+    The same robustness as the disjunction of the member predicates, as one named
+    predicate: a task names a whole set of objects this way (``G !obstacles``). Under
+    :class:`~stlsynth.stl.Smooth` semantics the max is the smooth max.
+
+    Parameters
+    ----------
+    members
+        The predicates, at least one.
+    name
+        Name used when printing.
+    """
+
+    members: tuple[Predicate, ...]
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        members = tuple(self.members)
+        if not members or not all(isinstance(m, Predicate) for m in members):
+            raise SpecError(f"AnyOf needs at least one predicate, got {members!r}")
+        object.__setattr__(self, "members", members)
+        self._check_name()
+
+    @property
+    def required_width(self) -> int:
+        return max(m.required_width for m in self.members)
+
+    def evaluate(self, signal: torch.Tensor, minimum: Callable) -> torch.Tensor:
+        """``h`` at every step: ``signal`` (B, L, n) -> (B, L)."""
+        values = torch.stack([m.evaluate(signal, minimum) for m in self.members], -1)
+        return -minimum(-values, -1)
+
+    def evaluate_casadi(self, traj: Any, minimum: Callable) -> Any:
+        """``h`` at every step: ``traj`` (L, n) CasADi matrix -> (L, 1)."""
+        return -minimum([-m.evaluate_casadi(traj, minimum) for m in self.members])
+
+    def describe(self) -> str:
+        return "any of (" + ", ".join(str(m) for m in self.members) + ")"
