@@ -9,7 +9,8 @@
 3. The exact fraction satisfied on held-out instances after the same epochs at batch 8, 64
    and 256, at the paper's learning rate (0.01) and at 0.003 (same seed).
 
-Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]``.
+Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]
+[--device cpu|cuda]`` (``cuda``: every measurement on the GPU, where torch sees one).
 """
 
 from __future__ import annotations
@@ -26,17 +27,17 @@ from stlsynth.stl import Smooth, robustness
 from stlsynth.train import ControllerOptions, fit_controller
 
 
-def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
-    """Instance rollouts per second of full training steps at ``batch``."""
+def throughput(sc: ReachViaTransit, batch: int, steps: int, device: str = "cpu") -> float:
+    """Instance rollouts per second of full training steps at ``batch`` on ``device``."""
     inst = sc.instances(0, "bench", range(batch))
-    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
-    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32, device=device)
+    p = torch.as_tensor(inst.params, dtype=torch.float32, device=device)
     torch.manual_seed(0)
     veh = sc.system
     ctl = RNNController(
         5, 2, veh.u_min, veh.u_max, angle_dims=veh.angle_dims, heading_dim=veh.heading_dim
     )
-    ctl.fit_normalization(x0, p)
+    ctl.to(device).fit_normalization(x0, p)
     opt = torch.optim.Adam(ctl.parameters(), lr=1e-2)
     spec = sc.spec(p)
 
@@ -50,11 +51,17 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int) -> float:
         torch.nn.utils.clip_grad_norm_(ctl.parameters(), 1.0)
         opt.step()
 
+    def done() -> None:  # CUDA runs asynchronously: wait for it before reading the clock
+        if device == "cuda":
+            torch.cuda.synchronize()
+
     for _ in range(3):
         step()
+    done()
     t0 = time.perf_counter()
     for _ in range(steps):
         step()
+    done()
     return batch * steps / (time.perf_counter() - t0)
 
 
@@ -71,18 +78,20 @@ def main() -> None:
     parser.add_argument("--n-compare", type=int, default=4000)
     parser.add_argument("--epochs-compare", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sc = ReachViaTransit()
     rates = {}
     for batch, steps in ((8, 300), (64, 100), (256, 40)):
-        rates[batch] = throughput(sc, batch, steps)
+        rates[batch] = throughput(sc, batch, steps, args.device)
         print(
             json.dumps(
                 {
                     "bench": "train_throughput",
                     "batch": batch,
                     "threads": args.threads,
+                    "device": args.device,
                     "rollouts_per_s": round(rates[batch], 1),
                 }
             ),
@@ -106,7 +115,9 @@ def main() -> None:
         )
     inst = sc.instances(0, "bench-train", range(args.n_compare))
     for lr, batch in ((0.01, 8), (0.01, 256), (0.003, 8), (0.003, 64), (0.003, 256)):
-        opts = ControllerOptions(epochs=args.epochs_compare, batch_size=batch, lr=lr, seed=0)
+        opts = ControllerOptions(
+            epochs=args.epochs_compare, batch_size=batch, lr=lr, seed=0, device=args.device
+        )
         t0 = time.perf_counter()
         model = RNNController.for_system(sc.system, opts, inst.params.shape[2])
         ctl, log = fit_controller(model, sc, inst.x0, inst.params, opts, name="bench")
