@@ -35,12 +35,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-import torch
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario, make_scenario, scenario_class
-from stlsynth.train import ClassifierOptions, ControllerOptions
+from stlsynth.train import ClassifierOptions, ControllerOptions, check_device
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
 from stlsynth.validation import (
@@ -372,9 +371,7 @@ class EvaluateConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, "evaluate")
-        if self.device == "cuda" and not torch.cuda.is_available():
-            problem = "is 'cuda' but torch sees no CUDA device here ('cpu', or 'auto': CUDA if any)"
-            raise FieldError("device", problem, "evaluate", colon=True)
+        check_device(self.device, "evaluate")
         if self.flown > self.n_test:
             problem = f"must be <= n_test ({self.n_test}), got {self.flown}"
             raise FieldError("flown", problem, "evaluate")

@@ -54,6 +54,7 @@ __all__ = [
     "ControllerOptions",
     "EpochLog",
     "TrainLog",
+    "check_device",
     "checkpoint_meta",
     "fit_classifier",
     "fit_controller",
@@ -163,9 +164,7 @@ class ControllerOptions:
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
-        if self.device == "cuda" and not torch.cuda.is_available():
-            problem = "is 'cuda' but torch sees no CUDA device here ('cpu', or 'auto': CUDA if any)"
-            raise FieldError("device", problem, "train", colon=True)
+        check_device(self.device, "train")
         try:
             controller_class(self.controller_class)
         except ValueError as exc:
@@ -423,6 +422,19 @@ def lr_scale(options: ControllerOptions, epochs_done: float, n: int) -> float:
     if epochs_done < options.warmup_epochs:
         scale *= min(1.0, (epochs_done + options.batch_size / n) / options.warmup_epochs)
     return scale
+
+
+def check_device(device: str, section: str) -> None:
+    """Refuse ``device = "cuda"`` where torch sees no CUDA device.
+
+    Raises
+    ------
+    FieldError
+        Naming ``section.device``.
+    """
+    if device == "cuda" and not torch.cuda.is_available():
+        problem = "is 'cuda' but torch sees no CUDA device here ('cpu', or 'auto': CUDA if any)"
+        raise FieldError("device", problem, section, colon=True)
 
 
 def training_device(device: str) -> torch.device:

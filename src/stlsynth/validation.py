@@ -67,6 +67,7 @@ __all__ = [
     "box",
     "check_fields",
     "each",
+    "frozen",
     "field_key_role",
     "field_rules",
     "is_inline",

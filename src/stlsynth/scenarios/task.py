@@ -55,6 +55,7 @@ from stlsynth.validation import (
     box,
     check_fields,
     each,
+    frozen,
     option,
     ordered,
     show,
@@ -75,11 +76,6 @@ _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _Corners = tuple[tuple[float, ...], tuple[float, ...]]
 _SHAPES = ("box", "disc")
 _PLURAL = {"box": "boxes", "disc": "discs", "point": "points"}
-
-
-def _plain(value: Any) -> Any:
-    """Lists (and frozen lists) of a table as tuples, for dataclass options."""
-    return tuple(_plain(v) for v in value) if isinstance(value, tuple | list) else value
 
 
 @dataclass(frozen=True)
@@ -250,7 +246,7 @@ def _system(table: Any) -> System:
         raise FieldError("system.kind", f"unknown system {kind!r} (known: {known})", colon=True)
     hints = typing.get_type_hints(cls)
     options = {
-        k: typed_value(_plain(v), hints[k], f"system.{k}") if k in hints else v
+        k: typed_value(frozen(v), hints[k], f"system.{k}") if k in hints else v
         for k, v in options.items()
     }
     try:
@@ -438,7 +434,7 @@ class Task(Scenario):
             where = f"objects.{name}"
             if not isinstance(table, Mapping):
                 raise FieldError(where, f"must be a table of sampler options, got {show(table)}")
-            options = {k: _plain(v) for k, v in table.items()}
+            options = {k: frozen(v) for k, v in table.items()}
             try:
                 sampler = ObjectSampler(**options)
             except FieldError as exc:
