@@ -105,6 +105,59 @@ def naive_robustness(phi: Formula, x: np.ndarray, t: int, maxfn=exact_max) -> fl
     return rho(phi, t)
 
 
+def naive_interval(phi: Formula, x: np.ndarray, known: int) -> tuple[float, float]:
+    """The robustness interval at step 0 of every continuation of ``x[:known]`` (``x`` of
+    shape (T+1, n)), by interval arithmetic on the definitions: a predicate at a step not
+    yet known is anywhere in ``(-inf, inf)``."""
+    last = x.shape[0] - 1
+    memo: dict = {}
+
+    def window(interval, s):
+        end = last if interval.end is None else min(s + interval.end, last)
+        return range(s + interval.start, end + 1)
+
+    def both(fn, parts):
+        return fn([p[0] for p in parts]), fn([p[1] for p in parts])
+
+    def iv(node, s):
+        key = (id(node), s)
+        if key not in memo:
+            memo[key] = _iv(node, s)
+        return memo[key]
+
+    def _iv(node, s):
+        if isinstance(node, Not):
+            lo, hi = iv(node.arg, s)
+            return -hi, -lo
+        if isinstance(node, And | Or):
+            return both(min if isinstance(node, And) else max, [iv(a, s) for a in node.args])
+        if isinstance(node, Implies):
+            (llo, lhi), (rlo, rhi) = iv(node.left, s), iv(node.right, s)
+            return max(-lhi, rlo), max(-llo, rhi)
+        if isinstance(node, Eventually):
+            return both(
+                lambda v: max(v, default=-math.inf),
+                [iv(node.arg, t) for t in window(node.interval, s)],
+            )
+        if isinstance(node, Always):
+            return both(
+                lambda v: min(v, default=math.inf),
+                [iv(node.arg, t) for t in window(node.interval, s)],
+            )
+        if isinstance(node, Until):
+            vals = [
+                both(min, [iv(node.right, t1)] + [iv(node.left, t2) for t2 in range(s, t1 + 1)])
+                for t1 in window(node.interval, s)
+            ]
+            return both(lambda v: max(v, default=-math.inf), vals)
+        if s >= known:
+            return -math.inf, math.inf
+        value = naive_robustness(node, x, s)
+        return value, value
+
+    return iv(phi, 0)
+
+
 def random_interval(rng: np.random.Generator, horizon: int) -> tuple[int, int | None]:
     a = int(rng.integers(0, horizon + 3))
     if rng.random() < 0.2:

@@ -12,7 +12,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from stl_reference import comparison_atoms, formula_trees
+from stl_reference import comparison_atoms, formula_trees, naive_interval
 
 from stlsynth.errors import SignalError, SpecError
 from stlsynth.stl import Box, Circle, parse, robustness
@@ -42,6 +42,19 @@ def test_every_prefix_interval_holds_the_robustness_of_what_follows(phi, seed, e
     np.testing.assert_allclose(hi, true, rtol=0, atol=1e-12)
     # Knowing more never widens the interval.
     assert all((b <= a).all() for a, b in itertools.pairwise(widths))
+
+
+@settings(max_examples=60, deadline=None)
+@given(FORMULAS, st.integers(0, 2**32 - 1), st.integers(0, 6))
+def test_every_interval_is_that_of_interval_arithmetic_on_the_definitions(phi, seed, extra):
+    # The incremental bounds against a naive recursion over every step and node.
+    length = phi.min_horizon + 1 + extra
+    signal = np.random.default_rng(seed).normal(0.5, 1.0, (length, WIDTH))
+    monitor = OnlineMonitor(phi, length)
+    for k in range(length):
+        lo, hi = monitor.update(signal[None, k]).interval()
+        want = naive_interval(phi, signal, k + 1)
+        np.testing.assert_allclose([lo[0], hi[0]], want, rtol=0, atol=1e-12)
 
 
 def _run(text, rows, length):

@@ -31,11 +31,25 @@ __all__ = ["OnlineMonitor", "Verdict"]
 
 Verdict = Literal["satisfied", "violated", "undecided"]
 
-_Bounds = tuple[np.ndarray, np.ndarray]  # lo, hi: (B, T+1) each
+_Bounds = tuple[np.ndarray, np.ndarray]  # lo, hi: (B,) each
+_Steps = tuple[int, int]  # first and last step, both included
+_KINDS = (
+    ("predicate", Predicate),
+    ("not", nodes.Not),
+    ("and", nodes.And),
+    ("or", nodes.Or),
+    ("implies", nodes.Implies),
+    ("eventually", nodes.Eventually),
+    ("always", nodes.Always),
+    ("until", nodes.Until),
+)
 
 
 class OnlineMonitor:
     """The robustness interval of ``formula`` on a signal that grows by one step at a time.
+
+    Incremental: each node of the formula keeps its bounds at the steps its parents read,
+    and a new step recomputes only the entries whose window holds it.
 
     Parameters
     ----------
@@ -59,10 +73,13 @@ class OnlineMonitor:
         check_length(formula, int(length))
         self.formula, self.length = formula, int(length)
         self.steps = 0
-        self._leaves: dict[int, np.ndarray] = {}
-        self._predicates = list(
-            {id(n): n for n in formula.walk() if isinstance(n, Predicate)}.values()
-        )
+        self._nodes = _post_order(formula)
+        index = {id(n): i for i, n in enumerate(self._nodes)}
+        self._children = [[index[id(c)] for c in _operands(n)] for n in self._nodes]
+        self._needed = _needed_steps(self._nodes, self.length)
+        self._kinds = [_kind(n) for n in self._nodes]
+        self._reach = [_reach(n, self.length) for n in self._nodes]
+        self._bounds: list[np.ndarray] | None = None  # per node: (2, B, L + 2), lo and hi
         self._width: int | None = None
 
     def update(self, x: Any) -> OnlineMonitor:
@@ -80,12 +97,20 @@ class OnlineMonitor:
         if signal.shape[1] != self._width:
             nodes.check_width(self.formula, signal.shape[1], "a step")
             self._width = signal.shape[1]
-        for leaf in self._predicates:
-            values = leaf.evaluate(signal[:, None, :], lambda v, d: v.min(d).values)
-            column = self._leaves.setdefault(id(leaf), _unknown(len(signal), self.length))
-            if column.shape[0] != len(signal):
-                raise SignalError(f"every step must hold {column.shape[0]} signals")
-            column[:, self.steps] = values[:, 0].numpy()
+        if self._bounds is None:
+            self._start(len(signal))
+        elif self._bounds[0].shape[1] != len(signal):
+            raise SignalError(f"every step must hold {self._bounds[0].shape[1]} signals")
+        k = self.steps
+        dirty: list[_Steps] = []
+        for i, node in enumerate(self._nodes):
+            if self._kinds[i] == "predicate":
+                values = node.evaluate(signal[:, None, :], _minimum)
+                self._bounds[i][:, :, k] = values[:, 0].numpy()
+                dirty.append((k, k))
+            else:
+                changed = _affected(self._kinds[i], self._reach[i], self._children[i], dirty)
+                dirty.append(self._refresh(i, changed))
         self.steps += 1
         return self
 
@@ -94,8 +119,8 @@ class OnlineMonitor:
         continuation of the steps so far."""
         if not self.steps:
             raise SignalError("no step yet: the interval is (-inf, inf)")
-        lo, hi = self._bounds(self.formula, {})
-        return lo[:, 0], hi[:, 0]
+        root = self._bounds[-1]
+        return root[0, :, 0].copy(), root[1, :, 0].copy()
 
     def verdict(self) -> list[Verdict]:
         """Per signal: ``"satisfied"`` (``lo > 0``), ``"violated"`` (``hi <= 0``) or
@@ -106,68 +131,172 @@ class OnlineMonitor:
             for a, b in zip(lo.tolist(), hi.tolist(), strict=True)
         ]
 
-    def _bounds(self, phi: Formula, memo: dict[int, _Bounds]) -> _Bounds:
-        if id(phi) not in memo:
-            memo[id(phi)] = self._node_bounds(phi, memo)
-        return memo[id(phi)]
+    def _start(self, batch: int) -> None:
+        """Bounds before any step: every predicate value unknown, ``(-inf, inf)``; columns
+        ``L`` and ``L + 1`` hold ``-inf`` and ``inf``, the values of an empty window."""
+        L = self.length
+        bounds = np.empty((2, batch, L + 2))
+        bounds[0], bounds[1] = -np.inf, np.inf
+        bounds[:, :, L], bounds[:, :, L + 1] = -np.inf, np.inf
+        self._bounds = [bounds.copy() for _ in self._nodes]
+        for i, kind in enumerate(self._kinds):
+            if kind != "predicate":
+                self._refresh(i, self._needed[i])
 
-    def _node_bounds(self, phi: Formula, memo: dict[int, _Bounds]) -> _Bounds:
-        if isinstance(phi, Predicate):
-            values = self._leaves[id(phi)]
-            known = values.copy()
-            known[:, self.steps :] = -np.inf
-            values = values.copy()
-            values[:, self.steps :] = np.inf
-            return known, values
-        if isinstance(phi, nodes.Not):
-            lo, hi = self._bounds(phi.arg, memo)
-            return -hi, -lo
-        if isinstance(phi, nodes.And | nodes.Or):
-            reduce = np.minimum if isinstance(phi, nodes.And) else np.maximum
-            parts = [self._bounds(a, memo) for a in phi.args]
-            return reduce.reduce([p[0] for p in parts]), reduce.reduce([p[1] for p in parts])
-        if isinstance(phi, nodes.Implies):
-            (llo, lhi), (rlo, rhi) = self._bounds(phi.left, memo), self._bounds(phi.right, memo)
-            return np.maximum(-lhi, rlo), np.maximum(-llo, rhi)
-        if isinstance(phi, nodes.Eventually | nodes.Always):
-            big = isinstance(phi, nodes.Eventually)
-            lo, hi = self._bounds(phi.arg, memo)
-            return _window(lo, phi.interval, big), _window(hi, phi.interval, big)
-        if isinstance(phi, nodes.Until):
-            left, right = self._bounds(phi.left, memo), self._bounds(phi.right, memo)
-            return tuple(_until(left[i], right[i], phi.interval) for i in range(2))
-        raise TypeError(f"cannot monitor a {type(phi).__name__}")  # pragma: no cover
+    def _refresh(self, i: int, steps: _Steps | None) -> _Steps | None:
+        """Recompute node ``i`` at ``steps`` (first, last) cut to the steps it is read at;
+        the steps recomputed, or ``None``."""
+        steps = _overlap(steps, self._needed[i])
+        if steps is None:
+            return None
+        kind, t = self._kinds[i], slice(steps[0], steps[1] + 1)
+        parts = [self._bounds[j] for j in self._children[i]]
+        out = self._bounds[i]
+        if kind == "not":
+            out[0, :, t], out[1, :, t] = -parts[0][1, :, t], -parts[0][0, :, t]
+        elif kind in ("and", "or"):
+            reduce = np.minimum if kind == "and" else np.maximum
+            out[:, :, t] = reduce.reduce([p[:, :, t] for p in parts])
+        elif kind == "implies":
+            left, right = parts
+            out[0, :, t] = np.maximum(-left[1, :, t], right[0, :, t])
+            out[1, :, t] = np.maximum(-left[0, :, t], right[1, :, t])
+        elif kind in ("eventually", "always"):
+            interval = self._nodes[i].interval
+            big = kind == "eventually"
+            index = _window_index(self.length, interval.start, interval.end, big)
+            window = parts[0][:, :, index[t]]
+            out[:, :, t] = window.max(-1) if big else window.min(-1)
+        else:  # until
+            for b in range(2):
+                out[b, :, t] = _until(parts[0][b], parts[1][b], self._nodes[i].interval, steps)
+        return steps
 
 
-def _unknown(batch: int, length: int) -> np.ndarray:
-    return np.full((batch, length), np.nan)
+def _post_order(formula: Formula) -> list[Formula]:
+    """Every node of ``formula`` once, each after its operands (the root last)."""
+    order: dict[int, Formula] = {}
+
+    def visit(node: Formula) -> None:
+        if id(node) not in order:
+            for child in _operands(node):
+                visit(child)
+            order[id(node)] = node
+
+    visit(formula)
+    return list(order.values())
 
 
-def _window(v: np.ndarray, interval: nodes.Interval, big: bool) -> np.ndarray:
-    """``out[t] = max`` (``big``) or ``min`` of ``v[t+a .. min(t+b, T)]``; an empty window
-    gives ``-inf`` (max) or ``inf`` (min)."""
-    fill = -np.inf if big else np.inf
-    index = _window_index(v.shape[1], interval.start, interval.end)
-    padded = np.concatenate([v, np.full((len(v), 1), fill)], 1)  # column L: the fill
-    return (np.max if big else np.min)(padded[:, index], axis=-1)
+def _operands(node: Formula) -> tuple[Formula, ...]:
+    if isinstance(node, nodes.Not | nodes.Eventually | nodes.Always):
+        return (node.arg,)
+    if isinstance(node, nodes.And | nodes.Or):
+        return tuple(node.args)
+    if isinstance(node, nodes.Implies | nodes.Until):
+        return (node.left, node.right)
+    if isinstance(node, Predicate):
+        return ()
+    raise TypeError(f"cannot monitor a {type(node).__name__}")  # pragma: no cover
+
+
+def _last(interval: nodes.Interval, length: int) -> int:
+    """The window's last offset, ``length - 1`` for an unbounded one."""
+    return length - 1 if interval.end is None else interval.end
+
+
+def _needed_steps(order: list[Formula], length: int) -> list[_Steps | None]:
+    """Per node of ``order``: the steps (first, last) its parents read, the root's step 0."""
+    index = {id(n): i for i, n in enumerate(order)}
+    needed: list[_Steps | None] = [None] * len(order)
+    needed[-1] = (0, 0)
+    for i in range(len(order) - 1, -1, -1):
+        node, steps = order[i], needed[i]
+        if steps is None or isinstance(node, Predicate):
+            continue
+        first, last = steps
+        if isinstance(node, nodes.Eventually | nodes.Always | nodes.Until):
+            a, b = node.interval.start, _last(node.interval, length)
+            reach = (first + a, min(last + b, length - 1))
+            reads = [(first, reach[1]), reach] if isinstance(node, nodes.Until) else [reach]
+        else:
+            reads = [steps] * len(_operands(node))
+        for child, read in zip(_operands(node), reads, strict=True):
+            j = index[id(child)]
+            valid = read if read[0] <= read[1] else None
+            needed[j] = _union(needed[j], valid)
+    return needed
+
+
+def _affected(
+    kind: str, reach: _Steps | None, children: list[int], dirty: list[_Steps | None]
+) -> _Steps | None:
+    """The steps of a node whose value reads a changed step of an operand; ``reach``, the
+    window's first and last offsets for a temporal node."""
+    changed = [dirty[j] for j in children]
+    if reach is not None:
+        a, b = reach
+        shifted = [None if c is None else (c[0] - b, c[1] - a) for c in changed]
+        if kind == "until" and changed[0] is not None:
+            shifted[0] = (changed[0][0] - b, changed[0][1])
+        changed = shifted
+    out = None
+    for steps in changed:
+        out = _union(out, steps)
+    return out
+
+
+def _kind(node: Formula) -> str:
+    for kind, cls in _KINDS:
+        if isinstance(node, cls):
+            return kind
+    raise TypeError(f"cannot monitor a {type(node).__name__}")  # pragma: no cover
+
+
+def _reach(node: Formula, length: int) -> _Steps | None:
+    """A temporal node's first and last window offsets, ``None`` for any other."""
+    if isinstance(node, nodes.Eventually | nodes.Always | nodes.Until):
+        return node.interval.start, _last(node.interval, length)
+    return None
+
+
+def _minimum(values: torch.Tensor, dim: int) -> torch.Tensor:
+    return values.min(dim).values
+
+
+def _union(a: _Steps | None, b: _Steps | None) -> _Steps | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return min(a[0], b[0]), max(a[1], b[1])
+
+
+def _overlap(a: _Steps | None, b: _Steps | None) -> _Steps | None:
+    if a is None or b is None:
+        return None
+    first, last = max(a[0], b[0]), min(a[1], b[1])
+    return (first, last) if first <= last else None
 
 
 @functools.cache
-def _window_index(length: int, start: int, end: int | None) -> np.ndarray:
-    """(L, w) column numbers of each step's window, ``length`` (the fill column) where the
-    window holds fewer steps than ``w``."""
+def _window_index(length: int, start: int, end: int | None, big: bool) -> np.ndarray:
+    """(L, w) column numbers of each step's window; where the window holds fewer steps
+    than ``w``, the column of the empty window's value: ``L`` (``-inf``, for a max) or
+    ``L + 1`` (``inf``, for a min)."""
     last = length - 1
     width = length if end is None else end - start + 1
     t, j = np.arange(length)[:, None], np.arange(width)[None, :]
     col = t + start + j
     stop = last if end is None else np.minimum(t + end, last)
-    return np.where(col <= stop, col, length)
+    return np.where(col <= stop, col, length if big else length + 1)
 
 
-def _until(left: np.ndarray, right: np.ndarray, interval: nodes.Interval) -> np.ndarray:
-    """``out[s] = max_{t1 in window(s)} min(right[t1], min_{t2 in [s, t1]} left[t2])``."""
-    L = left.shape[1]
-    s, t1 = np.arange(L)[:, None], np.arange(L)[None, :]
+def _until(
+    left: np.ndarray, right: np.ndarray, interval: nodes.Interval, steps: _Steps
+) -> np.ndarray:
+    """``out[s] = max_{t1 in window(s)} min(right[t1], min_{t2 in [s, t1]} left[t2])`` for
+    ``s`` in ``steps``; ``left`` and ``right`` (B, L + 2), the last two columns unused."""
+    L = left.shape[1] - 2
+    left, right = left[:, :L], right[:, :L]
+    s, t1 = np.arange(steps[0], steps[1] + 1)[:, None], np.arange(L)[None, :]
     # held[b, s, t1] = min(left[b, s..t1]) for t1 >= s.
     held = np.minimum.accumulate(np.where(t1 >= s, left[:, None, :], np.inf), axis=2)
     end = L - 1 if interval.end is None else np.minimum(s + interval.end, L - 1)

@@ -7,10 +7,11 @@ scenario has its own obstacles. For CasADi the parameters may be numbers or CasA
 (one instance at a time), so one NLP serves every instance.
 
 Numeric parameters must be finite, radii ``>= 0`` and box corners ordered. Numbers, arrays and
-tensors are checked when the predicate is built (:class:`SpecError`); tensors and arrays are
-checked again each time the predicate is evaluated, after conversion to the signal's dtype
-(:class:`SignalError` naming the parameter), since they may have changed in place or overflow
-in float32. CasADi symbols cannot be checked.
+tensors are checked when the predicate is built (:class:`SpecError`). Numbers and arrays are
+kept as read-only float64 copies; tensors are the caller's and may change in place, so they
+are checked again each time the predicate is evaluated, after conversion to the signal's
+dtype (:class:`SignalError` naming the parameter), and so are arrays evaluated in another
+dtype than float64, where they could overflow. CasADi symbols cannot be checked.
 """
 
 from __future__ import annotations
@@ -44,7 +45,15 @@ def _static_param(value: Any, what: str) -> Any:
     arr = real_float64(value, what, SpecError)
     if not np.all(np.isfinite(arr)):
         raise SpecError(f"{what} must be finite, got {_brief(value)}")
+    arr.setflags(write=False)  # real_float64 made a copy: checked here once and for all
     return arr
+
+
+def _checked(value: Any, signal: torch.Tensor) -> bool:
+    """Whether ``value`` is a parameter checked once and for all (a read-only float64
+    array of the predicate's own) for a signal in float64."""
+    fixed = isinstance(value, np.ndarray) and not value.flags.writeable
+    return fixed and signal.dtype == torch.float64
 
 
 def _brief(value: Any) -> str:
@@ -96,8 +105,10 @@ def _torch_param(
     """``value`` as a tensor of shape ``(B or 1, 1, *tail)`` on the signal's dtype and device."""
     if isinstance(value, _CASADI_TYPES):
         raise SignalError(f"{what} is a CasADi value and cannot be evaluated with torch")
-    t = torch.as_tensor(value, dtype=signal.dtype, device=signal.device)
-    idx = _non_finite_index(t)
+    checked = _checked(value, signal)
+    make = torch.tensor if checked else torch.as_tensor  # a copy: the array is read-only
+    t = make(value, dtype=signal.dtype, device=signal.device)
+    idx = None if checked else _non_finite_index(t)
     if idx is not None:
         raise SignalError(
             f"{what} has the non-finite value {t.detach()[idx].item()} at index {idx} "
@@ -278,7 +289,8 @@ class Box(Predicate):
         d = len(self.dims)
         lower = _torch_param(self.lower, signal, (d,), "Box.lower")
         upper = _torch_param(self.upper, signal, (d,), "Box.upper")
-        if not _ordered(lower, upper):
+        checked = _checked(self.lower, signal) and _checked(self.upper, signal)
+        if not checked and not _ordered(lower, upper):
             raise SignalError("Box.lower exceeds Box.upper in some entry")
         x = _select(signal, self.dims)
         margins = torch.cat([x - lower, upper - x], dim=-1)
@@ -340,7 +352,7 @@ class Circle(Predicate):
         d = len(self.dims)
         center = _torch_param(self.center, signal, (d,), "Circle.center")
         radius = _torch_param(self.radius, signal, (), "Circle.radius")
-        if not _non_negative(radius):
+        if not _checked(self.radius, signal) and not _non_negative(radius):
             raise SignalError("Circle.radius has a negative entry; it must be >= 0")
         dist = torch.linalg.vector_norm(_select(signal, self.dims) - center, dim=-1)
         return radius - dist if self.inside else dist - radius
