@@ -344,13 +344,21 @@ class EvaluateConfig:
         Beyond the paper: the first ``flown`` test instances are also flown step by step
         through :class:`~stlsynth.runtime.Runtime` (the single, clustered and refined
         policies), with the live monitor; 0: none.
-    backup, backup_margin
+    backup, backup_margin, backup_solve_seconds
         Also fly the clustered and refined policies with a
-        :class:`~stlsynth.runtime.Backup` of that margin.
+        :class:`~stlsynth.runtime.Backup` of that margin; with ``backup_solve_seconds``
+        positive, the backup also solves the rest of the horizon with IPOPT within that
+        wall time per step, and the single policy is flown with it too.
     noise_std
         Process noise on the flown plant, per state component (empty: none), seeded by
         ``seed``: the disturbed world where an open-loop plan fails and feedback with a
         backup should not.
+    moving_speed, moving_start
+        Obstacles that move: from step ``moving_start`` on, every disc and box of the
+        environment drifts ``moving_speed`` per step in a direction drawn per instance
+        (:class:`~stlsynth.runtime.MovingObstacles`); 0: they stay. In a disturbed world
+        (noise or moving obstacles) each flown policy's undisturbed controls are also
+        replayed open loop (the ``_open_loop`` rows).
     device
         Where the policies are rolled out on the test instances: ``"cpu"``, ``"cuda"``
         (refused where torch sees no CUDA device) or ``"auto"``; scored on the CPU in
@@ -366,7 +374,10 @@ class EvaluateConfig:
     flown: int = option(0, at_least(0), omit_default=True)
     backup: bool = option(False, omit_default=True)
     backup_margin: float = option(0.0, between(-1e6, 1e6), omit_default=True)
+    backup_solve_seconds: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
     noise_std: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)), omit_default=True)
+    moving_speed: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
+    moving_start: int = option(1, at_least(1), omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
 
     def __post_init__(self) -> None:

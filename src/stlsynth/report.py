@@ -30,6 +30,7 @@ from stlsynth.results import (
     ClusterMetrics,
     ClusterResult,
     EvaluateResult,
+    Flown,
     RefineResult,
     SolveSummary,
     TrainResult,
@@ -239,7 +240,11 @@ LABELS = MappingProxyType(
 """The report's column title of each policy name of ``evaluate.json``."""
 
 
-_FLOWN = {"_flown": "step by step", "_backup": "step by step with backup"}
+_FLOWN = {
+    "_flown": "step by step",
+    "_backup": "step by step with backup",
+    "_open_loop": "its undisturbed controls, open loop",
+}
 
 
 def policy_label(name: str) -> str:
@@ -541,27 +546,44 @@ def render_flown(evaluation: EvaluateResult, animation: str | None = None) -> st
         if animation
         else ""
     )
-    world = (
-        f"under process noise of standard deviation {list(flown.noise_std)} per state component"
-        if flown.noise_std
-        else "on the exact model"
-    )
+    world = _flown_world(flown)
     rows = (
         [
             policy_label(name),
+            f"{flown.accuracy_feasible[name]:.3f}" if flown.accuracy_feasible else "-",
             f"{flown.switches_per_episode[name]:.2f}",
+            str(flown.worse_with_backup[name]) if name in flown.worse_with_backup else "-",
             f"{1e3 * flown.median_step_s[name]:.2f}",
             f"{1e3 * flown.worst_step_s[name]:.2f}",
         ]
         for name in flown.metrics
     )
-    header = ["flown", "switches per episode", "median ms per step", "worst ms per step"]
+    header = [
+        "flown",
+        "accuracy, not proven infeasible",
+        "switches per episode",
+        "episodes worse with the backup",
+        "median ms per step",
+        "worst ms per step",
+    ]
     return (
         f"## Step by step, with a monitor and a backup\n\nThe first {flown.n} test instances "
         f"flown one control at a time through the runtime, {world}; `_backup` rows switch "
-        "controller when the model predicts a violation.\n\n"
+        "controller (or solve the rest of the horizon) when the model predicts a "
+        "violation, `_open_loop` rows replay the controls the policy gives in the "
+        "undisturbed world.\n\n"
         f"{table_metrics(flown.metrics)}\n{_table(header, rows)}\n{movie}"
     )
+
+
+def _flown_world(flown: Flown) -> str:
+    """The world the episodes were flown in, in words."""
+    parts = []
+    if flown.noise_std:
+        parts.append(f"process noise of standard deviation {list(flown.noise_std)}")
+    if flown.moving_speed:
+        parts.append(f"obstacles moving {flown.moving_speed} per step")
+    return "under " + " and ".join(parts) if parts else "on the exact model"
 
 
 def rounds_pool(evaluation: EvaluateResult) -> int | None:

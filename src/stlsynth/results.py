@@ -18,7 +18,7 @@ import dataclasses
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -389,6 +389,15 @@ class Flown:
         Row name to the mean number of backup switches per instance.
     median_step_s, worst_step_s
         Row name to the median and the largest wall time of one control step, seconds.
+    moving_speed
+        The speed of the moving obstacles (0: they stay).
+    accuracy_feasible
+        Row name to the fraction satisfied among the flown instances not proven
+        infeasible (empty where the scenario proves nothing).
+    worse_with_backup
+        ``"<policy>_backup"`` to the number of episodes that end less robust than the
+        same policy's flown without the backup (``flown.npz`` holds every episode's
+        robustness, so the per-episode differences).
     """
 
     n: int
@@ -397,6 +406,9 @@ class Flown:
     switches_per_episode: dict[str, float]
     median_step_s: dict[str, float]
     worst_step_s: dict[str, float]
+    moving_speed: float = 0.0
+    accuracy_feasible: dict[str, float] = field(default_factory=dict)
+    worse_with_backup: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -10,13 +10,18 @@
     ctl.finish(x)                    # the last state, for the monitor
 
 Without a backup the controls are those of the batched closed-loop rollout
-(:func:`stlsynth.models.rollout`) fed the same states. With one, before each control the
-runtime simulates, on the scenario's model, the active controller from the current state
-to the end of the horizon; when the predicted trajectory's robustness (the states so far,
-then the prediction) is at most ``Backup.margin``, it switches at this step to the
-policy's controller whose prediction is the most robust, if that one is more robust. Every
-controller of the policy steps in the background on the measured states, so a controller
-switched to continues from a recurrent state of the trajectory actually flown.
+(:func:`stlsynth.models.rollout`) fed the same states. With one, the runtime predicts, on
+the scenario's model, the active controller from the current state to the end of the
+horizon, and judges the prediction by the monitor (the states so far, then the
+prediction). While the measured states follow the prediction it is not made again. When
+the prediction's robustness is at most ``Backup.margin`` the runtime predicts every
+controller of the policy and switches at this step to the most robust, if that one is more
+robust. If none passes the margin and ``Backup.solve_seconds`` is positive, it solves the
+rest of the horizon with IPOPT (:class:`~stlsynth.trajopt.shrinking.ShrinkingHorizon`)
+from the next step on, until a plan passes, warm-started from the best prediction, and
+flies that plan if it predicts better. A controller switched to is first run over the
+states measured so far, so it continues from the recurrent state of the trajectory
+actually flown.
 """
 
 from __future__ import annotations
@@ -33,10 +38,25 @@ from stlsynth.data import Instances, instance_rng
 from stlsynth.errors import SignalError
 from stlsynth.models import ClassifierSwitch, Controller, Policy, SimulateSelect, SinglePolicy
 from stlsynth.scenarios import Scenario
-from stlsynth.stl import OnlineMonitor, robustness
+from stlsynth.stl import OnlineMonitor
+from stlsynth.trajopt.shrinking import ShrinkingHorizon
 from stlsynth.validation import at_least, at_most, between, check_fields, each, option, seed_option
 
-__all__ = ["Backup", "Flights", "OnnxRuntime", "ProcessNoise", "Runtime", "Switch", "fly"]
+__all__ = [
+    "SOLVER",
+    "Backup",
+    "Flights",
+    "MovingObstacles",
+    "OnnxRuntime",
+    "ProcessNoise",
+    "Runtime",
+    "Switch",
+    "fly",
+    "fly_open_loop",
+]
+
+SOLVER = -1
+"""The index that :class:`Switch` gives the shrinking-horizon solver's plan."""
 
 
 @dataclass(frozen=True)
@@ -47,9 +67,17 @@ class Backup:
     ----------
     margin
         Switch when the active controller's predicted robustness is at most this.
+    tolerance
+        Predict again when a measured state leaves the prediction by more than this
+        (the largest component difference, relative to ``1 + |predicted|``).
+    solve_seconds
+        The wall-time limit of the shrinking-horizon solve at a step where no controller
+        passes the margin; 0: no solve.
     """
 
     margin: float = option(0.0, between(-1e6, 1e6))
+    tolerance: float = option(1e-5, at_least(0), at_most(1e6))
+    solve_seconds: float = option(0.0, at_least(0), at_most(1e6))
 
     def __post_init__(self) -> None:
         check_fields(self, "backup")
@@ -57,14 +85,36 @@ class Backup:
 
 @dataclass(frozen=True)
 class Switch:
-    """A switch of controller: at ``step``, from controller ``old`` to ``new``, whose
-    predicted robustnesses were ``old_prediction`` and ``new_prediction``."""
+    """A switch at ``step`` from ``old`` to ``new`` (controller indices, or :data:`SOLVER`
+    for the shrinking-horizon plan), whose predicted robustnesses were ``old_prediction``
+    and ``new_prediction``."""
 
     step: int
     old: int
     new: int
     old_prediction: float
     new_prediction: float
+
+
+@dataclass(frozen=True)
+class _Prediction:
+    """What ``source`` flies from step ``start`` on the model: the controls from the
+    current state (T - start, n_u), the states after them (T - start, n_x), and the
+    robustness of the states so far followed by these."""
+
+    source: int
+    start: int
+    controls: Tensor
+    states: Tensor
+    robustness: float
+
+    def follows(self, state: Tensor, step: int, tolerance: float) -> bool:
+        """Whether ``state`` (1, n_x), measured at ``step``, is the predicted one."""
+        j = step - self.start - 1
+        if not 0 <= j < len(self.states):
+            return False
+        expected = self.states[j]
+        return bool(((state[0] - expected).abs() <= tolerance * (1 + expected.abs())).all())
 
 
 class Runtime:
@@ -84,6 +134,9 @@ class Runtime:
         The initial state (n_x,).
     backup
         ``None``: never switch; else when to (:class:`Backup`).
+    solver
+        The shrinking-horizon solver of a backup with ``solve_seconds``; built here when not
+        given (share one between the runtimes of a scenario: building it takes seconds).
 
     Attributes
     ----------
@@ -91,7 +144,7 @@ class Runtime:
         The :class:`~stlsynth.stl.OnlineMonitor` of the specification over the states given
         to :meth:`step` so far.
     active
-        The index of the controller in use.
+        The index of the controller in use, or :data:`SOLVER`.
     switches
         Every :class:`Switch` so far.
     step_seconds
@@ -106,6 +159,7 @@ class Runtime:
         x0: Any,
         *,
         backup: Backup | None = None,
+        solver: ShrinkingHorizon | None = None,
     ):
         self.controllers = _controllers(policy)
         like = next(self.controllers[0].parameters())
@@ -121,8 +175,14 @@ class Runtime:
         self.monitor = OnlineMonitor(self.spec, scenario.horizon + 1)
         with torch.no_grad():
             self.active = _initial_choice(policy, scenario, x0, self._params, self.spec)
-            self._states = [c.initial_state(x0, self._params) for c in self.controllers]
+        self._x0 = x0
+        self._recurrent: dict[int, tuple[int, tuple[Tensor, ...]]] = {}  # steps seen, state
         self._visited: list[Tensor] = []
+        self._applied: list[Tensor] = []
+        self._prediction: _Prediction | None = None
+        if solver is None and backup is not None and backup.solve_seconds > 0:
+            solver = ShrinkingHorizon(scenario, backup.solve_seconds)
+        self._solver = solver if backup is not None and backup.solve_seconds > 0 else None
         self.switches: list[Switch] = []
         self.step_seconds: list[float] = []
 
@@ -131,59 +191,148 @@ class Runtime:
         """Controls given so far."""
         return len(self._visited)
 
-    @torch.no_grad()
-    def step(self, x: Any) -> np.ndarray:
-        """The control (n_u,) for the measured state ``x`` (n_x,) at the next step."""
+    @torch.inference_mode()  # no autograd: faster than no_grad for one-row steps
+    def step(self, x: Any, environment: Any = None) -> np.ndarray:
+        """The control (n_u,) for the measured state ``x`` (n_x,) at the next step.
+
+        ``environment`` (N_rows, width), if given, is the world as it is from this step on
+        (obstacles that moved or appeared): the controllers see it, and the monitor judges
+        this step and the next ones by it.
+        """
         start = time.perf_counter()
         if self.steps >= self.scenario.horizon:
             raise SignalError(f"the horizon of {self.scenario.horizon} steps is over")
-        state = torch.as_tensor(np.asarray(x), dtype=self._params.dtype)[None]
+        state = _measured(x, self.scenario.system.n_x, self.steps, self._params.dtype)
+        if environment is not None:
+            self._move_to(environment)
         self._visited.append(state)
-        self.monitor.update(state.numpy())
-        if self.backup is not None and len(self.controllers) > 1:
-            self._consider_switch(state)
-        for i, controller in enumerate(self.controllers):
-            if i == self.active or self.backup is not None:
-                control, self._states[i] = controller.step(state, self._params, self._states[i])
-                if i == self.active:
-                    u = control
+        self.monitor.update(state.numpy(), self.spec if environment is not None else None)
+        if self.backup is not None:
+            self._guard(state)
+        if self.active == SOLVER:
+            u = self._prediction.controls[self.steps - 1 - self._prediction.start][None]
+        else:
+            u = self._control(self.active, state)
+        self._applied.append(u)
         self.step_seconds.append(time.perf_counter() - start)
         return u[0].numpy()
 
-    def finish(self, x: Any) -> None:
-        """Give the monitor the last state (n_x,), the one after the last control."""
+    def finish(self, x: Any, environment: Any = None) -> None:
+        """Give the monitor the last state (n_x,), the one after the last control, and the
+        world then (``environment``, as in :meth:`step`)."""
         if self.steps != self.scenario.horizon:
             raise SignalError(
                 f"the last state comes after {self.scenario.horizon} controls, not {self.steps}"
             )
-        state = torch.as_tensor(np.asarray(x), dtype=self._params.dtype)[None]
-        self.monitor.update(state.numpy())
+        state = _measured(x, self.scenario.system.n_x, self.steps, self._params.dtype)
+        if environment is not None:
+            self._move_to(environment)
+        self.monitor.update(state.numpy(), self.spec if environment is not None else None)
 
-    def _consider_switch(self, state: Tensor) -> None:
-        """Switch at this step if the active controller's prediction fails the margin."""
-        predicted = self._prediction(self.active, state)
-        if predicted > self.backup.margin:
-            return
-        every = [
-            (predicted if i == self.active else self._prediction(i, state), i)
-            for i in range(len(self.controllers))
-        ]
-        best, index = max(every)
-        if best > predicted:
-            self.switches.append(Switch(self.steps - 1, self.active, index, predicted, best))
-            self.active = index
+    def _move_to(self, environment: Any) -> None:
+        params = torch.as_tensor(np.asarray(environment), dtype=self._params.dtype)[None]
+        if params.shape != self._params.shape:
+            raise SignalError(
+                f"environment must be {tuple(self._params.shape[1:])} as at the start, "
+                f"got {tuple(params.shape[1:])}"
+            )
+        self._params, self.spec = params, self.scenario.spec(params)
+        self._prediction = None  # made for the old world
 
-    def _prediction(self, index: int, state: Tensor) -> float:
-        """The robustness of the states so far followed by controller ``index`` from
-        ``state`` on the model to the end of the horizon."""
-        controller, recurrent = self.controllers[index], self._states[index]
-        states, x = list(self._visited), state
-        system = self.scenario.system
-        for _ in range(self.scenario.horizon - self.steps + 1):
+    def _guard(self, state: Tensor) -> None:
+        """Judge the active source's prediction and switch if it fails the margin."""
+        backup, k, plan = self.backup, self.steps - 1, self._prediction
+        if plan is not None and plan.follows(state, k, backup.tolerance):
+            if plan.robustness > backup.margin or self._solver is None:
+                return
+            candidates = [self._predict(plan.source, state)]
+        else:
+            candidates = [self._predict(self.active, state)]
+            if candidates[0].robustness <= backup.margin:
+                others = [i for i in range(len(self.controllers)) if i != self.active]
+                candidates += [self._predict(i, state) for i in others]
+        best = max(candidates, key=lambda c: c.robustness)
+        # After predicting every controller the solve waits for the next step (the best
+        # controller flies this one), so that no step pays for both.
+        searched = len(candidates) > 1
+        if best.robustness <= backup.margin and self._solver is not None and not searched:
+            solved = self._solve(best, state)
+            best = solved if solved.robustness > best.robustness else best
+        if best.source != self.active and best.robustness > candidates[0].robustness:
+            switch = Switch(k, self.active, best.source, candidates[0].robustness, best.robustness)
+            self.switches.append(switch)
+            self.active = best.source
+        self._prediction = best if best.source == self.active else candidates[0]
+
+    def _predict(self, source: int, state: Tensor) -> _Prediction:
+        """``source`` flown on the model from ``state``, the current one, to the horizon."""
+        k, system = self.steps - 1, self.scenario.system
+        if source == SOLVER:
+            return self._replay(self._prediction.controls[k - self._prediction.start :], state)
+        controller = self.controllers[source]
+        recurrent = self._caught_up(source, k)
+        x, us, xs = state, [], []
+        for _ in range(self.scenario.horizon - k):
             u, recurrent = controller.step(x, self._params, recurrent)
             x = system.step(x, u)
-            states.append(x)
-        return float(robustness(self.spec, torch.stack(states, 1))[0])
+            us.append(u)
+            xs.append(x)
+        states = torch.cat(xs)
+        rho = float(self.monitor.completed(states.numpy()[None])[0])
+        return _Prediction(source, k, torch.cat(us), states, rho)
+
+    def _replay(self, controls: Tensor, state: Tensor) -> _Prediction:
+        """Open-loop ``controls`` (T - k, n_u) from ``state`` on the model."""
+        x, xs = state, []
+        for u in controls:
+            x = self.scenario.system.step(x, u[None])
+            xs.append(x)
+        states = torch.cat(xs)
+        rho = float(self.monitor.completed(states.numpy()[None])[0])
+        return _Prediction(SOLVER, self.steps - 1, controls, states, rho)
+
+    def _solve(self, best: _Prediction, state: Tensor) -> _Prediction:
+        """The shrinking-horizon plan from ``state``, warm-started from ``best``."""
+        visited = torch.cat(self._visited).double().numpy()
+        applied = torch.cat(self._applied).double().numpy() if self._applied else None
+        applied = applied if applied is not None else np.zeros((0, self.scenario.system.n_u))
+        solution = self._solver.solve(
+            visited, applied, self._params[0].double().numpy(), best.controls.double().numpy()
+        )
+        controls = torch.as_tensor(solution.controls, dtype=state.dtype)
+        return self._replay(controls, state)
+
+    def _caught_up(self, index: int, steps: int) -> tuple[Tensor, ...]:
+        """Controller ``index``'s recurrent state after the first ``steps`` measured states."""
+        seen, recurrent = self._recurrent.get(index, (0, None))
+        controller = self.controllers[index]
+        if recurrent is None:
+            recurrent = controller.initial_state(self._x0, self._params)
+        for x in self._visited[seen:steps]:
+            _, recurrent = controller.step(x, self._params, recurrent)
+        self._recurrent[index] = (steps, recurrent)
+        return recurrent
+
+    def _control(self, index: int, state: Tensor) -> Tensor:
+        """Controller ``index``'s control (1, n_u) at ``state``, the current one."""
+        k = self.steps - 1
+        recurrent = self._caught_up(index, k)
+        u, recurrent = self.controllers[index].step(state, self._params, recurrent)
+        self._recurrent[index] = (k + 1, recurrent)
+        return u
+
+
+def _measured(x: Any, n_x: int, step: int, dtype: torch.dtype) -> Tensor:
+    """The measured state ``x`` (n_x,) as a (1, n_x) tensor, refused unless finite."""
+    try:
+        state = torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise SignalError(f"the state x at step {step} is not numeric: {x!r}") from exc
+    if tuple(state.shape) != (n_x,):
+        raise SignalError(f"the state x must have shape ({n_x},), got {tuple(state.shape)}")
+    if not bool(torch.isfinite(state).all()):
+        raise SignalError(f"the state x at step {step} has a non-finite entry: {x!r}")
+    return state[None]
 
 
 def _controllers(policy: Policy) -> list[Controller]:
@@ -314,6 +463,61 @@ class Flights:
     switched: np.ndarray
 
 
+@dataclass(frozen=True)
+class MovingObstacles:
+    """A world that changes: from step ``start`` on, every object of the disc and box sets
+    of the scenario's environment (or of the sets named in ``sets``) drifts in a straight
+    line, ``speed`` per step, in a direction drawn per instance from
+    ``instance_rng(seed, "moving", i)``.
+
+    Parameters
+    ----------
+    speed
+        Distance per step.
+    start
+        The first step at which the objects have moved.
+    sets
+        The object sets that move; empty: every disc and box set.
+    seed
+        Seed of the directions.
+    """
+
+    speed: float = option(0.0, at_least(0), at_most(1e6))
+    start: int = option(1, at_least(1))
+    sets: tuple[str, ...] = ()
+    seed: int = seed_option()
+
+    def __post_init__(self) -> None:
+        check_fields(self, "moving")
+
+    def environments(self, scenario: Scenario, params: Any, instance: int) -> np.ndarray:
+        """The environment (T+1, N_rows, width) at every step of instance number
+        ``instance`` whose environment at the start is ``params`` (N_rows, width)."""
+        params = np.asarray(params, dtype=np.float64)
+        schema, T = scenario.environment(), scenario.horizon
+        moving = [
+            s
+            for s in schema.sets
+            if s.name in self.sets or (not self.sets and s.kind in ("disc", "box"))
+        ]
+        unknown = set(self.sets) - {s.name for s in schema.sets}
+        if unknown:
+            raise SignalError(f"moving.sets names no object set of the scenario: {sorted(unknown)}")
+        rng = instance_rng(self.seed, "moving", int(instance))
+        steps = np.maximum(np.arange(T + 1) - self.start + 1, 0)[:, None, None]
+        velocity = np.zeros(params.shape)
+        for objects in moving:
+            rows, d = schema.rows(objects.name), objects.dim
+            direction = rng.normal(size=(objects.count, d))
+            direction *= self.speed / np.maximum(
+                np.linalg.norm(direction, axis=1, keepdims=True), 1e-12
+            )
+            columns = [slice(0, d)] + ([slice(d, 2 * d)] if objects.kind == "box" else [])
+            for cols in columns:
+                velocity[rows, cols] = direction
+        return params[None] + steps * velocity[None]
+
+
 def fly(
     policy: Policy,
     scenario: Scenario,
@@ -321,29 +525,110 @@ def fly(
     *,
     backup: Backup | None = None,
     noise: ProcessNoise | None = None,
+    moving: MovingObstacles | None = None,
+    solver: ShrinkingHorizon | None = None,
 ) -> Flights:
     """Fly ``policy`` through a :class:`Runtime` on every instance, the plant being the
-    scenario's system (plus ``noise``, if given), one control step at a time."""
+    scenario's system (plus ``noise``, if given), one control step at a time, in a world
+    whose obstacles move as ``moving`` says (if given). ``solver``: the backup's
+    shrinking-horizon solver, shared by every instance (built here when needed)."""
     if noise is not None and len(noise.std) not in (0, scenario.system.n_x):
         raise SignalError(
             f"noise.std must have {scenario.system.n_x} entries (one per state component), "
             f"got {len(noise.std)}"
         )
+    if solver is None and backup is not None and backup.solve_seconds > 0:
+        solver = ShrinkingHorizon(scenario, backup.solve_seconds)
+    world = _World(scenario, instances, noise, moving)
     episodes = [
-        _episode(policy, scenario, instances, i, backup, noise) for i in range(len(instances.x0))
+        _episode(
+            Runtime(
+                policy, scenario, instances.params[i], instances.x0[i], backup=backup, solver=solver
+            ),
+            world,
+            i,
+        )
+        for i in range(len(instances.x0))
     ]
     return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
 
 
-def _episode(policy, scenario, instances, i, backup, noise) -> tuple:
+def fly_open_loop(
+    controls: Any,
+    scenario: Scenario,
+    instances: Instances,
+    *,
+    noise: ProcessNoise | None = None,
+    moving: MovingObstacles | None = None,
+) -> Flights:
+    """Apply ``controls`` (N, T, n_u), fixed in advance (a plan made for the undisturbed
+    world), to every instance of the world that ``noise`` and ``moving`` make, with the
+    monitor of :class:`Runtime` judging each step."""
+    controls = np.asarray(controls)
+    world = _World(scenario, instances, noise, moving)
+    episodes = [
+        _episode(_OpenLoop(scenario, instances.params[i], controls[i]), world, i)
+        for i in range(len(instances.x0))
+    ]
+    return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
+
+
+class _OpenLoop:
+    """Controls fixed in advance, run as :func:`_episode` runs a :class:`Runtime`."""
+
+    def __init__(self, scenario: Scenario, environment: Any, controls: np.ndarray):
+        self.scenario, self._controls = scenario, controls
+        self.monitor = OnlineMonitor(
+            scenario.spec(np.asarray(environment)[None]), len(controls) + 1
+        )
+        self.switches: list[Switch] = []
+        self.step_seconds: list[float] = []
+
+    def step(self, x: Any, environment: Any = None) -> np.ndarray:
+        start, k = time.perf_counter(), len(self.step_seconds)
+        self._see(x, environment)
+        self.step_seconds.append(time.perf_counter() - start)
+        return self._controls[k]
+
+    def finish(self, x: Any, environment: Any = None) -> None:
+        self._see(x, environment)
+
+    def _see(self, x: Any, environment: Any) -> None:
+        spec = None if environment is None else self.scenario.spec(np.asarray(environment)[None])
+        self.monitor.update(np.asarray(x, dtype=np.float64)[None], spec)
+
+
+@dataclass(frozen=True)
+class _World:
+    """The plant and its environment: the scenario's model, process noise and moving
+    obstacles."""
+
+    scenario: Scenario
+    instances: Instances
+    noise: ProcessNoise | None
+    moving: MovingObstacles | None
+
+    def disturbances(self, i: int) -> np.ndarray | None:
+        noise, T = self.noise, self.scenario.horizon
+        return None if noise is None or not noise.std else noise.draw(self.instances.index[i], T)
+
+    def environments(self, i: int) -> np.ndarray | None:
+        if self.moving is None or self.moving.speed == 0:
+            return None
+        return self.moving.environments(
+            self.scenario, self.instances.params[i], self.instances.index[i]
+        )
+
+
+def _episode(runtime: Runtime | _OpenLoop, world: _World, i: int) -> tuple:
     """One instance: states, controls, switches, step seconds, intervals, switch steps."""
-    runtime = Runtime(policy, scenario, instances.params[i], instances.x0[i], backup=backup)
-    horizon, system = scenario.horizon, scenario.system
-    w = None if noise is None or not noise.std else noise.draw(instances.index[i], horizon)
-    x = torch.as_tensor(instances.x0[i], dtype=torch.float32)[None]
+    horizon, system = world.scenario.horizon, world.scenario.system
+    w, envs = world.disturbances(i), world.environments(i)
+    x = torch.as_tensor(world.instances.x0[i], dtype=torch.float32)[None]
     xs, us, bounds = [x], [], []
     for k in range(horizon):
-        u = torch.as_tensor(runtime.step(x[0].numpy()))[None]
+        moved = envs is not None and k >= 1 and not np.array_equal(envs[k], envs[k - 1])
+        u = torch.as_tensor(runtime.step(x[0].numpy(), envs[k] if moved else None))[None]
         bounds.append(_interval(runtime.monitor))
         with torch.no_grad():
             x = system.step(x, u)
@@ -351,7 +636,7 @@ def _episode(policy, scenario, instances, i, backup, noise) -> tuple:
             x = x + torch.as_tensor(w[k], dtype=x.dtype)[None]
         xs.append(x)
         us.append(u)
-    runtime.finish(x[0].numpy())
+    runtime.finish(x[0].numpy(), None if envs is None else envs[horizon])
     bounds.append(_interval(runtime.monitor))
     X, U = torch.cat(xs).numpy(), torch.cat(us).numpy()
     switched = np.zeros(horizon, dtype=bool)

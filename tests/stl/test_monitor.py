@@ -115,3 +115,40 @@ def test_a_window_past_the_end_is_cut_there_as_the_offline_robustness_does():
 def test_bad_use_is_one_clear_error(make, error, match):
     with pytest.raises(error, match=match):
         make()
+
+
+@settings(max_examples=60, deadline=None)
+@given(FORMULAS, st.integers(0, 2**32 - 1), st.integers(0, 6), st.integers(0, 100))
+def test_completed_is_the_robustness_of_the_whole_signal(phi, seed, extra, cut):
+    length = phi.min_horizon + 1 + extra
+    signal = np.random.default_rng(seed).normal(0.5, 1.0, (3, length, WIDTH))
+    monitor = OnlineMonitor(phi, length)
+    known = 1 + cut % length
+    for k in range(known):
+        monitor.update(signal[:, k])
+    before = monitor.interval()
+    true = robustness(phi, torch.as_tensor(signal)).numpy()
+    if known < length:
+        np.testing.assert_allclose(monitor.completed(signal[:, known:]), true, atol=1e-12)
+    np.testing.assert_array_equal(monitor.interval(), before)  # left as it was
+
+
+def test_a_world_that_changes_judges_each_step_by_its_own_obstacle():
+    # G !disc with the disc at (0, 0) for steps 0-1, then at (3, 0): min_t |x_t - c_t| - r.
+    def spec(center):
+        return parse("G !disc", predicates={"disc": Circle(center, 1.0)})
+
+    x = np.array([[2.0, 0.0], [3.0, 0.0], [0.5, 0.0], [0.0, 2.5]])
+    centers = [(0.0, 0.0)] * 2 + [(3.0, 0.0)] * 2
+    want = min(np.hypot(*(x[t] - centers[t])) - 1.0 for t in range(4))
+    monitor = OnlineMonitor(spec((0.0, 0.0)), 4)
+    monitor.update(x[None, 0]).update(x[None, 1])
+    moved = spec((3.0, 0.0))
+    assert monitor.completed(x[None, 2:]) < want  # the old disc: step 2 inside it
+    monitor.update(x[None, 2], moved)
+    assert float(monitor.completed(x[None, 3:])[0]) == pytest.approx(want, abs=1e-12)
+    monitor.update(x[None, 3])
+    lo, hi = monitor.interval()
+    assert float(lo[0]) == float(hi[0]) == pytest.approx(want, abs=1e-12)
+    with pytest.raises(SpecError, match="not the monitored formula"):
+        OnlineMonitor(spec((0.0, 0.0)), 4).update(x[None, 0], parse("F x[0] > 0"))

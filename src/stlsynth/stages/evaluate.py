@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import EvaluateConfig, ExperimentConfig, stage_key
 from stlsynth.data import Instances
 from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, score
 from stlsynth.models import Policy, SimulateSelect, selection_rule
@@ -20,11 +20,19 @@ from stlsynth.results import (
     ProvenInfeasible,
 )
 from stlsynth.rundir import RunDir, locked
-from stlsynth.runtime import Backup, ProcessNoise, fly
+from stlsynth.runtime import (
+    Backup,
+    Flights,
+    MovingObstacles,
+    ProcessNoise,
+    fly,
+    fly_open_loop,
+)
 from stlsynth.scenarios import Scenario
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result
 from stlsynth.stages.policies import load_policy, policy_keys
+from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
 __all__ = ["STAGE", "describe", "policies", "run"]
 
@@ -74,7 +82,7 @@ def run(
         flown=None,
     )
     if cfg.flown:
-        flown, flights = _flown(config, scenario, chosen, test)
+        flown, flights = _flown(config, scenario, chosen, test, infeasible)
         result = dataclasses.replace(result, flown=flown)
         rundir.write_npz(rundir.flights, flights, key)
     else:
@@ -114,29 +122,32 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
 
 
 def _flown(
-    config: ExperimentConfig, scenario: Scenario, chosen: dict[str, Policy], test: Instances
+    config: ExperimentConfig,
+    scenario: Scenario,
+    chosen: dict[str, Policy],
+    test: Instances,
+    infeasible: np.ndarray | None,
 ) -> tuple[Flown, dict[str, np.ndarray]]:
     """The single, clustered and refined policies flown step by step on the first
-    ``evaluate.flown`` test instances, with the backup if configured (common noise); and
-    the arrays of ``flown.npz`` (each flight's states, intervals and switches)."""
+    ``evaluate.flown`` test instances, with the backup if configured, in the world of the
+    configured disturbances (common to every row), and their controls replayed open loop
+    where the world is disturbed; and the arrays of ``flown.npz`` (each flight's states,
+    intervals, switches and robustness)."""
     cfg = config.evaluate
     n = cfg.flown
     first = Instances(test.x0[:n], test.params[:n], test.index[:n])
-    noise = ProcessNoise(cfg.noise_std, cfg.seed) if cfg.noise_std else None
-    rows = {}
-    for name in ("single", "clustered", "clustered_refined"):
-        if name in chosen:
-            rows[f"{name}_flown"] = fly(chosen[name], scenario, first, noise=noise)
-            if cfg.backup and name != "single":
-                guard = Backup(cfg.backup_margin)
-                rows[f"{name}_backup"] = fly(
-                    chosen[name], scenario, first, backup=guard, noise=noise
-                )
+    rows = _flights(cfg, scenario, chosen, first)
     no_cluster = np.full(n, -1)
-    scored = {k: score(scenario, f.X, f.U, first, no_cluster) for k, f in rows.items()}
+    scored = {}
+    for k, f in rows.items():
+        # The monitor's last interval: the exact robustness, in a world that moved too.
+        plain = score(scenario, f.X, f.U, first, no_cluster)
+        scored[k] = dataclasses.replace(plain, robustness=f.intervals[:, -1, 0])
     arrays = {"params": first.params, "index": first.index}
     for k, f in rows.items():
         arrays |= {f"{k}.X": f.X, f"{k}.intervals": f.intervals, f"{k}.switched": f.switched}
+        arrays[f"{k}.robustness"] = scored[k].robustness
+    feasible = None if infeasible is None else ~infeasible[:n]
     flown = Flown(
         n=n,
         noise_std=tuple(cfg.noise_std),
@@ -144,8 +155,43 @@ def _flown(
         switches_per_episode={k: float(f.switches.mean()) for k, f in rows.items()},
         median_step_s={k: float(np.median(f.step_seconds)) for k, f in rows.items()},
         worst_step_s={k: float(f.step_seconds.max()) for k, f in rows.items()},
+        moving_speed=cfg.moving_speed,
+        accuracy_feasible={}
+        if feasible is None or not feasible.any()
+        else {k: float(r.satisfied[feasible].mean()) for k, r in scored.items()},
+        worse_with_backup={
+            k: int((r.robustness < scored[k.replace("_backup", "_flown")].robustness - 1e-6).sum())
+            for k, r in scored.items()
+            if k.endswith("_backup")
+        },
     )
     return flown, arrays
+
+
+def _flights(
+    cfg: EvaluateConfig, scenario: Scenario, chosen: dict[str, Policy], first: Instances
+) -> dict[str, Flights]:
+    """Every flown row by name: ``<policy>_flown``, ``<policy>_backup`` and, in a
+    disturbed world, ``<policy>_open_loop``."""
+    noise = ProcessNoise(cfg.noise_std, cfg.seed) if cfg.noise_std else None
+    moving = MovingObstacles(cfg.moving_speed, cfg.moving_start, seed=cfg.seed)
+    moving = moving if cfg.moving_speed else None
+    guard = Backup(cfg.backup_margin, solve_seconds=cfg.backup_solve_seconds)
+    solver = ShrinkingHorizon(scenario, guard.solve_seconds) if guard.solve_seconds else None
+    world = {"noise": noise, "moving": moving}
+    rows = {}
+    for name in ("single", "clustered", "clustered_refined"):
+        if name not in chosen:
+            continue
+        rows[f"{name}_flown"] = fly(chosen[name], scenario, first, **world)
+        if noise is not None or moving is not None:
+            nominal = fly(chosen[name], scenario, first)
+            rows[f"{name}_open_loop"] = fly_open_loop(nominal.U, scenario, first, **world)
+        if cfg.backup and (name != "single" or solver is not None):
+            rows[f"{name}_backup"] = fly(
+                chosen[name], scenario, first, backup=guard, solver=solver, **world
+            )
+    return rows
 
 
 def _cases(runs: dict[str, PolicyRollouts], gamma: float, n: int) -> tuple[Case, ...]:

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from stlsynth.errors import SignalError
+from stlsynth.errors import SignalError, SpecError
 from stlsynth.stl import formula as nodes
 from stlsynth.stl.formula import Formula, Predicate, check_length
 from stlsynth.stl.semantics import Exact, check_evaluation
@@ -78,41 +78,87 @@ class OnlineMonitor:
         self._children = [[index[id(c)] for c in _operands(n)] for n in self._nodes]
         self._needed = _needed_steps(self._nodes, self.length)
         self._kinds = [_kind(n) for n in self._nodes]
+        self._leaves = self._nodes  # where the predicates' parameters come from
         self._reach = [_reach(n, self.length) for n in self._nodes]
         self._bounds: list[np.ndarray] | None = None  # per node: (2, B, L + 2), lo and hi
         self._width: int | None = None
 
-    def update(self, x: Any) -> OnlineMonitor:
+    def update(self, x: Any, formula: Formula | None = None) -> OnlineMonitor:
         """Append the next step: ``x`` (B, n), the B signals' values at step :attr:`steps`.
 
-        Returns the monitor itself, so calls chain.
+        ``formula``, if given, is the monitor's formula with other predicate parameters:
+        those of this step and, until another is given, of the steps after it (a world
+        that changes as the signal runs, e.g. obstacles that move). Returns the monitor
+        itself, so calls chain.
         """
         if self.steps >= self.length:
             raise SignalError(f"the signal has all its {self.length} steps already")
+        signal = self._signal(x, None)[:, None, :]
+        if formula is not None:
+            self._use(formula)
+        k = self.steps
+        dirty: list[_Steps] = []
+        for i, kind in enumerate(self._kinds):
+            if kind == "predicate":
+                values = self._leaves[i].evaluate(signal, _minimum)
+                self._bounds[i][:, :, k] = values[:, 0].numpy()
+                dirty.append((k, k))
+            else:
+                changed = _affected(kind, self._reach[i], self._children[i], dirty)
+                dirty.append(self._refresh(i, changed))
+        self.steps += 1
+        return self
+
+    def completed(self, rest: Any) -> np.ndarray:
+        """The robustness (B,) at step 0 if the signal went on with ``rest`` (B, L - steps,
+        n) to its end, the predicates of the last formula given; the monitor is left as it
+        was."""
+        L, k = self.length, self.steps
+        if not k:
+            raise SignalError("no step yet: give the whole signal to robustness() instead")
+        rest = self._signal(rest, L - k)
+        kept = [b.copy() for b in self._bounds]
+        try:
+            for i, kind in enumerate(self._kinds):
+                if kind == "predicate":
+                    self._bounds[i][:, :, k:L] = self._leaves[i].evaluate(rest, _minimum).numpy()
+            for i, kind in enumerate(self._kinds):
+                if kind != "predicate":
+                    self._refresh(i, self._needed[i])
+            return self._bounds[-1][0, :, 0].copy()
+        finally:
+            self._bounds = kept
+
+    def _signal(self, x: Any, steps: int | None) -> torch.Tensor:
+        """``x`` checked: (B, n) for one step (``steps`` None), else (B, steps, n)."""
         signal = torch.as_tensor(np.asarray(x, dtype=np.float64))
-        if signal.ndim != 2:
-            raise SignalError(f"a step must have shape (B, n), got {tuple(signal.shape)}")
+        shape = "(B, n)" if steps is None else f"(B, {steps}, n)"
+        wrong = signal.ndim != 2 if steps is None else signal.shape[1:2] != (steps,)
+        if wrong or signal.ndim != (2 if steps is None else 3):
+            raise SignalError(f"a step must have shape {shape}, got {tuple(signal.shape)}")
         if not bool(torch.isfinite(signal).all()):
             raise SignalError(f"step {self.steps} has a non-finite value")
-        if signal.shape[1] != self._width:
-            nodes.check_width(self.formula, signal.shape[1], "a step")
-            self._width = signal.shape[1]
+        if signal.shape[-1] != self._width:
+            nodes.check_width(self.formula, signal.shape[-1], "a step")
+            self._width = signal.shape[-1]
         if self._bounds is None:
             self._start(len(signal))
         elif self._bounds[0].shape[1] != len(signal):
             raise SignalError(f"every step must hold {self._bounds[0].shape[1]} signals")
-        k = self.steps
-        dirty: list[_Steps] = []
-        for i, node in enumerate(self._nodes):
-            if self._kinds[i] == "predicate":
-                values = node.evaluate(signal[:, None, :], _minimum)
-                self._bounds[i][:, :, k] = values[:, 0].numpy()
-                dirty.append((k, k))
-            else:
-                changed = _affected(self._kinds[i], self._reach[i], self._children[i], dirty)
-                dirty.append(self._refresh(i, changed))
-        self.steps += 1
-        return self
+        return signal
+
+    def _use(self, formula: Formula) -> None:
+        """Take the predicates of ``formula``, the monitor's formula with other parameters."""
+        order = _post_order(formula)
+        same = len(order) == len(self._nodes) and all(
+            _kind(a) == k and getattr(a, "interval", None) == getattr(b, "interval", None)
+            for a, b, k in zip(order, self._nodes, self._kinds, strict=True)
+        )
+        if not same:
+            raise SpecError(
+                f"{formula} is not the monitored formula {self.formula} with other predicates"
+            )
+        self._leaves = order
 
     def interval(self) -> _Bounds:
         """``(lo, hi)``, each (B,): the bounds of the robustness at step 0 of every

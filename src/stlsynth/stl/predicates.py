@@ -105,10 +105,10 @@ def _torch_param(
     """``value`` as a tensor of shape ``(B or 1, 1, *tail)`` on the signal's dtype and device."""
     if isinstance(value, _CASADI_TYPES):
         raise SignalError(f"{what} is a CasADi value and cannot be evaluated with torch")
-    checked = _checked(value, signal)
-    make = torch.tensor if checked else torch.as_tensor  # a copy: the array is read-only
+    # A read-only array is copied: torch does not wrap one.
+    make = torch.tensor if isinstance(value, np.ndarray) else torch.as_tensor
     t = make(value, dtype=signal.dtype, device=signal.device)
-    idx = None if checked else _non_finite_index(t)
+    idx = None if _checked(value, signal) else _non_finite_index(t)
     if idx is not None:
         raise SignalError(
             f"{what} has the non-finite value {t.detach()[idx].item()} at index {idx} "
