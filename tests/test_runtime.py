@@ -18,7 +18,7 @@ from stlsynth.models import (
     SinglePolicy,
     rollout,
 )
-from stlsynth.runtime import Backup, Runtime
+from stlsynth.runtime import SOLVER, Backup, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import robustness
 from stlsynth.train import ControllerOptions
@@ -86,16 +86,25 @@ def test_the_runtime_gives_the_batched_rollouts_controls_and_its_robustness(
         assert runtime.switches == []
 
 
+@pytest.fixture(scope="module")
+def solver():
+    from stlsynth.trajopt.shrinking import ShrinkingHorizon
+
+    return ShrinkingHorizon(SCENARIO, seconds=0.5)
+
+
+@pytest.mark.parametrize(("name", "seconds"), [("switch", 0.0), ("switch", 0.5), ("single", 0.5)])
 def test_with_a_backup_on_an_exact_model_no_instance_ends_worse_and_switches_are_recorded(
-    policies, instances
+    policies, instances, solver, name, seconds
 ):
     x0, params = instances
-    policy = policies["switch"]
+    policy = policies[name]
     gained = 0
+    backup = Backup(margin=0.0, solve_seconds=seconds)
     for i in range(N):
         plain, guarded = (
-            Runtime(policy, SCENARIO, params[i].numpy(), x0[i].numpy(), backup=b)
-            for b in (None, Backup(margin=0.0))
+            Runtime(policy, SCENARIO, params[i].numpy(), x0[i].numpy(), backup=b, solver=solver)
+            for b in (None, backup)
         )
         _fly(plain, x0[i])
         _fly(guarded, x0[i])
@@ -104,9 +113,14 @@ def test_with_a_backup_on_an_exact_model_no_instance_ends_worse_and_switches_are
         for switch in guarded.switches:
             assert switch.new_prediction > switch.old_prediction
             assert switch.old_prediction <= 0.0
+            assert switch.new == SOLVER or seconds == 0.0 or switch.new >= 0
         if guarded.switches:
-            # The last switch's prediction is what the exact model then flies.
-            assert after == pytest.approx(guarded.switches[-1].new_prediction, abs=1e-5)
+            # The last switch's prediction is what the exact model then flies; later
+            # solves from the plan replace it only by a more robust one.
+            last = guarded.switches[-1].new_prediction
+            assert after >= last - 1e-5
+            if seconds == 0.0:
+                assert after == pytest.approx(last, abs=1e-5)
             gained += after > before + 1e-6
         assert len(guarded.step_seconds) == SCENARIO.horizon
     assert gained > 0
@@ -179,3 +193,90 @@ def test_flying_under_noise_moves_the_states_by_the_noise_and_zero_noise_changes
     np.testing.assert_allclose(noisy.X[:, 1] - exact.X[:, 1], w, atol=1e-6)
     with pytest.raises(SignalError, match=r"noise\.std must have 5 entries"):
         fly(policies["single"], SCENARIO, inst, noise=ProcessNoise((0.1, 0.1)))
+
+
+def test_the_shrinking_horizon_keeps_the_steps_flown_and_its_plan_is_the_models(solver):
+    # Zero controls for 5 steps under a push the model does not know, then the solve from
+    # there: its trajectory starts with the states measured (the deviation parameter makes
+    # them consistent with the dynamics) and follows the model from the current state.
+    inst = SCENARIO.sample(3, np.random.default_rng(5))
+    system, T, k = SCENARIO.system, SCENARIO.horizon, 5
+    for i in range(3):
+        x = torch.as_tensor(inst.x0[i][None])
+        states, controls = [x], torch.zeros(k, system.n_u, dtype=torch.float64)
+        for j in range(k):
+            x = system.step(x, controls[j][None]) + 0.05
+            states.append(x)
+        measured = torch.cat(states).numpy()
+        guess = np.zeros((T - k, system.n_u))
+        out = solver.solve(measured, controls.numpy(), inst.params[i], guess)
+        assert out.controls.shape == (T - k, system.n_u) and out.states.shape == (T + 1, 5)
+        assert np.all(out.controls >= np.asarray(system.u_min) - 1e-12)
+        assert np.all(out.controls <= np.asarray(system.u_max) + 1e-12)
+        np.testing.assert_allclose(out.states[: k + 1], measured, rtol=0, atol=1e-7)
+        rest = [x]
+        for u in torch.as_tensor(out.controls):
+            rest.append(system.step(rest[-1], u[None]))
+        # IPOPT's constraint tolerance, not a bit-equal replay.
+        np.testing.assert_allclose(out.states[k:], torch.cat(rest).numpy(), atol=1e-4)
+
+
+def test_moving_obstacles_drift_at_their_speed_from_their_start_and_keep_their_size():
+    from stlsynth.runtime import MovingObstacles
+
+    inst = SCENARIO.sample(3, np.random.default_rng(2))
+    moving = MovingObstacles(speed=0.2, start=4, seed=1)
+    envs = moving.environments(SCENARIO, inst.params[0], instance=7)
+    assert envs.shape == (SCENARIO.horizon + 1, *inst.params[0].shape)
+    np.testing.assert_array_equal(envs[:4], np.broadcast_to(inst.params[0], envs[:4].shape))
+    steps = np.linalg.norm(np.diff(envs[..., :2], axis=0), axis=-1)  # (T, N_obs)
+    np.testing.assert_allclose(steps[3:], 0.2, rtol=1e-9)
+    np.testing.assert_allclose(steps[:3], 0.0, atol=0)
+    np.testing.assert_array_equal(
+        envs[..., 2], np.broadcast_to(inst.params[0][:, 2], envs.shape[:2])
+    )
+    np.testing.assert_array_equal(envs, moving.environments(SCENARIO, inst.params[0], 7))
+    assert not np.array_equal(envs, moving.environments(SCENARIO, inst.params[0], 8))
+    with pytest.raises(SignalError, match="names no object set"):
+        MovingObstacles(speed=0.1, sets=("walls",)).environments(SCENARIO, inst.params[0], 0)
+
+
+def test_in_a_moving_world_the_monitor_judges_each_step_by_the_obstacles_then(policies, instances):
+    from stlsynth.data import Instances
+    from stlsynth.runtime import MovingObstacles, fly, fly_open_loop
+
+    x0, params = instances
+    inst = Instances(x0[:4].numpy(), params[:4].numpy(), np.arange(4))
+    moving = MovingObstacles(speed=0.3, start=2, seed=3)
+    flights = fly(policies["single"], SCENARIO, inst, moving=moving)
+    still = fly(policies["single"], SCENARIO, inst)
+    replay = fly_open_loop(still.U, SCENARIO, inst)
+    np.testing.assert_array_equal(replay.X, still.X)  # the same controls on the same model
+    np.testing.assert_allclose(replay.intervals[:, -1], still.intervals[:, -1], atol=1e-9)
+    for i in range(4):
+        envs = moving.environments(SCENARIO, inst.params[i], i)
+        # By hand: avoidance of each obstacle where it is at each step, G !obs_j.
+        X = torch.as_tensor(flights.X[i], dtype=torch.float64)
+        clearance = min(
+            float(torch.linalg.vector_norm(X[t, :2] - torch.as_tensor(envs[t, j, :2])))
+            - envs[t, j, 2]
+            for t in range(SCENARIO.horizon + 1)
+            for j in range(envs.shape[1])
+        )
+        assert flights.intervals[i, -1, 0] <= clearance + 1e-9
+        # The controllers see the obstacles move: the flight differs from the still one.
+        assert not np.allclose(flights.U[i, 2:], still.U[i, 2:])
+
+
+def test_a_bad_state_is_one_clear_error_naming_it(policies, instances):
+    x0, params = instances
+    runtime = Runtime(policies["single"], SCENARIO, params[0].numpy(), x0[0].numpy())
+    with pytest.raises(SignalError, match=r"state x must have shape \(5,\), got \(4,\)"):
+        runtime.step(x0[0, :4].numpy())
+    bad = x0[0].numpy().copy()
+    bad[2] = np.nan
+    with pytest.raises(SignalError, match="state x at step 0 has a non-finite entry"):
+        runtime.step(bad)
+    with pytest.raises(SignalError, match="environment must be"):
+        runtime.step(x0[0].numpy(), params[0, :1].numpy())
+    assert runtime.steps == 0  # nothing was taken in

@@ -179,7 +179,8 @@ class Runtime:
         self._recurrent: dict[int, tuple[int, tuple[Tensor, ...]]] = {}  # steps seen, state
         self._visited: list[Tensor] = []
         self._applied: list[Tensor] = []
-        self._prediction: _Prediction | None = None
+        self._prediction: _Prediction | None = None  # the active source's, judged
+        self._plan: _Prediction | None = None  # the solver's plan flown (active == SOLVER)
         if solver is None and backup is not None and backup.solve_seconds > 0:
             solver = ShrinkingHorizon(scenario, backup.solve_seconds)
         self._solver = solver if backup is not None and backup.solve_seconds > 0 else None
@@ -210,7 +211,7 @@ class Runtime:
         if self.backup is not None:
             self._guard(state)
         if self.active == SOLVER:
-            u = self._prediction.controls[self.steps - 1 - self._prediction.start][None]
+            u = self._plan.controls[self.steps - 1 - self._plan.start][None]
         else:
             u = self._control(self.active, state)
         self._applied.append(u)
@@ -263,12 +264,14 @@ class Runtime:
             self.switches.append(switch)
             self.active = best.source
         self._prediction = best if best.source == self.active else candidates[0]
+        if self._prediction.source == SOLVER:
+            self._plan = self._prediction
 
     def _predict(self, source: int, state: Tensor) -> _Prediction:
         """``source`` flown on the model from ``state``, the current one, to the horizon."""
         k, system = self.steps - 1, self.scenario.system
         if source == SOLVER:
-            return self._replay(self._prediction.controls[k - self._prediction.start :], state)
+            return self._replay(self._plan.controls[k - self._plan.start :], state)
         controller = self.controllers[source]
         recurrent = self._caught_up(source, k)
         x, us, xs = state, [], []

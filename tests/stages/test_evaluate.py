@@ -48,6 +48,7 @@ def test_flown_rows_on_the_exact_model_match_the_batched_evaluation(full, tmp_pa
         plain, guarded = flown.metrics[f"{name}_flown"], flown.metrics[f"{name}_backup"]
         assert guarded.accuracy >= plain.accuracy
         assert flown.switches_per_episode[f"{name}_flown"] == 0.0
+        assert flown.worse_with_backup[f"{name}_backup"] == 0  # on the exact model
         assert 0 < flown.median_step_s[f"{name}_backup"] <= flown.worst_step_s[f"{name}_backup"]
     text = json.dumps(result.to_json())  # NaN costs where no instance is satisfied
     assert json.dumps(EvaluateResult.from_json(json.loads(text)).to_json()) == text
@@ -98,12 +99,33 @@ def test_process_noise_is_seeded_reaches_the_report_and_older_results_still_read
     assert EvaluateResult.from_json(old).flown is None
 
 
+def test_moving_obstacles_and_the_solver_backup_reach_the_rows_the_npz_and_the_report(
+    full, tmp_path
+):
+    copy = copy_folder(full, tmp_path)
+    section = {**FLOWN["evaluate"], "moving_speed": 0.2, "backup_solve_seconds": 0.05}
+    cfg = config_from_dict({**FLOWN, "evaluate": section})
+    flown = evaluate.run(cfg, copy).flown
+    assert flown.moving_speed == 0.2
+    for name in ("single", "clustered", "clustered_refined"):
+        assert {f"{name}_flown", f"{name}_open_loop", f"{name}_backup"} <= set(flown.metrics)
+    arrays = RunDir(copy).read_npz(RunDir(copy).flights, stage_key(cfg, "evaluate"))
+    for name in flown.metrics:
+        final = arrays[f"{name}.intervals"][:, -1]
+        np.testing.assert_allclose(arrays[f"{name}.robustness"], final[:, 0], rtol=0, atol=0)
+    text = report.run(cfg, copy).read_text()
+    assert "obstacles moving 0.2 per step" in text and "open loop" in text
+
+
 @pytest.mark.parametrize(
     ("evaluate_section", "message"),
     [
         ({"n_test": 4, "flown": 5}, "evaluate.flown must be <= n_test (4), got 5"),
         ({"noise_std": [0.1, 0.1]}, "evaluate.noise_std must have 0 or 5 entries"),
         ({"noise_std": [0.1, 0.1, 0.1, 0.1, -1]}, "evaluate.noise_std[4] must be >= 0"),
+        ({"moving_speed": -1}, "evaluate.moving_speed must be >= 0"),
+        ({"moving_start": 0}, "evaluate.moving_start must be >= 1"),
+        ({"backup_solve_seconds": -0.1}, "evaluate.backup_solve_seconds must be >= 0"),
     ],
 )
 def test_bad_flown_settings_are_one_line_naming_the_key(evaluate_section, message):

@@ -29,9 +29,12 @@ __all__ = ["ShrinkingHorizon", "ShrinkingSolution"]
 
 @dataclass(frozen=True)
 class ShrinkingSolution:
-    """The controls (T - k, n_u) from step ``k`` on, IPOPT's status and the wall seconds."""
+    """A solve from step ``k``: the controls (T - k, n_u) from there on, the whole
+    trajectory (T+1, n_x) of the NLP's solution (the states measured up to ``k``, then
+    those of the model), IPOPT's status and the wall seconds."""
 
     controls: np.ndarray
+    states: np.ndarray
     status: str
     seconds: float
 
@@ -121,10 +124,11 @@ class ShrinkingHorizon:
         n_g = (T + 1) * nx
         sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=np.zeros(n_g), ubg=np.zeros(n_g))
         w = np.asarray(sol["x"]).ravel()
+        X = w[: (T + 1) * nx].reshape(T + 1, nx, order="F")
         U = w[(T + 1) * nx :].reshape(T, nu, order="F")
         U = np.clip(U, *self._bounds)  # IPOPT may end a hair outside its bounds
         status = str(self._solver.stats().get("return_status", "unknown"))
-        return ShrinkingSolution(U[k:], status, time.perf_counter() - start)
+        return ShrinkingSolution(U[k:], X, status, time.perf_counter() - start)
 
     def _variable_bounds(
         self, states: np.ndarray, controls: np.ndarray
