@@ -8,12 +8,17 @@ time as a control loop runs it:
   (:func:`stlsynth.stl.robustness` on the states seen, windows cut there);
 - ``runtime``: :meth:`stlsynth.runtime.Runtime.step` (the controller and the monitor),
   without and with a :class:`~stlsynth.runtime.Backup` (a look-ahead of every controller
-  on the model at each step where the active one's prediction fails), against the bare
-  ``controller.step`` of the same controller;
-- ``onnx``: :class:`stlsynth.runtime.OnnxRuntime` (onnxruntime, monitor included) on the
-  same policy exported, against the torch runtime without backup.
+  on the model at each step where the active one's prediction fails), and with the
+  backup's shrinking-horizon IPOPT solve, against the bare ``controller.step`` of the
+  same controller;
+- ``onnx``: the exported policy's ``session.run`` for one step against the torch eager
+  ``controller.step`` (the policy's arithmetic alone), and
+  :class:`stlsynth.runtime.OnnxRuntime` (onnxruntime and the monitor) against the torch
+  runtime without backup.
 
-Controllers are untrained (only the arithmetic is timed). One JSON line per measurement:
+Controllers are untrained (only the arithmetic is timed): their predictions fail, so the
+backups search and solve far more often than a trained policy's do (the evaluation's
+flown rows time those). One JSON line per measurement:
 median and worst microseconds per step and the ratio to its baseline's median.
 
 Run: ``python benchmarks/bench_runtime.py [--episodes 20]``.
@@ -35,6 +40,7 @@ from stlsynth.runtime import Backup, OnnxRuntime, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import OnlineMonitor, robustness
 from stlsynth.train import ControllerOptions
+from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
 
 def _policy(scenario, x0, params):
@@ -82,6 +88,25 @@ def _monitor_times(scenario, X, params):
     return ours, base
 
 
+def _session_times(path, x0, params):
+    """Seconds of one ``session.run`` step of the exported policy, per step of each episode."""
+    import onnxruntime
+
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = onnxruntime.InferenceSession(str(path), options)
+    size = int(session.get_modelmeta().custom_metadata_map["state_size"])
+    times = []
+    for i in range(len(x0)):
+        state = np.zeros((1, size), np.float32)
+        feed = {"x": x0[i : i + 1].numpy(), "environment": params[i : i + 1].numpy()}
+        for _ in range(25):
+            t = time.perf_counter()
+            _, state = session.run(None, {**feed, "state": state})
+            times.append(time.perf_counter() - t)
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20)
@@ -108,10 +133,16 @@ def main() -> None:
                 bare.append(time.perf_counter() - t)
     bare_median = _line("controller.step", bare, "", 0.0)
     runtimes = {}
-    for name, backup in (("runtime", None), ("runtime with backup", Backup(margin=0.0))):
+    solver = ShrinkingHorizon(scenario, seconds=0.025)
+    cases = (
+        ("runtime", None),
+        ("runtime with backup", Backup(margin=0.0)),
+        ("runtime with backup and solve", Backup(margin=0.0, solve_seconds=0.025)),
+    )
+    for name, backup in cases:
         times = []
         for i in range(args.episodes):
-            rt = Runtime(policy, scenario, inst.params[i], inst.x0[i], backup=backup)
+            rt = Runtime(policy, scenario, inst.params[i], inst.x0[i], backup=backup, solver=solver)
             _fly(rt, scenario, inst.x0[i].astype(np.float32))
             times += rt.step_seconds
         runtimes[name] = _line(name, times, "controller.step", bare_median)
@@ -120,6 +151,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = to_onnx(policy, Path(tmp) / "p.onnx", n_x=5, n_param=3)
+        _line("onnx session.run", _session_times(path, x0, params), "controller.step", bare_median)
         times = []
         for i in range(args.episodes):
             rt = OnnxRuntime(path, scenario, inst.params[i])

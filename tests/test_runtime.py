@@ -280,3 +280,44 @@ def test_a_bad_state_is_one_clear_error_naming_it(policies, instances):
     with pytest.raises(SignalError, match="environment must be"):
         runtime.step(x0[0].numpy(), params[0, :1].numpy())
     assert runtime.steps == 0  # nothing was taken in
+
+
+def test_the_onnx_runtime_refuses_a_bad_state_naming_it(policies, instances, tmp_path):
+    pytest.importorskip("onnxruntime")
+    from stlsynth.export import to_onnx
+    from stlsynth.runtime import OnnxRuntime
+
+    x0, params = instances
+    path = to_onnx(policies["switch"], tmp_path / "p.onnx", n_x=5, n_param=3)
+    runtime = OnnxRuntime(path, SCENARIO, params[0].numpy())
+    with pytest.raises(SignalError, match=r"state x must have shape \(5,\), got \(6,\)"):
+        runtime.step(np.zeros(6))
+    with pytest.raises(SignalError, match="state x at step 0 has a non-finite entry"):
+        runtime.step(np.full(5, np.inf))
+
+
+def test_actuator_noise_has_its_share_of_the_control_range_and_stays_inside_the_bounds(
+    policies, instances
+):
+    from stlsynth.data import Instances
+    from stlsynth.runtime import ControlNoise, fly
+
+    system = SCENARIO.system
+    noise = ControlNoise(0.02, seed=4)
+    draws = np.concatenate([noise.draw(system, i, 25) for i in range(400)])
+    span = np.asarray(system.u_max) - np.asarray(system.u_min)
+    np.testing.assert_allclose(draws.std(0), 0.02 * span, rtol=0.05)
+    x0, params = instances
+    inst = Instances(x0[:3].numpy(), params[:3].numpy(), np.arange(3))
+    exact = fly(policies["single"], SCENARIO, inst)
+    np.testing.assert_array_equal(
+        fly(policies["single"], SCENARIO, inst, control_noise=ControlNoise(0.0)).X, exact.X
+    )
+    noisy = fly(policies["single"], SCENARIO, inst, control_noise=ControlNoise(0.5, seed=4))
+    for i in range(3):
+        w = ControlNoise(0.5, seed=4).draw(system, i, 25)[0]
+        u = np.clip(noisy.U[i, 0] + w, system.u_min, system.u_max)  # what the plant got
+        x1 = system.step(
+            torch.as_tensor(inst.x0[i][None]), torch.as_tensor(u[None], dtype=torch.float32)
+        )
+        np.testing.assert_allclose(noisy.X[i, 1], x1[0].numpy(), atol=1e-5)

@@ -353,11 +353,15 @@ class EvaluateConfig:
         Process noise on the flown plant, per state component (empty: none), seeded by
         ``seed``: the disturbed world where an open-loop plan fails and feedback with a
         backup should not.
+    control_noise
+        An imprecise actuator: the plant receives each control plus Gaussian noise of this
+        standard deviation as a fraction of the control's range, kept inside the bounds
+        (:class:`~stlsynth.runtime.ControlNoise`); 0: none.
     moving_speed, moving_start
         Obstacles that move: from step ``moving_start`` on, every disc and box of the
         environment drifts ``moving_speed`` per step in a direction drawn per instance
         (:class:`~stlsynth.runtime.MovingObstacles`); 0: they stay. In a disturbed world
-        (noise or moving obstacles) each flown policy's undisturbed controls are also
+        (noise of either kind or moving obstacles) each flown policy's undisturbed controls are also
         replayed open loop (the ``_open_loop`` rows).
     device
         Where the policies are rolled out on the test instances: ``"cpu"``, ``"cuda"``
@@ -376,6 +380,7 @@ class EvaluateConfig:
     backup_margin: float = option(0.0, between(-1e6, 1e6), omit_default=True)
     backup_solve_seconds: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
     noise_std: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)), omit_default=True)
+    control_noise: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
     moving_speed: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
     moving_start: int = option(1, at_least(1), omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)

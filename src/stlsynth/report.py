@@ -581,6 +581,8 @@ def _flown_world(flown: Flown) -> str:
     parts = []
     if flown.noise_std:
         parts.append(f"process noise of standard deviation {list(flown.noise_std)}")
+    if flown.control_noise:
+        parts.append(f"actuator noise of {flown.control_noise:g} of the control range")
     if flown.moving_speed:
         parts.append(f"obstacles moving {flown.moving_speed} per step")
     return "under " + " and ".join(parts) if parts else "on the exact model"

@@ -391,6 +391,8 @@ class Flown:
         Row name to the median and the largest wall time of one control step, seconds.
     moving_speed
         The speed of the moving obstacles (0: they stay).
+    control_noise
+        The actuator noise's standard deviation, a fraction of the control range (0: none).
     accuracy_feasible
         Row name to the fraction satisfied among the flown instances not proven
         infeasible (empty where the scenario proves nothing).
@@ -407,6 +409,7 @@ class Flown:
     median_step_s: dict[str, float]
     worst_step_s: dict[str, float]
     moving_speed: float = 0.0
+    control_noise: float = 0.0
     accuracy_feasible: dict[str, float] = field(default_factory=dict)
     worse_with_backup: dict[str, int] = field(default_factory=dict)
 

@@ -45,6 +45,7 @@ from stlsynth.validation import at_least, at_most, between, check_fields, each, 
 __all__ = [
     "SOLVER",
     "Backup",
+    "ControlNoise",
     "Flights",
     "MovingObstacles",
     "OnnxRuntime",
@@ -382,7 +383,9 @@ class OnnxRuntime:
         metadata = read_metadata(path)
         check_scenario(metadata, scenario, path)
         size = int(metadata["state_size"])
-        self._session = onnxruntime.InferenceSession(str(path))
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = 1  # one step is too small to share between threads
+        self._session = onnxruntime.InferenceSession(str(path), options)
         self._environment = np.asarray(environment, dtype=np.float32)[None]
         self._state = np.zeros((1, size), np.float32)
         self.scenario = scenario
@@ -395,7 +398,8 @@ class OnnxRuntime:
         start = time.perf_counter()
         if self.steps >= self.scenario.horizon:
             raise SignalError(f"the horizon of {self.scenario.horizon} steps is over")
-        state = np.asarray(x, dtype=np.float32)[None]
+        n_x = self.scenario.system.n_x
+        state = _measured(x, n_x, self.steps, torch.float32).numpy()
         self.monitor.update(state)
         feed = {"x": state, "environment": self._environment, "state": self._state}
         u, self._state = self._session.run(None, feed)
@@ -409,7 +413,8 @@ class OnnxRuntime:
             raise SignalError(
                 f"the last state comes after {self.scenario.horizon} controls, not {self.steps}"
             )
-        self.monitor.update(np.asarray(x, dtype=np.float64)[None])
+        state = _measured(x, self.scenario.system.n_x, self.steps, torch.float64)
+        self.monitor.update(state.numpy())
 
 
 @dataclass(frozen=True)
@@ -437,6 +442,34 @@ class ProcessNoise:
         """The disturbances (horizon, n_x) of instance number ``instance``."""
         rng = instance_rng(self.seed, "noise", int(instance))
         return rng.normal(0.0, 1.0, (horizon, len(self.std))) * np.asarray(self.std)
+
+
+@dataclass(frozen=True)
+class ControlNoise:
+    """An imprecise actuator: the plant receives ``u_k + w_k``, kept inside the control
+    bounds, with ``w_k ~ N(0, (fraction * (u_max - u_min))**2)`` per control component.
+
+    The noise of instance ``i`` is drawn from ``instance_rng(seed, "control-noise", i)``.
+
+    Parameters
+    ----------
+    fraction
+        Standard deviation as a fraction of each control's range.
+    seed
+        Seed of the noise.
+    """
+
+    fraction: float = option(0.0, at_least(0), at_most(1e6))
+    seed: int = seed_option()
+
+    def __post_init__(self) -> None:
+        check_fields(self, "control_noise")
+
+    def draw(self, system: Any, instance: int, horizon: int) -> np.ndarray:
+        """The disturbances (horizon, n_u) of instance number ``instance`` of ``system``."""
+        lo, hi = np.asarray(system.u_min, float), np.asarray(system.u_max, float)
+        rng = instance_rng(self.seed, "control-noise", int(instance))
+        return rng.normal(0.0, 1.0, (horizon, len(lo))) * self.fraction * (hi - lo)
 
 
 @dataclass(frozen=True)
@@ -529,11 +562,13 @@ def fly(
     backup: Backup | None = None,
     noise: ProcessNoise | None = None,
     moving: MovingObstacles | None = None,
+    control_noise: ControlNoise | None = None,
     solver: ShrinkingHorizon | None = None,
 ) -> Flights:
     """Fly ``policy`` through a :class:`Runtime` on every instance, the plant being the
-    scenario's system (plus ``noise``, if given), one control step at a time, in a world
-    whose obstacles move as ``moving`` says (if given). ``solver``: the backup's
+    scenario's system (plus ``noise`` on the state and ``control_noise`` on the controls,
+    if given), one control step at a time, in a world whose obstacles move as ``moving``
+    says (if given). ``solver``: the backup's
     shrinking-horizon solver, shared by every instance (built here when needed)."""
     if noise is not None and len(noise.std) not in (0, scenario.system.n_x):
         raise SignalError(
@@ -542,7 +577,7 @@ def fly(
         )
     if solver is None and backup is not None and backup.solve_seconds > 0:
         solver = ShrinkingHorizon(scenario, backup.solve_seconds)
-    world = _World(scenario, instances, noise, moving)
+    world = _World(scenario, instances, noise, moving, control_noise)
     episodes = [
         _episode(
             Runtime(
@@ -563,12 +598,13 @@ def fly_open_loop(
     *,
     noise: ProcessNoise | None = None,
     moving: MovingObstacles | None = None,
+    control_noise: ControlNoise | None = None,
 ) -> Flights:
     """Apply ``controls`` (N, T, n_u), fixed in advance (a plan made for the undisturbed
-    world), to every instance of the world that ``noise`` and ``moving`` make, with the
-    monitor of :class:`Runtime` judging each step."""
+    world), to every instance of the world that ``noise``, ``moving`` and
+    ``control_noise`` make, with the monitor of :class:`Runtime` judging each step."""
     controls = np.asarray(controls)
-    world = _World(scenario, instances, noise, moving)
+    world = _World(scenario, instances, noise, moving, control_noise)
     episodes = [
         _episode(_OpenLoop(scenario, instances.params[i], controls[i]), world, i)
         for i in range(len(instances.x0))
@@ -610,6 +646,13 @@ class _World:
     instances: Instances
     noise: ProcessNoise | None
     moving: MovingObstacles | None
+    control_noise: ControlNoise | None = None
+
+    def control_disturbances(self, i: int) -> np.ndarray | None:
+        noise, T = self.control_noise, self.scenario.horizon
+        if noise is None or not noise.fraction:
+            return None
+        return noise.draw(self.scenario.system, self.instances.index[i], T)
 
     def disturbances(self, i: int) -> np.ndarray | None:
         noise, T = self.noise, self.scenario.horizon
@@ -627,14 +670,18 @@ def _episode(runtime: Runtime | _OpenLoop, world: _World, i: int) -> tuple:
     """One instance: states, controls, switches, step seconds, intervals, switch steps."""
     horizon, system = world.scenario.horizon, world.scenario.system
     w, envs = world.disturbances(i), world.environments(i)
+    wu = world.control_disturbances(i)
+    lo, hi = (torch.as_tensor(system.u_min), torch.as_tensor(system.u_max))
     x = torch.as_tensor(world.instances.x0[i], dtype=torch.float32)[None]
     xs, us, bounds = [x], [], []
     for k in range(horizon):
         moved = envs is not None and k >= 1 and not np.array_equal(envs[k], envs[k - 1])
         u = torch.as_tensor(runtime.step(x[0].numpy(), envs[k] if moved else None))[None]
         bounds.append(_interval(runtime.monitor))
+        applied = u if wu is None else u + torch.as_tensor(wu[k], dtype=u.dtype)[None]
+        applied = torch.maximum(torch.minimum(applied, hi.to(u)), lo.to(u))
         with torch.no_grad():
-            x = system.step(x, u)
+            x = system.step(x, applied)
         if w is not None:
             x = x + torch.as_tensor(w[k], dtype=x.dtype)[None]
         xs.append(x)

@@ -22,6 +22,7 @@ from stlsynth.results import (
 from stlsynth.rundir import RunDir, locked
 from stlsynth.runtime import (
     Backup,
+    ControlNoise,
     Flights,
     MovingObstacles,
     ProcessNoise,
@@ -156,6 +157,7 @@ def _flown(
         median_step_s={k: float(np.median(f.step_seconds)) for k, f in rows.items()},
         worst_step_s={k: float(f.step_seconds.max()) for k, f in rows.items()},
         moving_speed=cfg.moving_speed,
+        control_noise=cfg.control_noise,
         accuracy_feasible={}
         if feasible is None or not feasible.any()
         else {k: float(r.satisfied[feasible].mean()) for k, r in scored.items()},
@@ -176,15 +178,16 @@ def _flights(
     noise = ProcessNoise(cfg.noise_std, cfg.seed) if cfg.noise_std else None
     moving = MovingObstacles(cfg.moving_speed, cfg.moving_start, seed=cfg.seed)
     moving = moving if cfg.moving_speed else None
+    actuator = ControlNoise(cfg.control_noise, cfg.seed) if cfg.control_noise else None
     guard = Backup(cfg.backup_margin, solve_seconds=cfg.backup_solve_seconds)
     solver = ShrinkingHorizon(scenario, guard.solve_seconds) if guard.solve_seconds else None
-    world = {"noise": noise, "moving": moving}
+    world = {"noise": noise, "moving": moving, "control_noise": actuator}
     rows = {}
     for name in ("single", "clustered", "clustered_refined"):
         if name not in chosen:
             continue
         rows[f"{name}_flown"] = fly(chosen[name], scenario, first, **world)
-        if noise is not None or moving is not None:
+        if any(v is not None for v in world.values()):
             nominal = fly(chosen[name], scenario, first)
             rows[f"{name}_open_loop"] = fly_open_loop(nominal.U, scenario, first, **world)
         if cfg.backup and (name != "single" or solver is not None):
