@@ -37,12 +37,14 @@ from stlsynth.validation import Interval, KeyRole, field_key_role, field_rules, 
 ROOT = Path(__file__).resolve().parents[1]
 
 ORDER = [
-    "solve_shard", "solve", "cluster", "classify", "train", "refine_round", "refine", "evaluate"
+    "solve_shard", "solve", "cluster", "classify", "train", "refine_round", "refine",
+    "ablation", "evaluate",
 ]  # fmt: skip
 #: The stage whose key a section's fields enter first.
 SECTION_STAGE = {
     "scenario": "solve_shard", "solve": "solve_shard", "cluster": "cluster",
-    "classify": "classify", "train": "train", "refine": "refine_round", "evaluate": "evaluate",
+    "classify": "classify", "train": "train", "refine": "refine_round", "ablation": "ablation",
+    "evaluate": "evaluate",
 }  # fmt: skip
 #: Fields that enter a later stage than their section's: the solve stage's set of ``n``
 #: instances (its shards do not depend on ``n``), and what the refine stage uses after its

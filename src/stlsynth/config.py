@@ -62,6 +62,7 @@ from stlsynth.validation import (
 
 __all__ = [
     "STAGES",
+    "AblationConfig",
     "ClusterConfig",
     "EvaluateConfig",
     "ExperimentConfig",
@@ -317,6 +318,27 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class AblationConfig:
+    """Beyond the paper: is it the clustering, or only having several controllers?
+
+    With ``enabled``, the ablation stage trains, beside the paper's policies and with the
+    train stage's options, as many controllers as there are clusters two other ways: (a)
+    an ensemble, each trained on all the training instances from another seed (the
+    single RNN and ``K - 1`` more, seeds ``train.seed + 1 ..``), picked by simulate-select;
+    (b) a random partition: the optimal instances get random labels (as many of each as
+    the clusters have), a classifier of the ``[classify]`` options learns them, and one
+    controller is trained on each part of the training instances it sends there. The
+    evaluation reports both beside the paper's and the refined policies, on the same test
+    instances.
+    """
+
+    enabled: bool = option(False, omit_default=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self, "ablation")
+
+
+@dataclass(frozen=True)
 class EvaluateConfig:
     """The evaluation stage (paper section V.C).
 
@@ -446,6 +468,7 @@ class ExperimentConfig:
     classify: ClassifierOptions = field(default_factory=ClassifierOptions)
     train: TrainConfig = field(default_factory=TrainConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    ablation: AblationConfig = field(default_factory=AblationConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
     def __post_init__(self) -> None:
@@ -698,6 +721,7 @@ STAGES: dict[str, tuple[str, ...]] = {
     "train": ("train",),
     "refine_round": ("refine",),
     "refine": (),
+    "ablation": ("ablation",),
     "evaluate": ("evaluate",),
 }
 

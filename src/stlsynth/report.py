@@ -235,6 +235,9 @@ LABELS = MappingProxyType(
         "clustered_simulate": "clustering-based, simulate-select",
         "clustered_refined": "clustering-based, refined",
         "clustered_refined_simulate": "clustering-based, refined, simulate-select",
+        "ensemble_simulate": "ensemble of single RNNs, simulate-select",
+        "random_partition": "random partition",
+        "random_partition_simulate": "random partition, simulate-select",
     }
 )
 """The report's column title of each policy name of ``evaluate.json``."""

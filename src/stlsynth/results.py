@@ -27,6 +27,7 @@ from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
 
 __all__ = [
+    "AblationResult",
     "Case",
     "CaseCosts",
     "ClassifyResult",
@@ -299,6 +300,31 @@ class TrainResult(StageResult):
 
     controllers: dict[str, ControllerTraining]
     cluster_sizes: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class AblationResult(StageResult):
+    """The ablation stage (:class:`~stlsynth.config.AblationConfig`): ``ablation.json``.
+
+    Attributes
+    ----------
+    controllers
+        Controller name (``"ensemble-<j>"``, ``"random-cluster-<c>"``) to its training.
+    random_sizes
+        Training instances the random classifier sends to each part, (n_clusters,).
+    random_label_counts
+        Optimal instances given each random label (the cluster sizes, shuffled).
+    classifier_val_accuracy
+        The random classifier's held-out accuracy on its labels (chance, if it learns
+        nothing).
+    """
+
+    artifact: ClassVar[str] = "ablation.json"
+
+    controllers: dict[str, ControllerTraining]
+    random_sizes: tuple[int, ...]
+    random_label_counts: tuple[int, ...]
+    classifier_val_accuracy: float
 
 
 @dataclass(frozen=True)

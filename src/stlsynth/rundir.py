@@ -93,6 +93,7 @@ SUMMARIES = MappingProxyType(
         "classify": "classify.json",
         "train": "train.json",
         "refine": "refine.json",
+        "ablation": "ablation.json",
         "evaluate": "evaluate.json",
     }
 )
@@ -103,7 +104,14 @@ ARRAYS = MappingProxyType(
 )
 """The ``.npz`` artifact each stage that has one writes."""
 
-_POLICY_FOLDERS = MappingProxyType({"clustered": "models", "refined": "models/refined"})
+_POLICY_FOLDERS = MappingProxyType(
+    {
+        "clustered": "models",
+        "refined": "models/refined",
+        "ensemble": "models/ensemble",
+        "random": "models/random",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -215,9 +223,12 @@ class RunDir:
         ----------
         policy
             ``"single"`` (the single-RNN baseline; no ``cluster``), ``"clustered"`` (the
-            train stage's controller of a cluster) or ``"refined"`` (the refine stage's).
+            train stage's controller of a cluster), ``"refined"`` (the refine stage's),
+            ``"ensemble"`` or ``"random"`` (the ablation stage's, see
+            :class:`~stlsynth.config.AblationConfig`).
         cluster
-            The 1-based cluster number (cluster 1 is the largest).
+            The 1-based cluster number (cluster 1 is the largest); for ``"ensemble"`` the
+            member's number.
         round
             ``"refined"`` only: the controller after refinement round ``round`` >= 1
             rather than the one the refined policy keeps.
@@ -233,7 +244,8 @@ class RunDir:
                 raise ValueError("the single controller has no cluster and no round")
             return self.path / "models" / "single.safetensors"
         folder = self._policy_folder(policy)
-        name = f"cluster-{_number(cluster, 'cluster')}"
+        role = "member" if policy == "ensemble" else "cluster"
+        name = f"{role}-{_number(cluster, role)}"
         if round is not None:
             if policy != "refined":
                 raise ValueError(f"only refined controllers have rounds, not {policy!r} ones")
@@ -323,6 +335,8 @@ def stage_of(name: str) -> str:
         return "classify"
     if name.startswith("logs/refine"):
         return "refine"
+    if name.startswith(("logs/ensemble-", "logs/random-")):
+        return "ablation"
     return "train" if name.startswith("logs/") else "solve"
 
 

@@ -2,8 +2,8 @@
 folder (:class:`~stlsynth.rundir.RunDir`) and writing its own.
 
 The stages, in order (:data:`PIPELINE`): solve (Algorithm 1, lines 1-4), cluster
-(Algorithm 1, X-means), classify (Algorithm 2), train (Algorithms 3 and 4), refine (beyond
-the paper), evaluate (section V), report. Each is a module of this package with
+(Algorithm 1, X-means), classify (Algorithm 2), train (Algorithms 3 and 4), refine and
+ablation (beyond the paper), evaluate (section V), report. Each is a module of this package with
 ``run(config, rundir, *, force=False, progress=None) -> result`` and a
 :class:`~stlsynth.stages.base.Stage` named ``STAGE``; :func:`run` and the command line
 only compose them. A new stage is a module that declares its ``STAGE``, and its name in
@@ -30,7 +30,7 @@ from stlsynth.stages.policies import POLICIES, load_policy
 
 __all__ = ["ORDER", "PIPELINE", "POLICIES", "Argument", "Stage", "load_policy", "run", "stage"]
 
-ORDER = ("solve", "cluster", "classify", "train", "refine", "evaluate", "report")
+ORDER = ("solve", "cluster", "classify", "train", "refine", "ablation", "evaluate", "report")
 """The stage modules of this package, in the order they run."""
 
 PIPELINE: tuple[Stage, ...] = tuple(

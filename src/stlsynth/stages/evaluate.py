@@ -95,8 +95,9 @@ def run(
 
 def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> dict[str, Policy]:
     """The policies the stage compares, by their names in the results: ``"single"``,
-    ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``
-    and ``"clustered_refined_simulate"``."""
+    ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``,
+    ``"clustered_refined_simulate"`` and the ablation's ``"ensemble_simulate"``,
+    ``"random_partition"`` and ``"random_partition_simulate"``."""
     cfg = config.evaluate
     keys = policy_keys(config)
     out = {
@@ -118,6 +119,13 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
         elif cfg.simulate:
             out["clustered_refined_simulate"] = load_policy(
                 rundir, "refined", "simulate", rule=rule, keys=keys
+            )
+    if config.ablation.enabled:
+        out["ensemble_simulate"] = load_policy(rundir, "ensemble", "simulate", rule=rule, keys=keys)
+        out["random_partition"] = load_policy(rundir, "random", keys=keys)
+        if cfg.simulate:
+            out["random_partition_simulate"] = load_policy(
+                rundir, "random", "simulate", rule=rule, keys=keys
             )
     return out
 

@@ -2,9 +2,11 @@
 
 Policy names: ``"single"`` (the single-RNN baseline), ``"clustered"`` (the
 clustering-based policy of eq. (18): Algorithm 2's classifier and the train stage's
-cluster controllers), ``"refined"`` (the refine stage's classifier and controllers) and
+cluster controllers), ``"refined"`` (the refine stage's classifier and controllers),
 ``"refined_rounds"`` (every controller the refine stage went through, for simulate-select
-only).
+only), and the ablation stage's ``"ensemble"`` (the single RNN and the controllers
+trained like it from other seeds, for simulate-select only) and ``"random"`` (the
+classifier of random labels and its part's controllers).
 """
 
 from __future__ import annotations
@@ -41,18 +43,19 @@ __all__ = [
     "round_controllers",
 ]
 
-POLICIES = ("single", "clustered", "refined", "refined_rounds")
+POLICIES = ("single", "clustered", "refined", "refined_rounds", "ensemble", "random")
 """The names :func:`load_policy` knows."""
 
 
-_WRITERS = {"clustered": "classify", "refined": "refine"}
+_WRITERS = {"clustered": "classify", "refined": "refine", "random": "ablation"}
 """The stage that writes the classifier of each policy that has one."""
 
 
 def policy_keys(config: ExperimentConfig) -> dict[str, str]:
     """The keys, by stage, of the checkpoints of ``config``'s policies: the argument
     ``keys`` of :func:`load_policy`, :func:`cluster_count` and :func:`load_controllers`."""
-    return {s: stage_key(config, s) for s in ("classify", "train", "refine_round", "refine")}
+    stages = ("classify", "train", "refine_round", "refine", "ablation")
+    return {s: stage_key(config, s) for s in stages}
 
 
 def _key(keys: Mapping[str, str] | None, *stages: str) -> set[str] | None:
@@ -81,11 +84,16 @@ def load_controllers(
 def _trained_as(path: Path) -> str | None:
     """The names (a regular expression) the controller of file ``path`` was trained
     under: ``cluster-<c>`` by the train stage, ``refine<r>-cluster-<c>`` by round ``r``
-    (a kept refined controller is either)."""
+    (a kept refined controller is either), ``ensemble-<j>`` and ``random-cluster-<c>`` by
+    the ablation stage."""
+    if re.fullmatch(r"member-\d+", path.stem):
+        return rf"ensemble-{path.stem.removeprefix('member-')}"
     match = re.fullmatch(r"(?:round(\d+)-)?(single|cluster-\d+)", path.stem)
     if match is None:
         return None
     number, role = match.groups()
+    if path.parent.name == "random":
+        return rf"random-{role}"
     return rf"refine{number}-{role}" if number else rf"(?:refine\d+-)?{role}"
 
 
@@ -166,9 +174,9 @@ def _checked_name(name: str, select: str, rounds: int | None) -> str:
         name = "clustered"
     if name not in POLICIES:
         raise ConfigError(f"unknown policy {name!r} (known: {', '.join(POLICIES)})")
+    if name in ("refined_rounds", "ensemble") and select != "simulate":
+        raise ConfigError(f"policy {name!r} has no classifier: use select='simulate'")
     if name == "refined_rounds":
-        if select != "simulate":
-            raise ConfigError("policy 'refined_rounds' has no classifier: use select='simulate'")
         if rounds is None or rounds < 0:
             raise ConfigError(f"policy 'refined_rounds' needs rounds >= 0, got {rounds!r}")
     return name
@@ -186,6 +194,12 @@ def _build(
     train = _key(keys, "train")
     if name == "single":
         return SinglePolicy(load_controllers([rundir.controller("single")], train)[0])
+    if name == "ensemble":
+        n_c = cluster_count(rundir, "clustered", keys)
+        members = [rundir.controller("ensemble", j) for j in range(2, n_c + 1)]
+        controllers = load_controllers([rundir.controller("single")], train)
+        controllers += load_controllers(members, _key(keys, "ablation"), "ablation")
+        return SimulateSelect(controllers, rule)
     if name == "refined_rounds":
         n_c = cluster_count(rundir, "clustered", keys)
         paths = round_controllers(rundir, rounds or 0)
@@ -199,6 +213,8 @@ def _build(
     paths = [rundir.controller(name, c) for c in range(1, n_c + 1)]
     if name == "clustered":
         controllers = load_controllers(paths, train)
+    elif name == "random":
+        controllers = load_controllers(paths, _key(keys, "ablation"), "ablation")
     else:  # the refine stage copies a round's controllers, or the train stage's
         controllers = load_controllers(paths, _key(keys, "train", "refine_round"), "refine")
     if select == "simulate":

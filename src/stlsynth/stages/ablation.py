@@ -1,0 +1,171 @@
+"""The ablation stage (beyond the paper): what the clustering adds over several controllers.
+
+With ``ablation.enabled`` (:class:`~stlsynth.config.AblationConfig`) it trains, with the
+train stage's options and as many controllers as there are clusters, an ensemble (the
+single RNN and controllers trained like it from other seeds) and a random partition (a
+classifier of random labels, with the cluster sizes, and one controller per part of the
+training instances it sends there). The evaluate stage compares both with the paper's
+policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.data import instance_rng
+from stlsynth.models import DeepSetsClassifier
+from stlsynth.results import AblationResult, ControllerTraining
+from stlsynth.rundir import RunDir, locked
+from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
+from stlsynth.stages.classify import labelled_optimal
+from stlsynth.stages.common import current_result, drop_stale, require
+from stlsynth.stages.policies import cluster_count, policy_keys
+from stlsynth.stages.training import ControllerJob, train_controllers
+from stlsynth.train import fit_classifier, split_by_cluster
+
+__all__ = ["STAGE", "describe", "random_labels", "run"]
+
+
+def run(
+    config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
+) -> AblationResult | None:
+    """Train the ablation's controllers and classifier; None (nothing done) unless
+    ``ablation.enabled``.
+
+    Writes ``rundir.controller("ensemble", j)`` for ``j = 2..K`` (member 1 is the single
+    RNN), ``rundir.classifier("random")``, ``rundir.controller("random", c)`` and the
+    summary. Every network resumes from its checkpoint. ``progress`` makes one bar per
+    network.
+    """
+    if not config.ablation.enabled:
+        return None
+    return _ablate(config, RunDir(rundir), force=force, progress=progress)
+
+
+@locked()
+def _ablate(
+    config: ExperimentConfig, rundir: RunDir, *, force: bool, progress: Bars | None
+) -> AblationResult:
+    """:func:`run` of an enabled ablation, holding the folder's lock."""
+    key = stage_key(config, "ablation")
+    if not force and (done := current_result(rundir, "ablation", AblationResult, key)):
+        return done
+    require(rundir.controller("single"), "train")
+    n_c = cluster_count(rundir, keys=policy_keys(config))
+    optimal, clusters = labelled_optimal(config, rundir)
+    labels = random_labels(clusters, config.train.controller.seed)
+    classifier, val_accuracy = _random_classifier(
+        config, rundir, (optimal.x0, optimal.params, labels), key, force, progress
+    )
+    cfg = config.train
+    inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
+    parts = split_by_cluster(classifier, inst.x0, inst.params)
+    jobs = [
+        ControllerJob(
+            f"ensemble-{j}",
+            config.scenario,
+            inst.x0,
+            inst.params,
+            dataclasses.replace(cfg.controller, seed=cfg.controller.seed + j - 1),
+            rundir.controller("ensemble", j),
+            key,
+        )
+        for j in range(2, n_c + 1)
+    ]
+    for c, idx in enumerate(parts, start=1):
+        idx = idx if len(idx) else np.arange(cfg.n_train)  # as the train stage does
+        path = rundir.controller("random", c)
+        jobs.append(
+            ControllerJob(
+                f"random-cluster-{c}",
+                config.scenario,
+                inst.x0[idx],
+                inst.params[idx],
+                cfg.controller,
+                path,
+                key,
+            )
+        )
+    rows: dict[str, ControllerTraining] = {}
+    for job in jobs:
+        drop_stale(job.checkpoint, key, force=force)
+    for name, row in train_controllers(rundir, jobs, cfg.n_workers, progress):
+        rows[name] = row
+    result = AblationResult(
+        config_hash=key,
+        controllers=rows,
+        random_sizes=tuple(len(p) for p in parts),
+        random_label_counts=tuple(np.bincount(labels[labels >= 0], minlength=n_c).tolist()),
+        classifier_val_accuracy=val_accuracy,
+    )
+    rundir.write_json(rundir.summary("ablation"), result.to_json())
+    return result
+
+
+def random_labels(clusters: np.ndarray, seed: int) -> np.ndarray:
+    """The cluster labels (N,) shuffled among the labelled instances (-1: left out, kept),
+    so each random label has as many instances as its cluster."""
+    out = clusters.copy()
+    keep = np.flatnonzero(clusters >= 0)
+    out[keep] = instance_rng(seed, "ablation-labels", 0).permutation(clusters[keep])
+    return out
+
+
+def _random_classifier(
+    config: ExperimentConfig,
+    rundir: RunDir,
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+    key: str,
+    force: bool,
+    progress: Bars | None,
+) -> tuple[DeepSetsClassifier, float]:
+    """The classifier of ``data = (x0, params, labels)``, the optimal instances and their
+    random labels (trained, or resumed), and its held-out accuracy."""
+    x0, params, labels = data
+    path = rundir.classifier("random")
+    drop_stale(path, key, force=force)
+    keep = labels >= 0
+    with progress_bar(progress, "random classifier", "epoch") as bar:
+        model, log = fit_classifier(
+            x0[keep],
+            params[keep],
+            labels[keep],
+            config.classify,
+            checkpoint=path,
+            config_hash=key,
+            progress=epoch_callback(bar),
+            environment=config.scenario.build().environment(),
+        )
+    rundir.write(rundir.log("random-classifier"), log.to_json_lines().encode())
+    return model, float(log.epochs[-1].val_accuracy)
+
+
+def describe(result: AblationResult | None, config: ExperimentConfig, rundir: RunDir) -> str:
+    """What the command line says of the ablation."""
+    if result is None:
+        return "ablation.enabled is false in this configuration: nothing to do"
+    lines = [
+        f"random partition: {list(result.random_sizes)} training instances per part "
+        f"(classifier held-out accuracy {result.classifier_val_accuracy:.3f})"
+    ]
+    lines += [
+        f"{name}: {row.n_instances} instances, {row.train_time_s:.1f} s, "
+        f"satisfied {row.final_satisfied:.3f} (training set)"
+        for name, row in result.controllers.items()
+    ]
+    return "\n".join(lines)
+
+
+STAGE = Stage(
+    name="ablation",
+    help="train an ensemble and a random partition beside the clusters (beyond the paper)",
+    description="Train as many controllers as there are clusters from other seeds on all "
+    "instances, and on a random partition with a classifier of random labels.",
+    run=run,
+    describe=describe,
+    folder_help="run folder with trained controllers",
+    force_help="retrain from scratch",
+)
