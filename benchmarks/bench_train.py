@@ -8,9 +8,15 @@
    (the clustered controllers share the 48 000 instances, plus the single one: 2 x 30 epochs).
 3. The exact fraction satisfied on held-out instances after the same epochs at batch 8, 64
    and 256, at the paper's learning rate (0.01) and at 0.003 (same seed).
+4. Candidate rollout kernels against today's eager rollout, at batch 64 and 256, in the
+   same process: ``torch.compile`` of the closed-loop rollout (controller and system over
+   the horizon; the robustness stays eager, since its parameter checks read tensor values
+   and break the graph), with its compile time, its ``speedup`` and the largest gradient
+   difference from eager (float32 rounding).
 
 Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]
-[--device cpu|cuda]`` (``cuda``: every measurement on the GPU, where torch sees one).
+[--device cpu|cuda] [--kernels-only]`` (``cuda``: every measurement on the GPU, where torch
+sees one; ``--kernels-only``: item 4 alone).
 """
 
 from __future__ import annotations
@@ -27,8 +33,11 @@ from stlsynth.stl import Smooth, robustness
 from stlsynth.train import ControllerOptions, fit_controller
 
 
-def throughput(sc: ReachViaTransit, batch: int, steps: int, device: str = "cpu") -> float:
-    """Instance rollouts per second of full training steps at ``batch`` on ``device``."""
+def throughput(
+    sc: ReachViaTransit, batch: int, steps: int, device: str = "cpu", kernel: str = "eager"
+) -> float:
+    """Instance rollouts per second of full training steps at ``batch`` on ``device``;
+    ``kernel``: ``"eager"`` (today's rollout) or ``"compile"`` (``torch.compile`` of it)."""
     inst = sc.instances(0, "bench", range(batch))
     x0 = torch.as_tensor(inst.x0, dtype=torch.float32, device=device)
     p = torch.as_tensor(inst.params, dtype=torch.float32, device=device)
@@ -41,8 +50,13 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int, device: str = "cpu")
     opt = torch.optim.Adam(ctl.parameters(), lr=1e-2)
     spec = sc.spec(p)
 
+    def closed_loop(x0: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return rollout(ctl, sc.system, x0, p, sc.horizon)
+
+    roll = torch.compile(closed_loop) if kernel == "compile" else closed_loop
+
     def step() -> None:
-        X, U = rollout(ctl, sc.system, x0, p, sc.horizon)
+        X, U = roll(x0, p)
         loss = (
             -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
         )
@@ -65,6 +79,49 @@ def throughput(sc: ReachViaTransit, batch: int, steps: int, device: str = "cpu")
     return batch * steps / (time.perf_counter() - t0)
 
 
+def kernel_comparison(sc: ReachViaTransit, batch: int, steps: int, device: str) -> dict:
+    """Eager and compiled training throughput at ``batch``, alternated in one process,
+    with the compile time and the largest gradient difference between the two."""
+    t0 = time.perf_counter()
+    throughput(sc, batch, 1, device, "compile")  # compiles (and warms) the kernel
+    compile_s = time.perf_counter() - t0
+    eager = max(throughput(sc, batch, steps, device) for _ in range(2))
+    compiled = max(throughput(sc, batch, steps, device, "compile") for _ in range(2))
+    return {
+        "bench": "train_kernel",
+        "batch": batch,
+        "device": device,
+        "baseline": "eager rollout",
+        "candidate": "torch.compile(rollout)",
+        "eager_rollouts_per_s": round(eager, 1),
+        "candidate_rollouts_per_s": round(compiled, 1),
+        "speedup": round(compiled / eager, 2),
+        "compile_s": round(compile_s, 1),
+        "max_grad_difference": gradient_difference(sc, batch, device),
+    }
+
+
+def gradient_difference(sc: ReachViaTransit, batch: int, device: str) -> float:
+    """The largest difference between the eager and compiled loss gradients, same weights."""
+    inst = sc.instances(0, "bench", range(batch))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32, device=device)
+    p = torch.as_tensor(inst.params, dtype=torch.float32, device=device)
+    torch.manual_seed(0)
+    ctl = RNNController.for_system(sc.system, ControllerOptions(seed=0), p.shape[2]).to(device)
+    ctl.fit_normalization(x0, p)
+    spec = sc.spec(p)
+
+    def grads(roll) -> list[torch.Tensor]:
+        X, U = roll(ctl, sc.system, x0, p, sc.horizon)
+        loss = (
+            -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
+        )
+        return torch.autograd.grad(loss, list(ctl.parameters()))
+
+    eager, compiled = grads(rollout), grads(torch.compile(rollout))
+    return max(float((a - b).abs().max()) for a, b in zip(eager, compiled, strict=True))
+
+
 def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float:
     inst = sc.instances(0, "bench-test", range(n))
     with torch.no_grad():
@@ -79,9 +136,14 @@ def main() -> None:
     parser.add_argument("--epochs-compare", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--kernels-only", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sc = ReachViaTransit()
+    for batch in (64, 256):
+        print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
+    if args.kernels_only:
+        return
     rates = {}
     for batch, steps in ((8, 300), (64, 100), (256, 40)):
         rates[batch] = throughput(sc, batch, steps, args.device)

@@ -27,6 +27,7 @@ actually flown.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -564,12 +565,14 @@ def fly(
     moving: MovingObstacles | None = None,
     control_noise: ControlNoise | None = None,
     solver: ShrinkingHorizon | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Flights:
     """Fly ``policy`` through a :class:`Runtime` on every instance, the plant being the
     scenario's system (plus ``noise`` on the state and ``control_noise`` on the controls,
     if given), one control step at a time, in a world whose obstacles move as ``moving``
     says (if given). ``solver``: the backup's
-    shrinking-horizon solver, shared by every instance (built here when needed)."""
+    shrinking-horizon solver, shared by every instance (built here when needed);
+    ``progress(done, total)`` is called after each episode."""
     if noise is not None and len(noise.std) not in (0, scenario.system.n_x):
         raise SignalError(
             f"noise.std must have {scenario.system.n_x} entries (one per state component), "
@@ -578,16 +581,14 @@ def fly(
     if solver is None and backup is not None and backup.solve_seconds > 0:
         solver = ShrinkingHorizon(scenario, backup.solve_seconds)
     world = _World(scenario, instances, noise, moving, control_noise)
-    episodes = [
-        _episode(
-            Runtime(
-                policy, scenario, instances.params[i], instances.x0[i], backup=backup, solver=solver
-            ),
-            world,
-            i,
+    episodes = []
+    for i in range(len(instances.x0)):
+        runtime = Runtime(
+            policy, scenario, instances.params[i], instances.x0[i], backup=backup, solver=solver
         )
-        for i in range(len(instances.x0))
-    ]
+        episodes.append(_episode(runtime, world, i))
+        if progress is not None:
+            progress(i + 1, len(instances.x0))
     return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from stlsynth.runtime import (
     fly_open_loop,
 )
 from stlsynth.scenarios import Scenario
-from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.base import Bars, Folder, Stage, progress_bar
 from stlsynth.stages.common import current_result
 from stlsynth.stages.policies import load_policy, policy_keys
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
@@ -83,7 +84,7 @@ def run(
         flown=None,
     )
     if cfg.flown:
-        flown, flights = _flown(config, scenario, chosen, test, infeasible)
+        flown, flights = _flown(config, scenario, chosen, test, infeasible, progress)
         result = dataclasses.replace(result, flown=flown)
         rundir.write_npz(rundir.flights, flights, key)
     else:
@@ -136,6 +137,7 @@ def _flown(
     chosen: dict[str, Policy],
     test: Instances,
     infeasible: np.ndarray | None,
+    progress: Bars | None = None,
 ) -> tuple[Flown, dict[str, np.ndarray]]:
     """The single, clustered and refined policies flown step by step on the first
     ``evaluate.flown`` test instances, with the backup if configured, in the world of the
@@ -145,7 +147,7 @@ def _flown(
     cfg = config.evaluate
     n = cfg.flown
     first = Instances(test.x0[:n], test.params[:n], test.index[:n])
-    rows = _flights(cfg, scenario, chosen, first)
+    rows = _flights(cfg, scenario, chosen, first, progress)
     no_cluster = np.full(n, -1)
     scored = {}
     for k, f in rows.items():
@@ -179,10 +181,14 @@ def _flown(
 
 
 def _flights(
-    cfg: EvaluateConfig, scenario: Scenario, chosen: dict[str, Policy], first: Instances
+    cfg: EvaluateConfig,
+    scenario: Scenario,
+    chosen: dict[str, Policy],
+    first: Instances,
+    progress: Bars | None,
 ) -> dict[str, Flights]:
     """Every flown row by name: ``<policy>_flown``, ``<policy>_backup`` and, in a
-    disturbed world, ``<policy>_open_loop``."""
+    disturbed world, ``<policy>_open_loop``; one bar of ``progress`` each."""
     noise = ProcessNoise(cfg.noise_std, cfg.seed) if cfg.noise_std else None
     moving = MovingObstacles(cfg.moving_speed, cfg.moving_start, seed=cfg.seed)
     moving = moving if cfg.moving_speed else None
@@ -191,17 +197,20 @@ def _flights(
     solver = ShrinkingHorizon(scenario, guard.solve_seconds) if guard.solve_seconds else None
     world = {"noise": noise, "moving": moving, "control_noise": actuator}
     rows = {}
+
+    def flown(row: str, policy: Policy, **how: Any) -> None:
+        with progress_bar(progress, row, "episode") as bar:
+            rows[row] = fly(policy, scenario, first, progress=bar.update, **how)
+
     for name in ("single", "clustered", "clustered_refined"):
         if name not in chosen:
             continue
-        rows[f"{name}_flown"] = fly(chosen[name], scenario, first, **world)
+        flown(f"{name}_flown", chosen[name], **world)
         if any(v is not None for v in world.values()):
             nominal = fly(chosen[name], scenario, first)
             rows[f"{name}_open_loop"] = fly_open_loop(nominal.U, scenario, first, **world)
         if cfg.backup and (name != "single" or solver is not None):
-            rows[f"{name}_backup"] = fly(
-                chosen[name], scenario, first, backup=guard, solver=solver, **world
-            )
+            flown(f"{name}_backup", chosen[name], backup=guard, solver=solver, **world)
     return rows
 
 
