@@ -389,3 +389,15 @@ def test_training_on_cuda_gives_the_cpus_weights_within_float32_rounding():
     b, _ = _fit(sc, x0, params, gpu)
     for p, q in zip(a.parameters(), b.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
+
+
+def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float32_rounding():
+    # The same arithmetic, fused and reordered by the compiler: float32 rounding apart.
+    sc = ReachBox()
+    x0, params = sc.sample(32, 0)
+    eager = ControllerOptions(epochs=1, batch_size=16, hidden=8)
+    a, log_a = _fit(sc, x0, params, eager)
+    b, log_b = _fit(sc, x0, params, replace(eager, compile=True))
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
+    assert log_b.epochs[0].loss == pytest.approx(log_a.epochs[0].loss, rel=1e-4)

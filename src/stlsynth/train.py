@@ -61,6 +61,7 @@ __all__ = [
     "load_module",
     "load_policy",
     "lr_scale",
+    "rollout_kernel",
     "save_module",
     "split_by_cluster",
     "training_device",
@@ -144,6 +145,9 @@ class ControllerOptions:
     ``"package.module:Class"`` (see :func:`~stlsynth.models.controller_class`).
     ``device``: where the controller trains, ``"cpu"``, ``"cuda"`` (refused where torch sees
     no CUDA device) or ``"auto"`` (CUDA where there is one); see :func:`training_device`.
+    ``compile``: the training rollouts (controller and system over the horizon, forward
+    and backward) run as one ``torch.compile`` kernel, compiled at the first batch (it
+    needs a C++ compiler on the CPU); the same values within float32 rounding.
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -161,6 +165,7 @@ class ControllerOptions:
     warmup_epochs: float = option(0.0, at_least(0))
     controller_class: str = option("RNNController", omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
+    compile: bool = option(False, omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
@@ -502,7 +507,8 @@ def fit_controller(
         if normalize:
             model.fit_normalization(*data)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-        run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name)
+        roll = rollout_kernel(model, scenario, options.compile)
+        run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
         log = _train_epochs(model, opt, options.epochs, run, saving)
         return model.to("cpu"), log
 
@@ -536,6 +542,19 @@ def _legacy_arguments(scenario: Any, x0: Any, params: Any, options: Any) -> tupl
     return model, scenario, x0, params, options
 
 
+def rollout_kernel(
+    model: Controller, scenario: Any, compiled: bool
+) -> Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """``(x0, params) -> (X, U)``: ``model``'s closed-loop rollout over the scenario's
+    horizon (:func:`~stlsynth.models.rollout`), as a ``torch.compile`` kernel if
+    ``compiled``."""
+
+    def closed_loop(x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return rollout(model, scenario.system, x0, params, scenario.horizon)
+
+    return torch.compile(closed_loop) if compiled else closed_loop
+
+
 def _controller_epoch(
     model: Controller,
     opt: torch.optim.Optimizer,
@@ -543,6 +562,7 @@ def _controller_epoch(
     data: tuple[torch.Tensor, torch.Tensor],
     options: ControllerOptions,
     name: str,
+    roll: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     epoch: int,
 ) -> EpochLog:
     """One epoch of Algorithm 4 on ``data = (X0, P)``; its log (exact scores after it)."""
@@ -558,7 +578,7 @@ def _controller_epoch(
             for group in opt.param_groups:
                 group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
         b = torch.as_tensor(perm[lo : lo + options.batch_size], device=X0.device)
-        X, U = rollout(model, scenario.system, X0[b], P[b], scenario.horizon)
+        X, U = roll(X0[b], P[b])
         rho = robustness(scenario.spec(P[b]), X, sem)
         cost = scenario.control_cost(U, options.control_eps)
         loss = -rho.mean() + scenario.gamma * cost.mean()
