@@ -273,7 +273,7 @@ def test_a_value_of_the_wrong_nesting_is_refused_naming_it(tmp_path, text, messa
     [
         ({"scenario": {"\n": 0}}, "scenario.\\n: unknown key (known: R, "),
         ({"solve": {"a\nb": 1}}, "solve.a\\nb: unknown key (known: batched, "),
-        ({"x\ny": {}}, "x\\ny: unknown section (known: classify, "),
+        ({"x\ny": {}}, "x\\ny: unknown section (known: ablation, classify, "),
     ],
 )
 def test_unknown_keys_with_control_characters_are_named_on_one_line(data, message):
@@ -476,7 +476,7 @@ def test_the_enumeration_reaches_every_section_and_the_issues_keys():
     sections = {".".join(p) for p, _ in _sections()}
     assert sections == {
         "scenario", "solve", "solve.ipopt", "solve.batched", "cluster", "classify", "train",
-        "refine", "evaluate",
+        "refine", "ablation", "evaluate",
     }  # fmt: skip
     assert {"solve.seed", "train.threads", "classify.hidden_a", "train.control_eps",
             "train.finetune_lr", "scenario.init_speed", "scenario.R", "scenario.clearance",

@@ -287,7 +287,7 @@ def test_the_onnx_runtime_refuses_a_bad_state_naming_it(policies, instances, tmp
     from stlsynth.export import to_onnx
     from stlsynth.runtime import OnnxRuntime
 
-    x0, params = instances
+    _, params = instances
     path = to_onnx(policies["switch"], tmp_path / "p.onnx", n_x=5, n_param=3)
     runtime = OnnxRuntime(path, SCENARIO, params[0].numpy())
     with pytest.raises(SignalError, match=r"state x must have shape \(5,\), got \(6,\)"):

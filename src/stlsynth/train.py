@@ -466,7 +466,7 @@ def fit_controller(
     """Algorithm 4: train a controller on instances by BPTT through the dynamics.
 
     Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (eq. (16)), the
-    smooth temperature following the schedule; Adam with gradient clipping; seeded first.
+    smooth temperature following the schedule; Adam, clipped gradients; seeded first.
 
     Parameters
     ----------
@@ -479,24 +479,23 @@ def fit_controller(
     x0, params
         Training instances (N, n_x), (N, N_rows, width).
     options
-        Hyperparameters (``hidden`` and ``cell`` are the model's business, not read here).
+        Hyperparameters (``hidden`` and ``cell`` are the model's, not read here).
     normalize
         Fit the model's input statistics on ``x0, params`` first (``fit_normalization``);
         ``False`` keeps the model's own, as fine-tuning does.
     checkpoint
-        File saved after every epoch and resumed from (of the model's architecture).
+        File saved after every epoch and resumed from.
     config_hash
         Stored in the checkpoint; a checkpoint of another configuration is refused.
     name
-        Seeds the epoch shuffles, so different controllers see different orders.
+        Seeds the epoch shuffles (different controllers see different orders).
     progress
         Called as ``progress(epoch, epochs, info)`` after every epoch.
 
     Returns
     -------
     tuple
-        ``model`` (back on the CPU after training on ``options.device``) and its
-        :class:`TrainLog` (exact robustness and fraction satisfied after every epoch).
+        ``model`` (back on the CPU) and its :class:`TrainLog` (scores after each epoch).
     """
     if not isinstance(model, Controller):
         model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)

@@ -32,7 +32,7 @@ from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, best_result, error_status
 from stlsynth.validation import MAX_C_INT, at_least, at_most, option, positive
 
-__all__ = ["IpoptOptions", "IpoptSolver", "Nlp"]
+__all__ = ["IpoptOptions", "IpoptSolver", "Nlp", "ipopt_settings"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,17 @@ class Nlp:
     epigraph_guess: Any
 
 
+def ipopt_settings(options: IpoptOptions) -> dict[str, Any]:
+    """IPOPT's own options for ``options``: silent, its iteration limit and tolerances."""
+    return {
+        "print_level": 0,
+        "sb": "yes",
+        "max_iter": options.max_iter,
+        "tol": options.tol,
+        "acceptable_tol": options.acceptable_tol,
+    }
+
+
 def _dynamics(system: System, X: Any, U: Any, x0: Any) -> list:
     """The shooting constraints ``X[0] = x0`` and ``X[k+1] = f(X[k], U[k])``, as columns."""
     g = [X[0, :].T - x0]
@@ -161,17 +172,8 @@ class IpoptSolver(Solver):
 
     def _ipopt(self, nlp: dict) -> Any:
         """IPOPT on ``nlp``, silent, with the options' iteration limit and tolerances."""
-        opt = self.options
-        ipopt = {
-            "print_level": 0,
-            "sb": "yes",
-            "max_iter": opt.max_iter,
-            "tol": opt.tol,
-            "acceptable_tol": opt.acceptable_tol,
-        }
-        return casadi.nlpsol(
-            "stl_ocp", "ipopt", nlp, {"expand": True, "print_time": False, "ipopt": ipopt}
-        )
+        options = {"expand": True, "print_time": False, "ipopt": ipopt_settings(self.options)}
+        return casadi.nlpsol("stl_ocp", "ipopt", nlp, options)
 
     @property
     def nlp(self) -> Nlp:

@@ -22,7 +22,7 @@ import torch
 
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
-from stlsynth.trajopt.ipopt import IpoptOptions
+from stlsynth.trajopt.ipopt import IpoptOptions, ipopt_settings
 
 __all__ = ["ShrinkingHorizon", "ShrinkingSolution"]
 
@@ -73,14 +73,7 @@ class ShrinkingHorizon:
         nlp = {"x": casadi.vertcat(casadi.vec(X), casadi.vec(U)), "f": f}
         nlp["p"] = casadi.vertcat(x0, casadi.vec(P), casadi.vec(D))
         nlp["g"] = casadi.vertcat(*g)
-        ipopt = {
-            "print_level": 0,
-            "sb": "yes",
-            "max_iter": opt.max_iter,
-            "tol": opt.tol,
-            "acceptable_tol": opt.acceptable_tol,
-            "max_wall_time": self.seconds,
-        }
+        ipopt = {**ipopt_settings(opt), "max_wall_time": self.seconds}
         options = {"expand": True, "print_time": False, "ipopt": ipopt}
         solver = casadi.nlpsol("shrinking_horizon", "ipopt", nlp, options)
         lo, hi = np.asarray(sc.system.u_min, float), np.asarray(sc.system.u_max, float)
