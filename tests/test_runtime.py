@@ -195,7 +195,11 @@ def test_flying_under_noise_moves_the_states_by_the_noise_and_zero_noise_changes
         fly(policies["single"], SCENARIO, inst, noise=ProcessNoise((0.1, 0.1)))
 
 
-def test_the_shrinking_horizon_keeps_the_steps_flown_and_its_plan_is_the_models(solver):
+def test_the_shrinking_horizon_keeps_the_steps_flown_and_its_plan_is_the_models():
+    from stlsynth.trajopt.shrinking import ShrinkingHorizon
+
+    # Time enough to converge on any machine: the checks are IPOPT's constraint tolerance.
+    solver = ShrinkingHorizon(SCENARIO, seconds=120.0)
     # Zero controls for 5 steps under a push the model does not know, then the solve from
     # there: its trajectory starts with the states measured (the deviation parameter makes
     # them consistent with the dynamics) and follows the model from the current state.

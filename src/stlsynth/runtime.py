@@ -299,8 +299,8 @@ class Runtime:
     def _solve(self, best: _Prediction, state: Tensor) -> _Prediction:
         """The shrinking-horizon plan from ``state``, warm-started from ``best``."""
         visited = torch.cat(self._visited).double().numpy()
-        applied = torch.cat(self._applied).double().numpy() if self._applied else None
-        applied = applied if applied is not None else np.zeros((0, self.scenario.system.n_u))
+        n_u = self.scenario.system.n_u
+        applied = torch.cat(self._applied or [torch.zeros(0, n_u)]).double().numpy()
         solution = self._solver.solve(
             visited, applied, self._params[0].double().numpy(), best.controls.double().numpy()
         )
@@ -581,15 +581,12 @@ def fly(
     if solver is None and backup is not None and backup.solve_seconds > 0:
         solver = ShrinkingHorizon(scenario, backup.solve_seconds)
     world = _World(scenario, instances, noise, moving, control_noise)
-    episodes = []
-    for i in range(len(instances.x0)):
-        runtime = Runtime(
-            policy, scenario, instances.params[i], instances.x0[i], backup=backup, solver=solver
-        )
-        episodes.append(_episode(runtime, world, i))
-        if progress is not None:
-            progress(i + 1, len(instances.x0))
-    return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
+
+    def runtime(i: int) -> Runtime:
+        x0, params = instances.x0[i], instances.params[i]
+        return Runtime(policy, scenario, params, x0, backup=backup, solver=solver)
+
+    return _flights(runtime, world, progress)
 
 
 def fly_open_loop(
@@ -606,10 +603,20 @@ def fly_open_loop(
     ``control_noise`` make, with the monitor of :class:`Runtime` judging each step."""
     controls = np.asarray(controls)
     world = _World(scenario, instances, noise, moving, control_noise)
-    episodes = [
-        _episode(_OpenLoop(scenario, instances.params[i], controls[i]), world, i)
-        for i in range(len(instances.x0))
-    ]
+    return _flights(lambda i: _OpenLoop(scenario, instances.params[i], controls[i]), world)
+
+
+def _flights(
+    runtime: Callable[[int], Runtime | _OpenLoop],
+    world: _World,
+    progress: Callable[[int, int], None] | None = None,
+) -> Flights:
+    """Every instance of ``world`` flown by ``runtime(i)``, ``progress`` told after each."""
+    n, episodes = len(world.instances.x0), []
+    for i in range(n):
+        episodes.append(_episode(runtime(i), world, i))
+        if progress is not None:
+            progress(i + 1, n)
     return Flights(*(np.stack([e[j] for e in episodes]) for j in range(6)))
 
 
