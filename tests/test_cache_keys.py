@@ -59,7 +59,14 @@ LATER = {
 }
 #: Where or how fast work runs. The thread counts are not here: torch's floating-point
 #: results depend on the number of threads.
-NO_RESULTS = {"solve.executor", "solve.workers", "solve.ray_address", "train.workers"}
+NO_RESULTS = {
+    "solve.executor",
+    "solve.workers",
+    "solve.ray_address",
+    "train.workers",
+    "train.executor",
+    "train.ray_address",
+}
 
 
 #: Valid other values of string fields that take names (any text is another ray address).

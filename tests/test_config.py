@@ -221,7 +221,12 @@ def test_an_inline_field_whose_keys_collide_with_its_holder_is_refused():
 
 
 # Free text, or a name looked up in a registry that plugins extend.
-OPEN_STRINGS = {"solve.ray_address", "scenario.name", "train.controller_class"}
+OPEN_STRINGS = {
+    "solve.ray_address",
+    "train.ray_address",
+    "scenario.name",
+    "train.controller_class",
+}
 
 
 def test_every_string_key_with_a_closed_set_of_values_is_a_literal_checked_at_load():

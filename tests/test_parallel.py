@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -19,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.parallel import LocalExecutor, RayExecutor, make_executor
+from stlsynth.parallel import LocalExecutor, RayExecutor, check_reachable, make_executor
 
 pytestmark = pytest.mark.skipif(
     not Path(f"/proc/{os.getpid()}/task").is_dir(), reason="reads processes from Linux /proc"
@@ -318,3 +319,28 @@ def test_one_worker_runs_each_task_here_only_when_its_result_is_asked_for():
         assert list(results) == [(1, 4), (2, 9)] and ran == [1, 2, 3]
     with pytest.raises(ZeroDivisionError):
         list(LocalExecutor(1).map_unordered(lambda x: 1 / x, [(0,)]))
+
+
+def _closed_port():
+    """A local TCP port where nothing listens."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.parametrize("form", ["127.0.0.1:{port}", "ray://127.0.0.1:{port}"])
+def test_an_address_where_nothing_listens_is_refused_in_one_line_naming_the_key(form):
+    address = form.format(port=_closed_port())
+    with pytest.raises(StlsynthError) as err:
+        check_reachable(address, "train.ray_address", timeout=2.0)
+    message = str(err.value)
+    assert message.startswith(f"train.ray_address = {address!r}: no Ray cluster can be reached")
+    assert "\n" not in message
+
+
+def test_an_address_where_something_listens_passes_and_other_forms_are_left_to_ray():
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        check_reachable(f"127.0.0.1:{server.getsockname()[1]}")
+    check_reachable("auto")  # Ray's own lookup of a running cluster

@@ -16,8 +16,9 @@ file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, 
 Every stage's cache key is derived from these classes by :func:`stage_key`: a stage's key
 covers the fields of its own sections and those of the stages before it, except the fields
 declared not to affect the results (where or how fast work runs: ``solve.executor``,
-``solve.workers``, ``solve.ray_address``, ``train.workers``) and the options of a solver not
-in use. Thread counts do count: torch's floating-point results depend on them.
+``solve.workers``, ``solve.ray_address``, ``train.workers``, ``train.executor``,
+``train.ray_address``) and the options of a solver not in use. Thread counts do count:
+torch's floating-point results depend on them.
 """
 
 from __future__ import annotations
@@ -260,6 +261,10 @@ class TrainConfig:
     workers
         Controllers trained at the same time, each in its own process (0 = one per CPU
         core). It changes where they are trained, not what they learn.
+    executor, ray_address
+        Where the controllers of the train, refine and ablation stages train, never what
+        they learn: ``"local"`` (``workers`` processes) or ``"ray"`` (one Ray task each on
+        the cluster at ``ray_address``; ``""`` starts a local one of ``workers`` CPUs).
     """
 
     n_train: int = option(2000, at_least(1))
@@ -270,6 +275,8 @@ class TrainConfig:
     finetune_epochs: int = option(10, at_least(1))
     finetune_lr: float = option(1e-3, positive(), at_most(1e6))
     workers: int = option(0, at_least(0), at_most(1024), affects_results=False)
+    executor: Literal["local", "ray"] = option("local", affects_results=False)
+    ray_address: str = option("", affects_results=False)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")

@@ -10,6 +10,7 @@ import ctypes
 import functools
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ __all__ = [
     "Executor",
     "LocalExecutor",
     "RayExecutor",
+    "check_reachable",
     "die_with_parent",
     "init_worker",
     "make_executor",
@@ -254,18 +256,23 @@ class RayExecutor(Executor):
     Parameters
     ----------
     address
-        Address of an existing Ray cluster (e.g. ``"ray://head:10001"`` or ``"auto"``);
-        empty to start a local one.
+        Address of an existing Ray cluster (``"host:port"``, ``"ray://host:10001"`` or
+        ``"auto"``); empty to start a local one. A ``host:port`` is tried first, so that an
+        address that cannot be reached is refused at once instead of waited on.
     num_cpus
         CPUs of a local cluster (ignored when connecting to an existing one).
+    setting
+        The configuration key that gave ``address``, named in errors.
 
     Raises
     ------
     StlsynthError
-        When Ray is not installed.
+        When Ray is not installed, or the cluster at ``address`` cannot be reached.
     """
 
-    def __init__(self, address: str = "", num_cpus: int | None = None):
+    def __init__(
+        self, address: str = "", num_cpus: int | None = None, setting: str = "ray_address"
+    ):
         try:
             import ray
         except ImportError:
@@ -273,13 +280,19 @@ class RayExecutor(Executor):
                 "the Ray executor needs Ray, which is not installed (pip install 'stlsynth[ray]')"
             ) from None
         self._ray = ray
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
-            if address:
-                kwargs["address"] = address
-            else:
-                kwargs["num_cpus"] = num_cpus
+        if ray.is_initialized():
+            return
+        kwargs: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
+        if address:
+            check_reachable(address, setting)
+            kwargs["address"] = address
+        else:
+            kwargs["num_cpus"] = num_cpus
+        try:
             ray.init(**kwargs, runtime_env={"env_vars": {"OMP_WAIT_POLICY": "passive"}})
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            message = " ".join(str(exc).split())
+            raise StlsynthError(f"{setting} = {address!r}: Ray cannot start: {message}") from None
 
     def starter(self, fn: Callable[..., Any]) -> Callable[[tuple], Any]:
         def run(*args: Any) -> Any:
@@ -296,7 +309,32 @@ class RayExecutor(Executor):
         return self._ray.get(handle)
 
 
-def make_executor(name: str, workers: int = 1, ray_address: str = "") -> Executor:
+def check_reachable(address: str, setting: str = "ray_address", timeout: float = 5.0) -> None:
+    """Refuse a Ray address ``host:port`` (or ``ray://host:port``) where nothing listens.
+
+    Ray itself waits for minutes on such an address. Other forms (``"auto"``) are left
+    to Ray.
+
+    Raises
+    ------
+    StlsynthError
+        When no TCP connection to ``host:port`` opens within ``timeout`` seconds.
+    """
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise StlsynthError(
+            f"{setting} = {address!r}: no Ray cluster can be reached there ({reason})"
+        ) from None
+
+
+def make_executor(
+    name: str, workers: int = 1, ray_address: str = "", setting: str = "ray_address"
+) -> Executor:
     """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`.
 
     Raises
@@ -308,5 +346,5 @@ def make_executor(name: str, workers: int = 1, ray_address: str = "") -> Executo
     if name == "local":
         return LocalExecutor(workers)
     if name == "ray":
-        return RayExecutor(ray_address, num_cpus=workers)
+        return RayExecutor(ray_address, num_cpus=workers, setting=setting)
     raise ValueError(f"unknown executor {name!r} (known: local, ray)")

@@ -4,7 +4,9 @@ progress bars that follow the epochs, the CLI."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import socket
 import subprocess
 
 import numpy as np
@@ -17,6 +19,7 @@ from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train
+from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
 
 from .tiny import STLSYNTH, TINY, copy_folder
 
@@ -98,22 +101,32 @@ class _Bars:
         return Bar()
 
 
+def _train_with(run, tmp_path, name, progress=None, **train_keys):
+    """The models folder of TINY trained with ``train_keys`` in a copy of ``run``."""
+    cfg = config_from_dict({**TINY, "train": {**TINY["train"], **train_keys}})
+    copy = copy_folder(run, tmp_path, name, without=("models", "train.json"))
+    cluster.run(cfg, copy)
+    classify.run(cfg, copy)
+    train.run(cfg, copy, progress=progress)
+    return copy / "models"
+
+
+def _assert_same_weights(a_folder, b_folder, at_least=3):
+    names = sorted(p.name for p in a_folder.glob("*.safetensors"))
+    assert names == sorted(p.name for p in b_folder.glob("*.safetensors"))
+    assert len(names) >= at_least
+    for name in names:
+        a, b = load_file(str(a_folder / name)), load_file(str(b_folder / name))
+        assert a.keys() == b.keys()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+
+
 def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
     paths, bars = {}, {}
     for workers in (1, 2):
-        cfg = config_from_dict({**TINY, "train": {**TINY["train"], "workers": workers}})
-        copy = copy_folder(run, tmp_path, f"w{workers}", without=("models", "train.json"))
-        cluster.run(cfg, copy)
-        classify.run(cfg, copy)
         bars[workers] = _Bars()
-        train.run(cfg, copy, progress=bars[workers])
-        paths[workers] = copy / "models"
-    names = sorted(p.name for p in paths[1].glob("*.safetensors"))
-    assert names == sorted(p.name for p in paths[2].glob("*.safetensors")) and len(names) >= 3
-    for name in names:
-        a, b = load_file(str(paths[1] / name)), load_file(str(paths[2] / name))
-        assert a.keys() == b.keys()
-        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+        paths[workers] = _train_with(run, tmp_path, f"w{workers}", bars[workers], workers=workers)
+    _assert_same_weights(paths[1], paths[2])
     # One bar per controller trained, in either mode, closed, ending at the last epoch.
     trained = {p.stem for p in paths[1].glob("*.safetensors")} - {"classifier"}
     for recorded in bars.values():
@@ -121,6 +134,83 @@ def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
         assert all(u[-1] == (2, 2) for u in recorded.updates.values())
     # In one process the bars move epoch by epoch.
     assert all(u[:2] == [(1, 2), (2, 2)] for u in bars[1].updates.values())
+
+
+def test_ray_training_gives_the_same_weights_as_serial(run, tmp_path):
+    ray = pytest.importorskip("ray")
+    tuned = {"init_from_single": True, "finetune_epochs": 1}  # ships a checkpoint to tune
+    serial = _train_with(run, tmp_path, "serial", workers=1, **tuned)
+    ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
+    try:
+        on_ray = _train_with(run, tmp_path, "ray", executor="ray", workers=2, **tuned)
+    finally:
+        ray.shutdown()
+    _assert_same_weights(serial, on_ray)
+    assert not list(on_ray.parent.glob(".shared-*"))  # the marker is gone
+
+
+def _job(run, tmp_path, name):
+    cfg = config_from_dict(TINY)
+    inst = cfg.scenario.build().instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    checkpoint = tmp_path / name / "single.safetensors"
+    checkpoint.parent.mkdir()
+    options = cfg.train.controller
+    return ControllerJob("single", cfg.scenario, inst.x0, inst.params, options, checkpoint, "k")
+
+
+def test_a_shipped_controller_that_cannot_see_the_run_folder_returns_its_checkpoint(run, tmp_path):
+    here = _job(run, tmp_path, "here")
+    row, log = train_controller(here)
+    unseen = (tmp_path / "nowhere" / ".shared-0", "token")  # a folder the task cannot see
+    away = _job(run, tmp_path, "away")
+    row_away, log_away, weights = train_shipped(ShippedJob.of(away, unseen))
+    assert not away.checkpoint.exists() and weights is not None
+    away.checkpoint.write_bytes(weights)
+    _assert_same_weights(here.checkpoint.parent, away.checkpoint.parent, at_least=1)
+    assert _untimed(row_away) == _untimed(row) and _epochs(log_away) == _epochs(log)
+    # A shipped checkpoint is resumed from: the finished one trains no further epoch.
+    again = train_shipped(ShippedJob.of(away, unseen))
+    assert again[0].epochs == 2 and again[1] == log_away and again[2] == weights
+
+
+def _untimed(row):
+    return dataclasses.replace(row, train_time_s=0.0)
+
+
+def _epochs(log):
+    """An epoch log's JSON lines without their wall times."""
+    epochs = [json.loads(line) for line in log.splitlines()]
+    return [{k: v for k, v in e.items() if k != "wall_time"} for e in epochs]
+
+
+def test_a_shipped_controller_that_sees_the_run_folder_trains_in_place(run, tmp_path):
+    marker = tmp_path / ".shared-1"
+    marker.write_text("token")
+    job = _job(run, tmp_path, "seen")
+    row, _, weights = train_shipped(ShippedJob.of(job, (marker, "token")))
+    assert weights is None and job.checkpoint.is_file() and row.epochs == 2
+
+
+def test_an_unreachable_ray_address_is_one_line_and_exit_2_leaving_the_folder_as_it_was(
+    run, tmp_path
+):
+    pytest.importorskip("ray")
+    copy = copy_folder(run, tmp_path)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    keys = ["train.executor=ray", f"train.ray_address=127.0.0.1:{port}"]
+    sets = [a for k in keys for a in ("--set", k)]
+    proc = subprocess.run(
+        [*STLSYNTH, "train", "--run", str(copy), *sets], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "train.ray_address = '127.0.0.1:" in lines[0], proc.stderr
+    assert "no Ray cluster can be reached" in lines[0]
+    after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert {p: b for p, b in after.items() if p in before} == before
 
 
 def test_train_stage_refuses_an_unknown_set_of_controllers_with_a_value_error(run):

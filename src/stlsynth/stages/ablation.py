@@ -92,7 +92,7 @@ def _ablate(
     rows: dict[str, ControllerTraining] = {}
     for job in jobs:
         drop_stale(job.checkpoint, key, force=force)
-    for name, row in train_controllers(rundir, jobs, cfg.n_workers, progress):
+    for name, row in train_controllers(rundir, jobs, cfg, progress):
         rows[name] = row
     result = AblationResult(
         config_hash=key,

@@ -144,7 +144,7 @@ def _rounds(
             break
         jobs, paths = _round_jobs(config, rundir, inst, labels, paths, r + 1, force)
         trained += [job.checkpoint for job in jobs]
-        for _ in train_controllers(rundir, jobs, config.train.n_workers, progress):
+        for _ in train_controllers(rundir, jobs, config.train, progress):
             pass
     return rounds, snapshots, trained
 

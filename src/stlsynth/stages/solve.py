@@ -123,7 +123,9 @@ def _solve_pending(
     tasks = [(config.scenario, config.solve, store.shard_items(s)) for s in pending]
     cfg = config.solve
     own = executor is None
-    executor = executor or make_executor(cfg.executor, cfg.n_workers, cfg.ray_address)
+    executor = executor or make_executor(
+        cfg.executor, cfg.n_workers, cfg.ray_address, "solve.ray_address"
+    )
     try:
         for i, arrays in executor.map_unordered(solve_shard, tasks):
             store.write(pending[i], arrays)

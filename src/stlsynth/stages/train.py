@@ -79,7 +79,7 @@ def run(
     sizes = tuple(len(p) for p in parts)
     todo = _todo(config, rundir, inst, parts, controllers, rows, key, force)
     for wave in _waves(todo, cfg.init_from_single):
-        for name, row in train_controllers(rundir, wave, cfg.n_workers, progress):
+        for name, row in train_controllers(rundir, wave, cfg, progress):
             rows[name] = row
             rundir.write_json(rundir.summary("train"), TrainResult(key, rows, sizes).to_json())
     result = TrainResult(key, rows, sizes)

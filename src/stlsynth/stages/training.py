@@ -1,15 +1,25 @@
-"""The training of a set of controllers, shared by the train and refine stages: in this
-process, or in worker processes of a :class:`~stlsynth.parallel.LocalExecutor`.
+"""The training of a set of controllers, shared by the train, refine and ablation stages:
+in this process, in worker processes of a :class:`~stlsynth.parallel.LocalExecutor`, or as
+tasks of a :class:`~stlsynth.parallel.RayExecutor`.
 
 Each controller is one :class:`ControllerJob`, a pure function of its fields (seeded), so
 its weights are the same wherever and in whatever order it trains. In worker processes a
 controller reports progress through its checkpoint, which it rewrites after every epoch:
 the bars here follow the epoch in its header.
+
+A Ray task may run on a machine that does not see the run folder. It is sent the bytes of
+the controller's checkpoint (to resume from) and of the one it fine-tunes, and checks a
+marker file to tell whether it sees the folder: then it trains in place, as a local worker
+does; otherwise in a folder of its own, and returns its final checkpoint's bytes, which are
+written here (a controller interrupted there starts again from its last checkpoint here).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import secrets
+import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,16 +27,17 @@ from pathlib import Path
 import numpy as np
 
 from stlsynth.checkpoints import checkpoint_meta, load_module
-from stlsynth.config import ScenarioConfig
+from stlsynth.config import ScenarioConfig, TrainConfig
+from stlsynth.data import atomic_write_bytes
 from stlsynth.models import Controller, controller_class
-from stlsynth.parallel import LocalExecutor
+from stlsynth.parallel import Executor, LocalExecutor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
 from stlsynth.train import ControllerOptions, fit_controller, training_device
 
-__all__ = ["ControllerJob", "train_controller", "train_controllers"]
+__all__ = ["ControllerJob", "ShippedJob", "train_controller", "train_controllers", "train_shipped"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,11 +117,11 @@ def train_controller(
 def train_controllers(
     rundir: RunDir,
     jobs: Sequence[ControllerJob],
-    workers: int,
+    train: TrainConfig,
     progress: Bars | None = None,
 ) -> Iterator[tuple[str, ControllerTraining]]:
-    """Train independent controllers, up to ``workers`` at a time; yield ``(name, row)``
-    as each finishes, once its epoch log is recorded in ``rundir``.
+    """Train independent controllers where ``train`` says; yield ``(name, row)`` as each
+    finishes, once its epoch log (and its checkpoint, from a Ray task) is in ``rundir``.
 
     Parameters
     ----------
@@ -118,28 +129,45 @@ def train_controllers(
         Where the epoch logs go (``rundir.log(job.name)``).
     jobs
         The controllers.
-    workers
-        Processes; with 1, or a single job, they train one after the other here.
+    train
+        Its ``executor``, ``workers`` and ``ray_address``: with ``"local"`` and one worker,
+        or a single job, they train one after the other here.
     progress
         Makes one bar per controller, counting epochs.
+
+    Raises
+    ------
+    StlsynthError
+        When ``train.executor`` is ``"ray"`` and the cluster cannot be reached.
     """
     with contextlib.ExitStack() as stack:
         bars = {j.name: stack.enter_context(progress_bar(progress, j.name, "epoch")) for j in jobs}
-        if workers <= 1 or len(jobs) <= 1:
+        local = train.executor == "local"
+        if local and (train.n_workers <= 1 or len(jobs) <= 1):
             results = ((job, train_controller(job, bars[job.name])) for job in jobs)
+        elif local:
+            pool = stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
+            results = _elsewhere(jobs, pool, bars)
         else:
-            results = _in_workers(jobs, min(workers, len(jobs)), bars)
+            address, workers = train.ray_address, train.n_workers
+            pool = make_executor("ray", workers, address, "train.ray_address")
+            marker = stack.enter_context(_marker(rundir))
+            results = _elsewhere(jobs, stack.enter_context(pool), bars, marker)
         for job, (row, lines) in results:
             rundir.write(rundir.log(job.name), lines.encode())
             bars[job.name].update(row.epochs, job.options.epochs)
             yield job.name, row
 
 
-def _in_workers(
-    jobs: Sequence[ControllerJob], workers: int, bars: dict[str, Progress]
+def _elsewhere(
+    jobs: Sequence[ControllerJob],
+    pool: Executor,
+    bars: dict[str, Progress],
+    marker: tuple[Path, str] | None = None,
 ) -> Iterator[tuple[ControllerJob, tuple[ControllerTraining, str]]]:
-    """Train ``jobs`` in ``workers`` processes, largest first (so that the longest does not
-    start last), the bars following their checkpoints."""
+    """Train ``jobs`` in ``pool``'s workers, largest first (so that the longest does not
+    start last), the bars following their checkpoints; with a ``marker``, as
+    :class:`ShippedJob` tasks."""
     order = sorted(jobs, key=lambda j: -len(j.x0))
 
     def follow() -> None:
@@ -148,7 +176,85 @@ def _in_workers(
             if epoch:
                 bars[job.name].update(epoch, job.options.epochs)
 
-    with LocalExecutor(workers) as pool:
-        tasks = [(job,) for job in order]
-        for i, result in pool.map_unordered(train_controller, tasks, while_waiting=follow):
-            yield order[i], result
+    if marker is None:
+        tasks = pool.map_unordered(train_controller, [(j,) for j in order], while_waiting=follow)
+        yield from ((order[i], result) for i, result in tasks)
+        return
+    shipped = [(ShippedJob.of(job, marker),) for job in order]
+    for i, (row, lines, weights) in pool.map_unordered(
+        train_shipped, shipped, while_waiting=follow
+    ):
+        if weights is not None:
+            atomic_write_bytes(order[i].checkpoint, weights)
+        yield order[i], (row, lines)
+
+
+@contextlib.contextmanager
+def _marker(rundir: RunDir) -> Iterator[tuple[Path, str]]:
+    """A file in ``rundir`` holding a random token, removed afterwards: a task that reads
+    the token there sees the run folder."""
+    rundir.path.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_hex(16)
+    path = rundir.path / f".shared-{token[:8]}"
+    path.write_text(token)
+    try:
+        yield path, token
+    finally:
+        path.unlink(missing_ok=True)
+
+
+@dataclass(frozen=True, eq=False)
+class ShippedJob:
+    """A :class:`ControllerJob` with the bytes of the files it reads, for a task on a
+    machine that may not see the run folder.
+
+    Attributes
+    ----------
+    job
+        The controller.
+    checkpoint
+        Its checkpoint's bytes (None: there is none yet).
+    init
+        The bytes of ``job.init`` (None where ``job.init`` is None).
+    marker
+        A file of the run folder and the token it holds.
+    """
+
+    job: ControllerJob
+    checkpoint: bytes | None
+    init: bytes | None
+    marker: tuple[Path, str]
+
+    @classmethod
+    def of(cls, job: ControllerJob, marker: tuple[Path, str]) -> ShippedJob:
+        """``job`` with its files' bytes."""
+        saved = job.checkpoint.read_bytes() if job.checkpoint.is_file() else None
+        init = None if job.init is None else job.init.read_bytes()
+        return cls(job, saved, init, marker)
+
+
+def train_shipped(shipped: ShippedJob) -> tuple[ControllerTraining, str, bytes | None]:
+    """Train a shipped controller (a Ray task): in place where its marker is seen, else in a
+    folder of its own.
+
+    Returns
+    -------
+    tuple
+        Its row of ``train.json``, its epoch log as JSON lines, and its final checkpoint's
+        bytes (None when it trained in place).
+    """
+    path, token = shipped.marker
+    with contextlib.suppress(OSError):
+        if path.read_text() == token:
+            return (*train_controller(shipped.job), None)
+    with tempfile.TemporaryDirectory() as folder:
+        job = shipped.job
+        checkpoint = Path(folder) / job.checkpoint.name
+        if shipped.checkpoint is not None:
+            checkpoint.write_bytes(shipped.checkpoint)
+        init = None
+        if shipped.init is not None:
+            init = Path(folder) / "init.safetensors"
+            init.write_bytes(shipped.init)
+        job = dataclasses.replace(job, checkpoint=checkpoint, init=init)
+        return (*train_controller(job), checkpoint.read_bytes())
