@@ -154,15 +154,34 @@ def _run(args: argparse.Namespace) -> int:
     from stlsynth.builtin_configs import resolve_config
     from stlsynth.config import config_from_dict, read_config_dict, with_overrides
     from stlsynth.progress import TqdmProgress
-    from stlsynth.report import table_metrics
+    from stlsynth.report import table_metrics, table_seeds
 
     _check_folder(args.out, "--out")
     data = with_overrides(read_config_dict(resolve_config(args.config)), args.set)
     config = config_from_dict(data)
+    if args.seeds > 1:
+        seeds = stages.run_seeds(
+            config, args.out, args.seeds, force=args.force, progress=TqdmProgress
+        )
+        folder = RunDir(args.out)
+        print(table_seeds(seeds), end="")
+        print(f"report: {folder.report}\nover {args.seeds} seeds: {folder.seeds_table}")
+        return 0
     results = stages.run(config, args.out, force=args.force, progress=TqdmProgress)
     print(table_metrics(results["evaluate"].metrics), end="")
     print(f"report: {results['report']}")
     return 0
+
+
+def _positive(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
 
 
 def _add_check_spec(sub: argparse._SubParsersAction) -> None:
@@ -298,6 +317,14 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     runp.add_argument("--out", default="runs/quick", help="run folder (default: runs/quick)")
     _add_set(runp)
     runp.add_argument("--force", action="store_true", help="recompute every stage")
+    runp.add_argument(
+        "--seeds",
+        type=_positive,
+        default=1,
+        help="repeat the stages after clustering with this many training seeds, each in "
+        "OUT/seeds/seed-<s>, and write every policy's mean and range to OUT/seeds.md "
+        "(default: 1)",
+    )
     runp.set_defaults(handler=_run)
 
 

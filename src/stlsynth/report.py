@@ -32,6 +32,7 @@ from stlsynth.results import (
     EvaluateResult,
     Flown,
     RefineResult,
+    SeedsResult,
     SolveSummary,
     TrainResult,
 )
@@ -72,6 +73,7 @@ __all__ = [
     "table_cases",
     "table_metrics",
     "table_per_cluster",
+    "table_seeds",
     "table_vs_single",
     "write_report",
 ]
@@ -291,6 +293,36 @@ def table_metrics(metrics: Mapping[str, Metrics]) -> str:
     return _table(
         header, ([label, *(fmt(metrics[n]) for n in names)] for label, fmt in _METRIC_ROWS)
     )
+
+
+def table_seeds(seeds: SeedsResult) -> str:
+    """Each policy's accuracy and mean robustness over the repetitions of
+    :func:`~stlsynth.stages.run_seeds`: mean, range and every seed's (markdown).
+
+    Parameters
+    ----------
+    seeds
+        The repetitions' figures.
+    """
+    n = len(seeds.train_seeds)
+    header = [
+        "policy",
+        f"accuracy: mean of {n} seeds",
+        "range",
+        "each seed",
+        "mean robustness: mean",
+    ]
+    rows = (
+        [
+            policy_label(name),
+            f"{np.mean(acc):.3f}",
+            f"[{min(acc):.3f}, {max(acc):.3f}]",
+            " / ".join(f"{a:.3f}" for a in acc),
+            f"{np.mean(seeds.mean_robustness[name]):.3f}",
+        ]
+        for name, acc in seeds.accuracy.items()
+    )
+    return _table(header, rows)
 
 
 def table_vs_single(vs_single: Mapping[str, Mapping[str, Metrics]]) -> str:

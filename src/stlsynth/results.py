@@ -39,6 +39,7 @@ __all__ = [
     "ProvenInfeasible",
     "RefineResult",
     "RefineRound",
+    "SeedsResult",
     "SolveSummary",
     "StageResult",
     "TrainResult",
@@ -325,6 +326,29 @@ class AblationResult(StageResult):
     random_sizes: tuple[int, ...]
     random_label_counts: tuple[int, ...]
     classifier_val_accuracy: float
+
+
+@dataclass(frozen=True)
+class SeedsResult(_JsonRecord):
+    """The experiment over several training seeds (:func:`stlsynth.stages.run_seeds`):
+    ``seeds.json`` in the first seed's run folder.
+
+    Attributes
+    ----------
+    train_seeds
+        Each repetition's ``train.seed``, (n_seeds,).
+    folders
+        Each repetition's run folder, relative to the first's (``"."`` for the first).
+    accuracy, mean_robustness
+        Policy name to its figure on the shared test set in each repetition, (n_seeds,).
+    """
+
+    artifact: ClassVar[str] = "seeds.json"
+
+    train_seeds: tuple[int, ...]
+    folders: tuple[str, ...]
+    accuracy: dict[str, tuple[float, ...]]
+    mean_robustness: dict[str, tuple[float, ...]]
 
 
 @dataclass(frozen=True)

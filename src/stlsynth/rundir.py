@@ -14,6 +14,9 @@ Layout of a run folder, with the :class:`RunDir` member that names each path::
     evaluate.npz                                rollouts (the test rollouts of every policy)
     fig_<name>.png                              figure(name)
     report.md                                   report
+    flown.npz                                   flights (the episodes flown step by step)
+    seeds.json, seeds.md                        seeds, seeds_table (over several seeds)
+    seeds/seed-<s>/                             seed_folder(s) (the run of seed s >= 2)
     logs/<name>.jsonl                           log(name) (one JSON line per epoch)
     models/single.safetensors                   controller("single")
     models/cluster-<c>.safetensors              controller("clustered", c)
@@ -188,6 +191,24 @@ class RunDir:
         """``report.md``."""
         return self.path / "report.md"
 
+    @property
+    def seeds(self) -> Path:
+        """``seeds.json``: each policy's figures over several training seeds (a
+        :class:`~stlsynth.results.SeedsResult`)."""
+        return self.path / "seeds.json"
+
+    @property
+    def seeds_table(self) -> Path:
+        """``seeds.md``: the table of :attr:`seeds`."""
+        return self.path / "seeds.md"
+
+    def seed_folder(self, seed: int) -> Path:
+        """``seeds/seed-<seed>``: the run folder of the repetition ``seed`` >= 2 (the first
+        is this folder)."""
+        if _number(seed, "seed") < 2:
+            raise ValueError(f"the first seed's run is the folder itself, not seed {seed}")
+        return self.path / "seeds" / f"seed-{seed}"
+
     def summary(self, stage: str) -> Path:
         """The JSON summary of ``stage`` (``"cluster"``: ``clusters.json``, ...).
 
@@ -331,6 +352,10 @@ def stage_of(name: str) -> str:
         for stage, file in table.items():
             if name == file:
                 return stage
+    if name == "flown.npz":
+        return "evaluate"
+    if name == "seeds.json":
+        return "seeds"
     if name == "logs/classifier.jsonl":
         return "classify"
     if name.startswith("logs/refine"):

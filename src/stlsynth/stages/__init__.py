@@ -12,7 +12,9 @@ only compose them. A new stage is a module that declares its ``STAGE``, and its 
 Shared pieces: :mod:`~stlsynth.stages.training` (a set of controllers trained, in worker
 processes or not), :mod:`~stlsynth.stages.robustness` (every controller on every
 instance), :mod:`~stlsynth.stages.policies` (:func:`load_policy`),
-:mod:`~stlsynth.stages.common` (artifacts and results of earlier stages).
+:mod:`~stlsynth.stages.common` (artifacts and results of earlier stages),
+:mod:`~stlsynth.stages.seeds` (:func:`run_seeds`: the experiment over several training
+seeds).
 """
 
 from __future__ import annotations
@@ -27,8 +29,19 @@ from stlsynth.config import ExperimentConfig
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Argument, Bars, Folder, Stage
 from stlsynth.stages.policies import POLICIES, load_policy
+from stlsynth.stages.seeds import run_seeds
 
-__all__ = ["ORDER", "PIPELINE", "POLICIES", "Argument", "Stage", "load_policy", "run", "stage"]
+__all__ = [
+    "ORDER",
+    "PIPELINE",
+    "POLICIES",
+    "Argument",
+    "Stage",
+    "load_policy",
+    "run",
+    "run_seeds",
+    "stage",
+]
 
 ORDER = ("solve", "cluster", "classify", "train", "refine", "ablation", "evaluate", "report")
 """The stage modules of this package, in the order they run."""
