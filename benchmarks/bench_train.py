@@ -14,16 +14,27 @@
    and break the graph), with its compile time, its ``speedup`` and the largest gradient
    difference from eager (float32 rounding).
 
+5. Time to accuracy (``--time-to-accuracy``): the single RNN of the quick configuration
+   (N_train = 8 000, LSTM of 64, 30 epochs at batch 64, lr 0.003 cosine) trained under
+   several schedules, the held-out fraction satisfied (1 000 instances, exact robustness)
+   after every epoch against the wall seconds of training so far (compilation included,
+   the held-out scoring not). One ``time_to_accuracy`` line per epoch and schedule, then a
+   ``time_to_accuracy_summary`` line per schedule: the seconds to reach 95% of today's
+   final held-out fraction, and the final fraction; ``--figure PATH`` draws the curves.
+
 Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]
-[--device cpu|cuda] [--kernels-only]`` (``cuda``: every measurement on the GPU, where torch
-sees one; ``--kernels-only``: item 4 alone).
+[--device cpu|cuda] [--kernels-only | --time-to-accuracy [--figure PATH]]`` (``cuda``:
+every measurement on the GPU, where torch sees one; ``--kernels-only``: item 4 alone;
+``--time-to-accuracy``: item 5 alone).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
+from pathlib import Path
 
 import torch
 
@@ -130,6 +141,81 @@ def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float
         return (robustness(sc.spec(p), X) > 0).float().mean().item()
 
 
+#: The schedules of item 5: ControllerOptions fields over the quick configuration's.
+SCHEDULES = {
+    "today (quick, eager)": {},
+    "today, compiled": {"compile": True},
+    "20 epochs, compiled": {"epochs": 20, "compile": True},
+    "batch 256, lr 0.006, 40 epochs, compiled": {
+        "batch_size": 256,
+        "lr": 0.006,
+        "epochs": 40,
+        "compile": True,
+    },
+}
+QUICK = {"epochs": 30, "batch_size": 64, "lr": 0.003, "lr_schedule": "cosine", "hidden": 64}
+
+
+def accuracy_curve(
+    sc: ReachViaTransit, n_train: int, options: ControllerOptions
+) -> list[tuple[float, float]]:
+    """``(wall seconds of training so far, held-out fraction satisfied)`` after each epoch."""
+    inst = sc.instances(0, "bench-train", range(n_train))
+    model = RNNController.for_system(sc.system, options, inst.params.shape[2])
+    torch.compiler.reset()  # each compiled schedule pays its own compilation
+    points: list[tuple[float, float]] = []
+    scoring = [0.0]  # seconds spent scoring, not training
+    start = time.perf_counter()
+
+    def score(epoch: int, epochs: int, info: dict) -> None:
+        t = time.perf_counter()
+        points.append((t - start - scoring[0], held_out_satisfied(sc, model, 1000)))
+        scoring[0] += time.perf_counter() - t
+
+    fit_controller(model, sc, inst.x0, inst.params, options, name="bench", progress=score)
+    return points
+
+
+def time_to_accuracy(sc: ReachViaTransit, n_train: int, device: str, figure: str | None) -> None:
+    """Item 5: print every schedule's curve and summary; draw them to ``figure``."""
+    curves = {}
+    for label, changes in SCHEDULES.items():
+        options = dataclasses.replace(ControllerOptions(**QUICK, seed=0, device=device), **changes)
+        curves[label] = accuracy_curve(sc, n_train, options)
+        for epoch, (seconds, held_out) in enumerate(curves[label], 1):
+            line = {"bench": "time_to_accuracy", "schedule": label, "epoch": epoch}
+            line |= {"train_s": round(seconds, 1), "held_out_satisfied": round(held_out, 4)}
+            print(json.dumps(line), flush=True)
+    target = 0.95 * curves[next(iter(SCHEDULES))][-1][1]
+    for label, points in curves.items():
+        reached = next((s for s, h in points if h >= target), None)
+        summary = {"bench": "time_to_accuracy_summary", "schedule": label, "n_train": n_train}
+        summary |= {"target": round(target, 4), "seconds_to_target": reached and round(reached, 1)}
+        summary |= {"final_held_out": round(points[-1][1], 4), "train_s": round(points[-1][0], 1)}
+        print(json.dumps(summary), flush=True)
+    if figure:
+        _draw(curves, target, Path(figure))
+
+
+def _draw(curves: dict[str, list[tuple[float, float]]], target: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, points in curves.items():
+        ax.plot(*zip(*points, strict=True), marker=".", label=label)
+    ax.axhline(target, color="gray", linewidth=0.8, linestyle="--", label="95% of today's final")
+    ax.set(xlabel="training wall time (s)", ylabel="held-out fraction satisfied")
+    ax.set_title("Single RNN of the quick configuration: time to accuracy")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-compare", type=int, default=4000)
@@ -137,9 +223,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--kernels-only", action="store_true")
+    parser.add_argument("--time-to-accuracy", action="store_true")
+    parser.add_argument("--n-train", type=int, default=8000, help="item 5's instances")
+    parser.add_argument("--figure", help="item 5: draw the curves to this PNG")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sc = ReachViaTransit()
+    if args.time_to_accuracy:
+        time_to_accuracy(sc, args.n_train, args.device, args.figure)
+        return
     for batch in (64, 256):
         print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
     if args.kernels_only:
