@@ -135,9 +135,11 @@ def gradient_difference(sc: ReachViaTransit, batch: int, device: str) -> float:
 
 def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float:
     inst = sc.instances(0, "bench-test", range(n))
+    device = next(ctl.parameters()).device  # on the training device while it trains
     with torch.no_grad():
-        X, _ = rollout(ctl, sc.system, inst.x0, inst.params, sc.horizon)
-        p = torch.as_tensor(inst.params, dtype=torch.float32)
+        p = torch.as_tensor(inst.params, dtype=torch.float32, device=device)
+        x0 = torch.as_tensor(inst.x0, dtype=torch.float32, device=device)
+        X, _ = rollout(ctl, sc.system, x0, p, sc.horizon)
         return (robustness(sc.spec(p), X) > 0).float().mean().item()
 
 

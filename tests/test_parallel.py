@@ -344,3 +344,23 @@ def test_an_address_where_something_listens_passes_and_other_forms_are_left_to_r
         server.listen()
         check_reachable(f"127.0.0.1:{server.getsockname()[1]}")
     check_reachable("auto")  # Ray's own lookup of a running cluster
+
+
+def test_a_ray_task_error_is_raised_as_the_task_raised_it():
+    ray = pytest.importorskip("ray")
+
+    def fails(what):
+        if what == "bad":
+            raise StlsynthError("the input is bad")
+        raise OSError(2, "No such file", what)
+
+    ray.init(num_cpus=1, include_dashboard=False, ignore_reinit_error=True)
+    try:
+        with RayExecutor() as pool:
+            for what, kind in (("bad", StlsynthError), ("f.txt", FileNotFoundError)):
+                with pytest.raises(kind) as err:
+                    list(pool.map_unordered(fails, [(what,)]))
+                assert "\n" not in str(err.value) and "Traceback" not in str(err.value)
+        assert str(err.value) == "[Errno 2] No such file: 'f.txt'"
+    finally:
+        ray.shutdown()

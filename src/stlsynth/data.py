@@ -31,6 +31,7 @@ import numpy as np
 from stlsynth.errors import ConfigError, StlsynthError
 
 __all__ = [
+    "SHARD_MANIFEST",
     "Instances",
     "OptimalSet",
     "ShardStore",
@@ -44,6 +45,9 @@ __all__ = [
     "save_npz",
     "stable_hash",
 ]
+
+SHARD_MANIFEST = "manifest.json"
+"""The file of a :class:`ShardStore`'s folder that records its shards."""
 
 
 def instance_rng(seed: int, stage: str, index: int) -> np.random.Generator:
@@ -379,7 +383,7 @@ class ShardStore:
     @property
     def manifest_path(self) -> Path:
         """The manifest file."""
-        return self.folder / "manifest.json"
+        return self.folder / SHARD_MANIFEST
 
     @property
     def n_shards(self) -> int:

@@ -264,6 +264,9 @@ class RayExecutor(Executor):
     setting
         The configuration key that gave ``address``, named in errors.
 
+    Where Ray already runs in this process (started by an earlier stage, or by the caller),
+    its cluster is used as it is and ``address`` and ``num_cpus`` are not read.
+
     Raises
     ------
     StlsynthError
@@ -280,6 +283,7 @@ class RayExecutor(Executor):
                 "the Ray executor needs Ray, which is not installed (pip install 'stlsynth[ray]')"
             ) from None
         self._ray = ray
+        self._running: set[Any] = set()
         if ray.is_initialized():
             return
         kwargs: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
@@ -300,13 +304,39 @@ class RayExecutor(Executor):
             return fn(*args)
 
         remote = self._ray.remote(num_cpus=1)(run)
-        return lambda args: remote.remote(*args)
+
+        def start(args: tuple) -> Any:
+            handle = remote.remote(*args)
+            self._running.add(handle)
+            return handle
+
+        return start
 
     def finished(self, handles: list[Any], timeout: float) -> list[Any]:
         return self._ray.wait(handles, num_returns=1, timeout=timeout)[0]
 
     def result(self, handle: Any) -> Any:
-        return self._ray.get(handle)
+        """The task's result; a task's own error is raised as it was raised in the task
+        (a :class:`StlsynthError` or ``OSError`` stays one line), a failure of Ray (a
+        worker lost, out of memory) as a one-line :class:`StlsynthError`."""
+        self._running.discard(handle)
+        try:
+            return self._ray.get(handle)
+        except self._ray.exceptions.RayTaskError as exc:
+            if isinstance(exc.cause, StlsynthError | OSError):
+                raise exc.cause from None
+            raise
+        except self._ray.exceptions.RayError as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise StlsynthError(f"a Ray task failed: {first}") from None
+
+    def close(self, wait: bool = True) -> None:
+        """Cancel the tasks still running unless ``wait`` (as after an error or an
+        interrupt), so that none goes on writing after this process stops."""
+        if not wait:
+            for handle in self._running:
+                self._ray.cancel(handle, force=True)
+        self._running.clear()
 
 
 def check_reachable(address: str, setting: str = "ray_address", timeout: float = 5.0) -> None:
@@ -314,6 +344,15 @@ def check_reachable(address: str, setting: str = "ray_address", timeout: float =
 
     Ray itself waits for minutes on such an address. Other forms (``"auto"``) are left
     to Ray.
+
+    Parameters
+    ----------
+    address
+        The address.
+    setting
+        The configuration key that gave it, named in the error.
+    timeout
+        Seconds to wait for the connection.
 
     Raises
     ------
@@ -337,8 +376,19 @@ def make_executor(
 ) -> Executor:
     """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`.
 
+    Parameters
+    ----------
+    name
+        The executor.
+    workers
+        Processes of a local pool, or CPUs of a local Ray cluster.
+    ray_address, setting
+        The Ray cluster, and the configuration key that gave it (named in errors).
+
     Raises
     ------
+    StlsynthError
+        From :class:`RayExecutor`.
     ValueError
         For another ``name`` (a configuration's ``solve.executor`` is checked when it is
         loaded, so this is a caller's mistake).

@@ -4,6 +4,7 @@ progress bars that follow the epochs, the CLI."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import socket
@@ -15,10 +16,11 @@ from safetensors.torch import load_file
 
 from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict, stage_key
+from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
-from stlsynth.stages import classify, cluster, load_policy, train
+from stlsynth.stages import classify, cluster, load_policy, train, training
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
 
 from .tiny import STLSYNTH, TINY, copy_folder
@@ -136,17 +138,46 @@ def test_parallel_training_gives_the_same_weights_as_serial(run, tmp_path):
     assert all(u[:2] == [(1, 2), (2, 2)] for u in bars[1].updates.values())
 
 
-def test_ray_training_gives_the_same_weights_as_serial(run, tmp_path):
+def test_ray_training_gives_the_same_weights_as_serial(run, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     tuned = {"init_from_single": True, "finetune_epochs": 1}  # ships a checkpoint to tune
     serial = _train_with(run, tmp_path, "serial", workers=1, **tuned)
+    on_ray = {}
     ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
     try:
-        on_ray = _train_with(run, tmp_path, "ray", executor="ray", workers=2, **tuned)
+        on_ray["seen"] = _train_with(run, tmp_path, "ray", executor="ray", workers=2, **tuned)
+        # Tasks that do not see the run folder (another machine's) return their checkpoints.
+        nowhere = tmp_path / "nowhere" / training.MARKER
+
+        @contextlib.contextmanager
+        def unseen(rundir):
+            yield nowhere, "token"
+
+        written = []
+
+        def write_back(path, data):
+            written.append(path.name)
+            atomic_write_bytes(path, data)
+
+        monkeypatch.setattr(training, "_marker", unseen)
+        monkeypatch.setattr(training, "atomic_write_bytes", write_back)
+        on_ray["unseen"] = _train_with(run, tmp_path, "away", executor="ray", workers=2, **tuned)
     finally:
         ray.shutdown()
-    _assert_same_weights(serial, on_ray)
-    assert not list(on_ray.parent.glob(".shared-*"))  # the marker is gone
+    for models in on_ray.values():
+        _assert_same_weights(serial, models)
+        assert not (models.parent / training.MARKER).exists()  # the marker is gone
+    assert not nowhere.parent.exists()
+    trained = {p.name for p in serial.glob("*.safetensors")} - {"classifier.safetensors"}
+    assert sorted(written) == sorted(trained)  # each written here once, from its task
+
+
+def test_no_controller_to_train_contacts_no_ray_cluster(tmp_path):
+    cfg = config_from_dict(
+        {**TINY, "train": {**TINY["train"], "executor": "ray", "ray_address": "127.0.0.1:1"}}
+    )
+    assert list(training.train_controllers(RunDir(tmp_path / "r"), [], cfg.train)) == []
+    assert not (tmp_path / "r").exists()
 
 
 def _job(run, tmp_path, name):
@@ -210,7 +241,7 @@ def test_an_unreachable_ray_address_is_one_line_and_exit_2_leaving_the_folder_as
     assert len(lines) == 1 and "train.ray_address = '127.0.0.1:" in lines[0], proc.stderr
     assert "no Ray cluster can be reached" in lines[0]
     after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
-    assert {p: b for p, b in after.items() if p in before} == before
+    assert after == before
 
 
 def test_train_stage_refuses_an_unknown_set_of_controllers_with_a_value_error(run):

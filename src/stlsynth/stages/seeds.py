@@ -17,9 +17,10 @@ from __future__ import annotations
 import dataclasses
 import shutil
 from collections.abc import Sequence
+from pathlib import Path
 
 from stlsynth.config import ExperimentConfig, dump_config
-from stlsynth.data import atomic_write_text
+from stlsynth.data import SHARD_MANIFEST, atomic_write_text
 from stlsynth.report import table_seeds
 from stlsynth.results import EvaluateResult, SeedsResult
 from stlsynth.rundir import ARRAYS, SUMMARIES, RunDir, locked
@@ -54,7 +55,6 @@ def seeded(config: ExperimentConfig, seed: int) -> ExperimentConfig:
     return dataclasses.replace(config, classify=classify, train=train)
 
 
-@locked(create=True)
 def run_seeds(
     config: ExperimentConfig,
     out: Folder,
@@ -84,10 +84,17 @@ def run_seeds(
     ValueError
         For ``seeds`` below 1.
     """
-    from stlsynth.stages import PIPELINE, run  # the package imports this module
-
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    return _run_seeds(config, out, seeds, force, progress)
+
+
+@locked(create=True)
+def _run_seeds(
+    config: ExperimentConfig, out: Folder, seeds: int, force: bool, progress: Bars | None
+) -> SeedsResult:
+    from stlsynth.stages import PIPELINE, run  # the package imports this module
+
     rundir = RunDir(out)
     evaluations = [run(config, rundir, force=force, progress=progress)["evaluate"]]
     for seed in range(2, seeds + 1):
@@ -111,12 +118,19 @@ def _evaluation(folder: RunDir) -> EvaluateResult:
 
 
 def _share(source: RunDir, target: RunDir) -> None:
-    """Give ``target`` the solve shards and the clusters of ``source`` (each checked again
-    where it is read: the shards against their manifest, the clusters against the ledger)."""
-    if source.shards.is_dir():
-        shutil.copytree(source.shards, target.shards, dirs_exist_ok=True)
+    """Give ``target`` the solve shards (unless it holds them already) and the clusters of
+    ``source``, each checked again where it is read: the shards against their manifest, the
+    clusters against the ledger."""
+    manifests = source.shards / SHARD_MANIFEST, target.shards / SHARD_MANIFEST
+    if source.shards.is_dir() and not _same_file(*manifests):
+        shutil.rmtree(target.shards, ignore_errors=True)
+        shutil.copytree(source.shards, target.shards)
     for name in (SUMMARIES["cluster"], ARRAYS["cluster"]):
         target.write(name, source.read(name), source.verify(name))
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    return a.is_file() and b.is_file() and a.read_bytes() == b.read_bytes()
 
 
 def _gathered(

@@ -37,7 +37,18 @@ from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
 from stlsynth.train import ControllerOptions, fit_controller, training_device
 
-__all__ = ["ControllerJob", "ShippedJob", "train_controller", "train_controllers", "train_shipped"]
+__all__ = [
+    "MARKER",
+    "ControllerJob",
+    "ShippedJob",
+    "train_controller",
+    "train_controllers",
+    "train_shipped",
+]
+
+MARKER = ".shared"
+"""The file of a run folder that tells a Ray task whether it sees the folder (present while
+the folder's controllers train on Ray, holding a random token)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,7 +142,8 @@ def train_controllers(
         The controllers.
     train
         Its ``executor``, ``workers`` and ``ray_address``: with ``"local"`` and one worker,
-        or a single job, they train one after the other here.
+        or a single job, they train one after the other here (and with no job, nowhere:
+        no Ray cluster is contacted).
     progress
         Makes one bar per controller, counting epochs.
 
@@ -140,6 +152,8 @@ def train_controllers(
     StlsynthError
         When ``train.executor`` is ``"ray"`` and the cluster cannot be reached.
     """
+    if not jobs:
+        return
     with contextlib.ExitStack() as stack:
         bars = {j.name: stack.enter_context(progress_bar(progress, j.name, "epoch")) for j in jobs}
         local = train.executor == "local"
@@ -195,7 +209,7 @@ def _marker(rundir: RunDir) -> Iterator[tuple[Path, str]]:
     the token there sees the run folder."""
     rundir.path.mkdir(parents=True, exist_ok=True)
     token = secrets.token_hex(16)
-    path = rundir.path / f".shared-{token[:8]}"
+    path = rundir.path / MARKER
     path.write_text(token)
     try:
         yield path, token
@@ -227,7 +241,13 @@ class ShippedJob:
 
     @classmethod
     def of(cls, job: ControllerJob, marker: tuple[Path, str]) -> ShippedJob:
-        """``job`` with its files' bytes."""
+        """``job`` with its files' bytes.
+
+        Raises
+        ------
+        OSError
+            When ``job.init`` cannot be read.
+        """
         saved = job.checkpoint.read_bytes() if job.checkpoint.is_file() else None
         init = None if job.init is None else job.init.read_bytes()
         return cls(job, saved, init, marker)
@@ -244,9 +264,12 @@ def train_shipped(shipped: ShippedJob) -> tuple[ControllerTraining, str, bytes |
         bytes (None when it trained in place).
     """
     path, token = shipped.marker
-    with contextlib.suppress(OSError):
-        if path.read_text() == token:
-            return (*train_controller(shipped.job), None)
+    try:
+        seen = path.read_text() == token
+    except OSError:  # not there, or not readable: another machine's file system
+        seen = False
+    if seen:
+        return (*train_controller(shipped.job), None)
     with tempfile.TemporaryDirectory() as folder:
         job = shipped.job
         checkpoint = Path(folder) / job.checkpoint.name
