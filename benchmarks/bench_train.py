@@ -16,11 +16,13 @@
 
 5. Time to accuracy (``--time-to-accuracy``): the single RNN of the quick configuration
    (N_train = 8 000, LSTM of 64, 30 epochs at batch 64, lr 0.003 cosine) trained under
-   several schedules, the held-out fraction satisfied (1 000 instances, exact robustness)
-   after every epoch against the wall seconds of training so far (compilation included,
-   the held-out scoring not). One ``time_to_accuracy`` line per epoch and schedule, then a
-   ``time_to_accuracy_summary`` line per schedule: the seconds to reach 95% of today's
-   final held-out fraction, and the final fraction; ``--figure PATH`` draws the curves.
+   several schedules, each from ``--seeds`` seeds (initial weights and shuffles), the
+   held-out fraction satisfied (1 000 instances, exact robustness) after every epoch
+   against the wall seconds of training so far (compilation included, the held-out
+   scoring not). One ``time_to_accuracy`` line per epoch, seed and schedule, then a
+   ``time_to_accuracy_summary`` line per schedule: each seed's seconds to reach 95% of
+   today's mean final held-out fraction, and the final fraction's mean and range;
+   ``--figure PATH`` draws the mean curves and the ranges.
 
 Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]
 [--device cpu|cuda] [--kernels-only | --time-to-accuracy [--figure PATH]]`` (``cuda``:
@@ -36,6 +38,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from stlsynth.models import RNNController, rollout
@@ -148,13 +151,9 @@ SCHEDULES = {
     "today (quick, eager)": {},
     "today, compiled": {"compile": True},
     "20 epochs, compiled": {"epochs": 20, "compile": True},
-    "batch 256, lr 0.006, 40 epochs, compiled": {
-        "batch_size": 256,
-        "lr": 0.006,
-        "epochs": 40,
-        "compile": True,
-    },
 }
+# Tried, one seed, left out: batch 256 at lr 0.006 for 40 epochs, compiled (its compilation
+# alone takes about half of today's eager training; docs/benchmarks.md).
 QUICK = {"epochs": 30, "batch_size": 64, "lr": 0.003, "lr_schedule": "cosine", "hidden": 64}
 
 
@@ -178,38 +177,56 @@ def accuracy_curve(
     return points
 
 
-def time_to_accuracy(sc: ReachViaTransit, n_train: int, device: str, figure: str | None) -> None:
-    """Item 5: print every schedule's curve and summary; draw them to ``figure``."""
-    curves = {}
+def time_to_accuracy(
+    sc: ReachViaTransit, n_train: int, device: str, seeds: int, figure: str | None
+) -> None:
+    """Item 5: print every schedule's curves (one per seed) and summary; draw them."""
+    curves: dict[str, list[list[tuple[float, float]]]] = {}
     for label, changes in SCHEDULES.items():
-        options = dataclasses.replace(ControllerOptions(**QUICK, seed=0, device=device), **changes)
-        curves[label] = accuracy_curve(sc, n_train, options)
-        for epoch, (seconds, held_out) in enumerate(curves[label], 1):
-            line = {"bench": "time_to_accuracy", "schedule": label, "epoch": epoch}
-            line |= {"train_s": round(seconds, 1), "held_out_satisfied": round(held_out, 4)}
-            print(json.dumps(line), flush=True)
-    target = 0.95 * curves[next(iter(SCHEDULES))][-1][1]
-    for label, points in curves.items():
-        reached = next((s for s, h in points if h >= target), None)
-        summary = {"bench": "time_to_accuracy_summary", "schedule": label, "n_train": n_train}
-        summary |= {"target": round(target, 4), "seconds_to_target": reached and round(reached, 1)}
-        summary |= {"final_held_out": round(points[-1][1], 4), "train_s": round(points[-1][0], 1)}
-        print(json.dumps(summary), flush=True)
+        curves[label] = []
+        for seed in range(seeds):
+            options = ControllerOptions(**QUICK, seed=seed, device=device)
+            curves[label].append(
+                accuracy_curve(sc, n_train, dataclasses.replace(options, **changes))
+            )
+            for epoch, (seconds, held_out) in enumerate(curves[label][-1], 1):
+                line = {"bench": "time_to_accuracy", "schedule": label, "seed": seed}
+                line |= {"epoch": epoch, "train_s": round(seconds, 1)}
+                print(json.dumps(line | {"held_out_satisfied": round(held_out, 4)}), flush=True)
+    today = np.mean([c[-1][1] for c in curves[next(iter(SCHEDULES))]])
+    target = 0.95 * today
+    for label, runs in curves.items():
+        print(json.dumps(_summary(label, runs, target, n_train)), flush=True)
     if figure:
         _draw(curves, target, Path(figure))
 
 
-def _draw(curves: dict[str, list[tuple[float, float]]], target: float, path: Path) -> None:
+def _summary(label: str, runs: list[list[tuple[float, float]]], target: float, n: int) -> dict:
+    """A schedule's seconds to ``target`` and final held-out fraction, over its seeds."""
+    reached = [next((round(s, 1) for s, h in run if h >= target), None) for run in runs]
+    finals = [run[-1][1] for run in runs]
+    summary = {"bench": "time_to_accuracy_summary", "schedule": label, "n_train": n}
+    summary |= {"seeds": len(runs), "target": round(target, 4), "seconds_to_target": reached}
+    summary |= {"final_held_out_mean": round(float(np.mean(finals)), 4)}
+    summary |= {"final_held_out_range": [round(min(finals), 4), round(max(finals), 4)]}
+    return summary | {"train_s_mean": round(float(np.mean([r[-1][0] for r in runs])), 1)}
+
+
+def _draw(curves: dict[str, list[list[tuple[float, float]]]], target: float, path: Path) -> None:
+    """Each schedule's mean curve over its seeds, and the range of the held-out fraction."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for label, points in curves.items():
-        ax.plot(*zip(*points, strict=True), marker=".", label=label)
+    for label, runs in curves.items():
+        points = np.array(runs)  # (seeds, epochs, 2)
+        seconds, held_out = points[..., 0].mean(0), points[..., 1]
+        ax.plot(seconds, held_out.mean(0), marker=".", label=f"{label} ({len(runs)} seeds)")
+        ax.fill_between(seconds, held_out.min(0), held_out.max(0), alpha=0.2)
     ax.axhline(target, color="gray", linewidth=0.8, linestyle="--", label="95% of today's final")
-    ax.set(xlabel="training wall time (s)", ylabel="held-out fraction satisfied")
+    ax.set(xlabel="training wall time (s), mean over seeds", ylabel="held-out fraction satisfied")
     ax.set_title("Single RNN of the quick configuration: time to accuracy")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -228,11 +245,12 @@ def main() -> None:
     parser.add_argument("--time-to-accuracy", action="store_true")
     parser.add_argument("--n-train", type=int, default=8000, help="item 5's instances")
     parser.add_argument("--figure", help="item 5: draw the curves to this PNG")
+    parser.add_argument("--seeds", type=int, default=3, help="item 5: seeds per schedule")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sc = ReachViaTransit()
     if args.time_to_accuracy:
-        time_to_accuracy(sc, args.n_train, args.device, args.figure)
+        time_to_accuracy(sc, args.n_train, args.device, args.seeds, args.figure)
         return
     for batch in (64, 256):
         print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
