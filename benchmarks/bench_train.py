@@ -22,7 +22,8 @@
    scoring not). One ``time_to_accuracy`` line per epoch, seed and schedule, then a
    ``time_to_accuracy_summary`` line per schedule: each seed's seconds to reach 95% of
    today's mean final held-out fraction, and the final fraction's mean and range;
-   ``--figure PATH`` draws the mean curves and the ranges.
+   ``--figure PATH`` draws the mean curves and the ranges. ``--only LABEL`` (repeatable)
+   runs those schedules alone, against ``--target``.
 
 Run: ``python benchmarks/bench_train.py [--n-compare 4000] [--epochs-compare 10]
 [--device cpu|cuda] [--kernels-only | --time-to-accuracy [--figure PATH]]`` (``cuda``:
@@ -151,6 +152,7 @@ SCHEDULES = {
     "today (quick, eager)": {},
     "today, compiled": {"compile": True},
     "20 epochs, compiled": {"epochs": 20, "compile": True},
+    "45 epochs, compiled": {"epochs": 45, "compile": True},
 }
 # Tried, one seed, left out: batch 256 at lr 0.006 for 40 epochs, compiled (its compilation
 # alone takes about half of today's eager training; docs/benchmarks.md).
@@ -178,11 +180,24 @@ def accuracy_curve(
 
 
 def time_to_accuracy(
-    sc: ReachViaTransit, n_train: int, device: str, seeds: int, figure: str | None
+    sc: ReachViaTransit,
+    n_train: int,
+    device: str,
+    seeds: int,
+    figure: str | None,
+    only: list[str] | None = None,
+    target: float | None = None,
 ) -> None:
-    """Item 5: print every schedule's curves (one per seed) and summary; draw them."""
+    """Item 5: print the curves (one per seed) and summary of every schedule, or of those in
+    ``only``; draw them. ``target``: the held-out fraction to reach (None: 95% of today's
+    mean final fraction, and today's schedule runs)."""
+    unknown = set(only or ()) - set(SCHEDULES)
+    if unknown or (target is None and only and next(iter(SCHEDULES)) not in only):
+        raise SystemExit(f"--only: unknown schedules {sorted(unknown)}, or --target missing")
     curves: dict[str, list[list[tuple[float, float]]]] = {}
     for label, changes in SCHEDULES.items():
+        if only and label not in only:
+            continue
         curves[label] = []
         for seed in range(seeds):
             options = ControllerOptions(**QUICK, seed=seed, device=device)
@@ -193,8 +208,8 @@ def time_to_accuracy(
                 line = {"bench": "time_to_accuracy", "schedule": label, "seed": seed}
                 line |= {"epoch": epoch, "train_s": round(seconds, 1)}
                 print(json.dumps(line | {"held_out_satisfied": round(held_out, 4)}), flush=True)
-    today = np.mean([c[-1][1] for c in curves[next(iter(SCHEDULES))]])
-    target = 0.95 * today
+    if target is None:
+        target = 0.95 * float(np.mean([c[-1][1] for c in curves[next(iter(SCHEDULES))]]))
     for label, runs in curves.items():
         print(json.dumps(_summary(label, runs, target, n_train)), flush=True)
     if figure:
@@ -225,7 +240,7 @@ def _draw(curves: dict[str, list[list[tuple[float, float]]]], target: float, pat
         seconds, held_out = points[..., 0].mean(0), points[..., 1]
         ax.plot(seconds, held_out.mean(0), marker=".", label=f"{label} ({len(runs)} seeds)")
         ax.fill_between(seconds, held_out.min(0), held_out.max(0), alpha=0.2)
-    ax.axhline(target, color="gray", linewidth=0.8, linestyle="--", label="95% of today's final")
+    ax.axhline(target, color="gray", linewidth=0.8, linestyle="--", label="target")
     ax.set(xlabel="training wall time (s), mean over seeds", ylabel="held-out fraction satisfied")
     ax.set_title("Single RNN of the quick configuration: time to accuracy")
     ax.legend(fontsize=8)
@@ -246,11 +261,15 @@ def main() -> None:
     parser.add_argument("--n-train", type=int, default=8000, help="item 5's instances")
     parser.add_argument("--figure", help="item 5: draw the curves to this PNG")
     parser.add_argument("--seeds", type=int, default=3, help="item 5: seeds per schedule")
+    parser.add_argument("--only", action="append", help="item 5: this schedule (repeatable)")
+    parser.add_argument("--target", type=float, help="item 5: held-out fraction to reach")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sc = ReachViaTransit()
     if args.time_to_accuracy:
-        time_to_accuracy(sc, args.n_train, args.device, args.seeds, args.figure)
+        time_to_accuracy(
+            sc, args.n_train, args.device, args.seeds, args.figure, args.only, args.target
+        )
         return
     for batch in (64, 256):
         print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
