@@ -6,7 +6,11 @@ solved through the real solve stage with a process pool over both cores, and one
 reports the fraction satisfied (exact robustness > 0), the median exact robustness, control
 cost and objective, and the wall time per instance, with ratios against IPOPT multi-start.
 
-Run: ``python benchmarks/bench_trajopt.py [--n 200] [--workers 2] [--solvers ...]``.
+``--config NAME`` takes the scenario (and the solve options the solvers do not set) from a
+built-in configuration or a file, e.g. ``paper_b64`` for the paper-scale comparison.
+
+Run: ``python benchmarks/bench_trajopt.py [--n 200] [--workers 2] [--solvers ...]
+[--config NAME]``.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import time
 import numpy as np
 
 from stlsynth import stages
-from stlsynth.config import config_from_dict
+from stlsynth.builtin_configs import resolve_config
+from stlsynth.config import config_from_dict, read_config_dict
 
 SOLVERS = {
     "ipopt_single_start": {
@@ -39,14 +44,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
+    parser.add_argument("--config", default=None, help="built-in name or TOML file")
     args = parser.parse_args()
+    base_config = read_config_dict(resolve_config(args.config)) if args.config else {}
     rows = {}
     for name in args.solvers:
-        solve = {"n": args.n, "seed": args.seed, "workers": args.workers}
+        solve = {k: v for k, v in base_config.get("solve", {}).items() if k in ("ipopt", "batched")}
+        solve.update({"n": args.n, "seed": args.seed, "workers": args.workers})
         solve.update(SOLVERS[name])
         if solve["solver"] != "ipopt":  # one shard per worker: the largest batches
             solve["shard_size"] = max(10, -(-args.n // max(args.workers, 1)))
-        cfg = config_from_dict({"solve": solve})
+        cfg = config_from_dict({"scenario": base_config.get("scenario", {}), "solve": solve})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             res = stages.solve.run(cfg, tmp)
@@ -55,6 +63,7 @@ def main() -> None:
             "bench": "trajopt",
             "solver": name,
             "n": args.n,
+            "config": args.config,
             "workers": args.workers,
             "satisfied": round(float(res.satisfied.mean()), 4),
             "median_robustness": round(float(np.median(res.robustness)), 4),

@@ -136,6 +136,9 @@ SHIPPED_CONTROLLERS = {
     "paper_b64": ControllerOptions(
         epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
     ),
+    "paper_fast": ControllerOptions(
+        epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32, compile=True
+    ),
 } | {
     f"stlpy_{name}": ControllerOptions(
         epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64
@@ -148,9 +151,20 @@ SHIPPED_CONTROLLERS = {
         "nonlinear_reach_avoid",
     )
 }
-SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000} | {
+SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fast": 48000} | {
     name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith("stlpy_")
 }
+
+
+def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and_kernel():
+    fast, b64 = (load_config(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64"))
+    assert fast.solve.solver == "hybrid" and fast.train.controller.compile
+    assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (b64.solve.n, 0, b64.solve.ipopt)
+    eager = dataclasses.replace(fast.train.controller, compile=False)
+    same = dataclasses.replace(
+        fast, solve=b64.solve, train=dataclasses.replace(fast.train, controller=eager)
+    )
+    assert same == b64
 
 
 def test_shipped_configs_train_the_controllers_they_trained_before_the_nesting():
