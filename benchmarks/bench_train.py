@@ -12,7 +12,16 @@
    same process: ``torch.compile`` of the closed-loop rollout (controller and system over
    the horizon; the robustness stays eager, since its parameter checks read tensor values
    and break the graph), with its compile time, its ``speedup`` and the largest gradient
-   difference from eager (float32 rounding).
+   difference from eager (float32 rounding). Then the grouped candidate: ``--group``
+   controllers of the same architecture trained as one batch (``torch.func.vmap`` over
+   their stacked weights, each at batch 64 or 256 of its own instances, an LSTM cell
+   written in elementwise operations since ``vmap`` has no rule for the fused one), eager
+   and compiled, in rollouts per second of all controllers together against one
+   controller's eager rollouts per second, with the largest gradient difference from the
+   controllers' separate eager gradients. Last, the ceiling: the matrix-product FLOPs of one
+   training step per rollout (``torch.utils.flop_counter``), and the rollouts per second a
+   step would reach if it did nothing but those products, at the rate measured for the LSTM
+   step's product (batch x 54 by 54 x 128) and for a 512 x 512 product, on the same thread.
 
 5. Time to accuracy (``--time-to-accuracy``): the single RNN of the quick configuration
    (N_train = 8 000, LSTM of 64, 30 epochs at batch 64, lr 0.003 cosine) trained under
@@ -34,6 +43,7 @@ every measurement on the GPU, where torch sees one; ``--kernels-only``: item 4 a
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import time
@@ -41,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from stlsynth.models import RNNController, rollout
 from stlsynth.scenarios import ReachViaTransit
@@ -135,6 +146,189 @@ def gradient_difference(sc: ReachViaTransit, batch: int, device: str) -> float:
 
     eager, compiled = grads(rollout), grads(torch.compile(rollout))
     return max(float((a - b).abs().max()) for a, b in zip(eager, compiled, strict=True))
+
+
+class ExplicitLSTMCell(torch.nn.LSTMCell):
+    """``nn.LSTMCell`` in elementwise operations (same parameters): ``torch.func.vmap`` has
+    no batching rule for the fused ``lstm_cell``."""
+
+    def forward(self, inp: torch.Tensor, hx: tuple[torch.Tensor, torch.Tensor]) -> tuple:
+        h, c = hx
+        gates = inp @ self.weight_ih.T + self.bias_ih + h @ self.weight_hh.T + self.bias_hh
+        i, f, g, o = gates.chunk(4, -1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        return torch.sigmoid(o) * torch.tanh(c), c
+
+
+class ClosedLoop(torch.nn.Module):
+    """A controller's rollout over the scenario's horizon as a module's forward."""
+
+    def __init__(self, controller: RNNController, sc: ReachViaTransit):
+        super().__init__()
+        self.controller, self.sc = controller, sc
+
+    def forward(self, x0: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return rollout(self.controller, self.sc.system, x0, p, self.sc.horizon)
+
+
+def grouped_rollout(controllers: list[RNNController], sc: ReachViaTransit) -> tuple:
+    """``(roll, leaves)``: ``roll(X0 (K, B, n_x), P (K, B, rows, width))`` gives the K
+    controllers' ``(X, U)`` (K, B, ...) as one vmapped batch; ``leaves`` are their stacked
+    weights (K, ...), the tensors to train."""
+    params, buffers = torch.func.stack_module_state(controllers)
+    base = copy.deepcopy(controllers[0]).to("meta")
+    base.cell = ExplicitLSTMCell(base.cell.input_size, base.cell.hidden_size, device="meta")
+    loop = ClosedLoop(base, sc)
+    pr = {f"controller.{k}": v for k, v in params.items()}
+    bu = {f"controller.{k}": v for k, v in buffers.items()}
+
+    def one(a: dict, b: dict, x0: torch.Tensor, p: torch.Tensor) -> tuple:
+        return torch.func.functional_call(loop, (a, b), (x0, p))
+
+    def roll(X0: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.func.vmap(one)(pr, bu, X0, P)
+
+    return roll, list(params.values())
+
+
+def grouped_setup(sc: ReachViaTransit, batch: int, k: int) -> tuple:
+    """K seeded controllers, their (K, batch) instances and the batched formula."""
+    inst = sc.instances(0, "bench", range(batch * k))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
+    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    controllers = []
+    for seed in range(k):
+        torch.manual_seed(seed)
+        ctl = RNNController.for_system(sc.system, ControllerOptions(seed=seed), p.shape[2])
+        ctl.fit_normalization(x0, p)
+        controllers.append(ctl)
+    shaped = (x0.reshape(k, batch, -1), p.reshape(k, batch, *p.shape[1:]))
+    return controllers, shaped, sc.spec(p)
+
+
+def grouped_loss(sc: ReachViaTransit, spec, X: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+    """The sum over controllers of each one's mean training loss: each controller's weights
+    get the gradient of its own mean loss."""
+    k, b = X.shape[:2]
+    flat_x, flat_u = X.reshape(k * b, *X.shape[2:]), U.reshape(k * b, *U.shape[2:])
+    loss = -robustness(spec, flat_x, Smooth(10.0)) + sc.gamma * sc.control_cost(flat_u, 1e-4)
+    return loss.reshape(k, b).mean(1).sum()
+
+
+def clip_per_controller(leaves: list[torch.Tensor], max_norm: float) -> None:
+    """``clip_grad_norm_`` applied to each controller's slice (dim 0) of the stacked grads."""
+    norms = sum(g.grad.flatten(1).pow(2).sum(1) for g in leaves).sqrt()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for g in leaves:
+        g.grad.mul_(scale.view(-1, *([1] * (g.ndim - 1))))
+
+
+def grouped_throughput(
+    sc: ReachViaTransit, batch: int, k: int, steps: int, kernel: str
+) -> tuple[float, float]:
+    """Rollouts per second (all K controllers) of grouped training steps on the CPU, best of
+    two timings, and the seconds of the first step (the compilation, when compiled)."""
+    controllers, (X0, P), spec = grouped_setup(sc, batch, k)
+    roll, leaves = grouped_rollout(controllers, sc)
+    roll = torch.compile(roll) if kernel == "compile" else roll
+    opt = torch.optim.Adam(leaves, lr=1e-2)
+
+    def step() -> None:
+        loss = grouped_loss(sc, spec, *roll(X0, P))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        clip_per_controller(leaves, 1.0)
+        opt.step()
+
+    t0 = time.perf_counter()
+    step()
+    first_s = time.perf_counter() - t0
+    for _ in range(2):
+        step()
+    rates = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        rates.append(batch * k * steps / (time.perf_counter() - t0))
+    return max(rates), first_s
+
+
+def grouped_gradient_difference(sc: ReachViaTransit, batch: int, k: int) -> float:
+    """The largest difference between the grouped gradients and each controller's own."""
+    controllers, (X0, P), spec = grouped_setup(sc, batch, k)
+    roll, leaves = grouped_rollout(controllers, sc)
+    grouped = torch.autograd.grad(grouped_loss(sc, spec, *roll(X0, P)), leaves)
+    worst = 0.0
+    for i, ctl in enumerate(controllers):
+        X, U = rollout(ctl, sc.system, X0[i], P[i], sc.horizon)
+        own = grouped_loss(sc, sc.spec(P[i]), X[None], U[None])
+        for a, g in zip(torch.autograd.grad(own, list(ctl.parameters())), grouped, strict=True):
+            worst = max(worst, float((a - g[i]).abs().max()))
+    return worst
+
+
+def grouped_comparison(sc: ReachViaTransit, batch: int, k: int, steps: int) -> dict:
+    """Grouped training of ``k`` controllers, eager and compiled, against one controller's
+    eager training, in one process on the CPU."""
+    single = max(throughput(sc, batch, steps) for _ in range(2))
+    eager, _ = grouped_throughput(sc, batch, k, steps, "eager")
+    compiled, compile_s = grouped_throughput(sc, batch, k, steps, "compile")
+    return {
+        "bench": "train_kernel_grouped",
+        "batch": batch,
+        "controllers": k,
+        "baseline": "one controller, eager rollout",
+        "baseline_rollouts_per_s": round(single, 1),
+        "grouped_eager_rollouts_per_s": round(eager, 1),
+        "grouped_compiled_rollouts_per_s": round(compiled, 1),
+        "speedup_eager": round(eager / single, 2),
+        "speedup_compiled": round(compiled / single, 2),
+        "compile_s": round(compile_s, 1),
+        "max_grad_difference": grouped_gradient_difference(sc, batch, k),
+    }
+
+
+def matmul_flops_per_rollout(sc: ReachViaTransit, batch: int) -> float:
+    """Matrix-product FLOPs of one training step's forward and backward, per rollout."""
+    controllers, (X0, P), spec = grouped_setup(sc, batch, 1)
+    ctl = controllers[0]
+    with FlopCounterMode(display=False) as counter:
+        X, U = rollout(ctl, sc.system, X0[0], P[0], sc.horizon)
+        grouped_loss(sc, spec, X[None], U[None]).backward()
+    return counter.get_total_flops() / batch
+
+
+def matmul_rate(m: int, k: int, n: int, seconds: float = 1.0) -> float:
+    """GFLOP/s of ``(m, k) @ (k, n)`` float32 products in a loop."""
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    reps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(50):
+            torch.mm(a, b)
+        reps += 50
+    return 2 * m * k * n * reps / (time.perf_counter() - t0) / 1e9
+
+
+def matmul_ceiling(sc: ReachViaTransit, batch: int) -> dict:
+    """The rollouts per second of a training step made of nothing but its matrix products,
+    against today's eager rollouts per second (the same thread)."""
+    flops = matmul_flops_per_rollout(sc, batch)
+    lstm, large = matmul_rate(batch, 54, 128), matmul_rate(512, 512, 512)
+    eager = max(throughput(sc, batch, 40) for _ in range(2))
+    return {
+        "bench": "train_ceiling",
+        "batch": batch,
+        "matmul_flops_per_rollout": round(flops),
+        "lstm_product_gflops": round(lstm, 2),
+        "large_product_gflops": round(large, 2),
+        "eager_rollouts_per_s": round(eager, 1),
+        "eager_matmul_gflops": round(eager * flops / 1e9, 2),
+        "ceiling_rollouts_per_s_lstm_rate": round(lstm * 1e9 / flops, 1),
+        "ceiling_rollouts_per_s_large_rate": round(large * 1e9 / flops, 1),
+        "ceiling_vs_eager_lstm_rate": round(lstm * 1e9 / flops / eager, 2),
+        "ceiling_vs_eager_large_rate": round(large * 1e9 / flops / eager, 2),
+    }
 
 
 def held_out_satisfied(sc: ReachViaTransit, ctl: RNNController, n: int) -> float:
@@ -257,6 +451,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--kernels-only", action="store_true")
+    parser.add_argument("--group", type=int, default=4, help="item 4: grouped controllers")
     parser.add_argument("--time-to-accuracy", action="store_true")
     parser.add_argument("--n-train", type=int, default=8000, help="item 5's instances")
     parser.add_argument("--figure", help="item 5: draw the curves to this PNG")
@@ -273,6 +468,10 @@ def main() -> None:
         return
     for batch in (64, 256):
         print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
+    if args.device == "cpu" and args.group > 1:
+        print(json.dumps(grouped_comparison(sc, 64, args.group, 20)), flush=True)
+    if args.device == "cpu":
+        print(json.dumps(matmul_ceiling(sc, 64)), flush=True)
     if args.kernels_only:
         return
     rates = {}
