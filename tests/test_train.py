@@ -3,7 +3,9 @@ checkpoints rebuild without pickle, and a killed training resumes to the same we
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import (
     ClassifierOptions,
     ControllerOptions,
+    cpp_compiler,
     fit_classifier,
     fit_controller,
     load_module,
@@ -391,6 +394,7 @@ def test_training_on_cuda_gives_the_cpus_weights_within_float32_rounding():
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
 
 
+@pytest.mark.skipif(cpp_compiler() is None, reason="compiling for the CPU needs a C++ compiler")
 def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float32_rounding():
     # The same arithmetic, fused and reordered by the compiler: float32 rounding apart.
     sc = ReachBox()
@@ -401,3 +405,24 @@ def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float
     for p, q in zip(a.parameters(), b.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
     assert log_b.epochs[0].loss == pytest.approx(log_a.epochs[0].loss, rel=1e-4)
+
+
+def test_compiling_for_the_cpu_without_a_cpp_compiler_is_refused_before_any_training(
+    monkeypatch, tmp_path
+):
+    sc = ReachBox()
+    x0, params = sc.sample(8, 0)
+    options = ControllerOptions(epochs=1, batch_size=8, hidden=4, compile=True)
+    model = RNNController.for_system(sc.system, options, params.shape[2])
+    before = [p.detach().clone() for p in model.parameters()]
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    assert cpp_compiler() is None
+    with pytest.raises(ConfigError, match=r"^train\.compile: is true, but .*C\+\+ compiler"):
+        fit_controller(model, sc, x0, params, options, checkpoint=tmp_path / "c.safetensors")
+    assert not (tmp_path / "c.safetensors").exists()
+    for p, q in zip(before, model.parameters(), strict=True):
+        assert torch.equal(p, q)
+    # The compiler is the program CXX names, found on the path like any command.
+    monkeypatch.setenv("CXX", Path(sys.executable).name)
+    monkeypatch.setenv("PATH", str(Path(sys.executable).parent))
+    assert cpp_compiler() == str(Path(sys.executable).parent / Path(sys.executable).name)

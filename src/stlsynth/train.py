@@ -13,6 +13,9 @@ import contextlib
 import functools
 import json
 import math
+import os
+import shutil
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -54,8 +57,10 @@ __all__ = [
     "ControllerOptions",
     "EpochLog",
     "TrainLog",
+    "check_compiler",
     "check_device",
     "checkpoint_meta",
+    "cpp_compiler",
     "fit_classifier",
     "fit_controller",
     "load_module",
@@ -146,8 +151,9 @@ class ControllerOptions:
     ``device``: where the controller trains, ``"cpu"``, ``"cuda"`` (refused where torch sees
     no CUDA device) or ``"auto"`` (CUDA where there is one); see :func:`training_device`.
     ``compile``: the training rollouts (controller and system over the horizon, forward
-    and backward) run as one ``torch.compile`` kernel, compiled at the first batch (it
-    needs a C++ compiler on the CPU); the same values within float32 rounding.
+    and backward) run as one ``torch.compile`` kernel, compiled at the first batch; the
+    same values within float32 rounding. On the CPU it needs a C++ compiler, and training
+    is refused where none is installed (:func:`check_compiler`).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -442,6 +448,33 @@ def check_device(device: str, section: str) -> None:
         raise FieldError("device", problem, section, colon=True)
 
 
+def cpp_compiler() -> str | None:
+    """The C++ compiler that ``torch.compile`` builds its CPU kernels with, as a path, or
+    ``None`` where it is not installed: the ``CXX`` environment variable, else ``g++``
+    (``clang++`` on macOS, ``cl`` on Windows), as torch's inductor looks for it."""
+    default = {"darwin": "clang++", "win32": "cl"}.get(sys.platform, "g++")
+    return shutil.which(os.environ.get("CXX") or default)
+
+
+def check_compiler(options: ControllerOptions) -> None:
+    """Refuse ``compile = true`` for training on the CPU where no C++ compiler is installed
+    (:func:`cpp_compiler`), before any work: otherwise the first batch fails deep inside
+    the compiler.
+
+    Raises
+    ------
+    FieldError
+        Naming ``train.compile``.
+    """
+    if options.compile and training_device(options.device).type == "cpu" and not cpp_compiler():
+        problem = (
+            "is true, but compiling the rollout for the CPU needs a C++ compiler (g++, or the "
+            "one the CXX environment variable names) and none is installed here; false "
+            "trains the same values eagerly"
+        )
+        raise FieldError("compile", problem, "train", colon=True)
+
+
 def training_device(device: str) -> torch.device:
     """The torch device that a ``device`` option names: ``"auto"`` is CUDA where torch sees
     a CUDA device and the CPU elsewhere."""
@@ -499,6 +532,7 @@ def fit_controller(
     """
     if not isinstance(model, Controller):
         model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)
+    check_compiler(options)
     data = _training_data(model.to(training_device(options.device)), x0, params, name)
     saving = _Checkpointing(checkpoint, config_hash, {"name": name}, progress, ("satisfied",) * 2)
     with torch_threads(options.threads):

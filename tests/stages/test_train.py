@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import os
 import socket
 import subprocess
 
@@ -240,6 +241,26 @@ def test_an_unreachable_ray_address_is_one_line_and_exit_2_leaving_the_folder_as
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "train.ray_address = '127.0.0.1:" in lines[0], proc.stderr
     assert "no Ray cluster can be reached" in lines[0]
+    after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_compiling_without_a_cpp_compiler_is_one_line_and_exit_2_leaving_the_folder_as_it_was(
+    run, tmp_path
+):
+    copy = copy_folder(run, tmp_path)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    env = os.environ | {"CXX": str(tmp_path / "no-such-compiler")}
+    proc = subprocess.run(
+        [*STLSYNTH, "train", "--run", str(copy), "--set", "train.compile=true"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "train.compile: is true, but" in lines[0], proc.stderr
+    assert "C++ compiler" in lines[0]
     after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
     assert after == before
 

@@ -35,7 +35,7 @@ from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
-from stlsynth.train import ControllerOptions, fit_controller, training_device
+from stlsynth.train import ControllerOptions, check_compiler, fit_controller, training_device
 
 __all__ = [
     "MARKER",
@@ -151,9 +151,14 @@ def train_controllers(
     ------
     StlsynthError
         When ``train.executor`` is ``"ray"`` and the cluster cannot be reached.
+    FieldError
+        When a job compiles its rollout for the CPU and no C++ compiler is installed
+        (:func:`~stlsynth.train.check_compiler`), before any training.
     """
     if not jobs:
         return
+    for job in jobs:
+        check_compiler(job.options)
     with contextlib.ExitStack() as stack:
         bars = {j.name: stack.enter_context(progress_bar(progress, j.name, "epoch")) for j in jobs}
         local = train.executor == "local"
