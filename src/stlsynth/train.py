@@ -532,8 +532,7 @@ def fit_controller(
     """
     if not isinstance(model, Controller):
         model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)
-    check_compiler(options)
-    data = _training_data(model.to(training_device(options.device)), x0, params, name)
+    data = _training_data(model, x0, params, options, name)
     saving = _Checkpointing(checkpoint, config_hash, {"name": name}, progress, ("satisfied",) * 2)
     with torch_threads(options.threads):
         torch.manual_seed(options.seed)
@@ -547,10 +546,12 @@ def fit_controller(
 
 
 def _training_data(
-    model: Controller, x0: np.ndarray, params: np.ndarray, name: str
+    model: Controller, x0: np.ndarray, params: np.ndarray, options: ControllerOptions, name: str
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``x0`` and ``params`` as tensors of the model's dtype and device (checked)."""
-    like = next(model.parameters(), None)
+    """``x0`` and ``params`` as tensors of the model's dtype and device, the model moved to
+    the training device first; both checked, and the compiler too (:func:`check_compiler`)."""
+    check_compiler(options)
+    like = next(model.to(training_device(options.device)).parameters(), None)
     if like is None:
         raise ValueError(f"{name}: the {type(model).__name__} has no parameters to train")
     if len(x0) < 1:
