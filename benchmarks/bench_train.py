@@ -14,7 +14,7 @@
    and break the graph), with its compile time, its ``speedup`` and the largest gradient
    difference from eager (float32 rounding). Then the grouped candidate: ``--group``
    controllers of the same architecture trained as one batch (``torch.func.vmap`` over
-   their stacked weights, each at batch 64 or 256 of its own instances, an LSTM cell
+   their stacked weights, each at batch 64 of its own instances, an LSTM cell
    written in elementwise operations since ``vmap`` has no rule for the fused one), eager
    and compiled, in rollouts per second of all controllers together against one
    controller's eager rollouts per second, with the largest gradient difference from the

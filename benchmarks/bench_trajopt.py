@@ -51,7 +51,8 @@ def main() -> None:
     for name in args.solvers:
         solve = {k: v for k, v in base_config.get("solve", {}).items() if k in ("ipopt", "batched")}
         solve.update({"n": args.n, "seed": args.seed, "workers": args.workers})
-        solve.update(SOLVERS[name])
+        for key, value in SOLVERS[name].items():  # nested tables merge key by key
+            solve[key] = {**solve.get(key, {}), **value} if isinstance(value, dict) else value
         if solve["solver"] != "ipopt":  # one shard per worker: the largest batches
             solve["shard_size"] = max(10, -(-args.n // max(args.workers, 1)))
         cfg = config_from_dict({"scenario": base_config.get("scenario", {}), "solve": solve})

@@ -159,7 +159,8 @@ SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fas
 def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and_kernel():
     fast, b64 = (load_config(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64"))
     assert fast.solve.solver == "hybrid" and fast.train.controller.compile
-    assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (b64.solve.n, 0, b64.solve.ipopt)
+    assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (1000, 0, b64.solve.ipopt)
+    assert (b64.solve.n, b64.solve.seed) == (1000, 0)
     eager = dataclasses.replace(fast.train.controller, compile=False)
     same = dataclasses.replace(
         fast, solve=b64.solve, train=dataclasses.replace(fast.train, controller=eager)

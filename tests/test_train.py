@@ -417,7 +417,7 @@ def test_compiling_for_the_cpu_without_a_cpp_compiler_is_refused_before_any_trai
     before = [p.detach().clone() for p in model.parameters()]
     monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
     assert cpp_compiler() is None
-    with pytest.raises(ConfigError, match=r"^train\.compile: is true, but .*C\+\+ compiler"):
+    with pytest.raises(ConfigError, match=r"^train\.compile: is true, but .*C\+\+ compiler and '"):
         fit_controller(model, sc, x0, params, options, checkpoint=tmp_path / "c.safetensors")
     assert not (tmp_path / "c.safetensors").exists()
     for p, q in zip(before, model.parameters(), strict=True):

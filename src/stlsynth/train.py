@@ -61,6 +61,7 @@ __all__ = [
     "check_device",
     "checkpoint_meta",
     "cpp_compiler",
+    "cpp_compiler_name",
     "fit_classifier",
     "fit_controller",
     "load_module",
@@ -448,18 +449,23 @@ def check_device(device: str, section: str) -> None:
         raise FieldError("device", problem, section, colon=True)
 
 
-def cpp_compiler() -> str | None:
-    """The C++ compiler that ``torch.compile`` builds its CPU kernels with, as a path, or
-    ``None`` where it is not installed: the ``CXX`` environment variable, else ``g++``
-    (``clang++`` on macOS, ``cl`` on Windows), as torch's inductor looks for it."""
+def cpp_compiler_name() -> str:
+    """The C++ compiler that ``torch.compile`` builds its CPU kernels with, as torch's
+    inductor names it: the ``CXX`` environment variable, else ``g++`` (``clang++`` on
+    macOS, ``cl`` on Windows)."""
     default = {"darwin": "clang++", "win32": "cl"}.get(sys.platform, "g++")
-    return shutil.which(os.environ.get("CXX") or default)
+    return os.environ.get("CXX") or default
+
+
+def cpp_compiler() -> str | None:
+    """The path of :func:`cpp_compiler_name`, or ``None`` where it is not installed."""
+    return shutil.which(cpp_compiler_name())
 
 
 def check_compiler(options: ControllerOptions) -> None:
     """Refuse ``compile = true`` for training on the CPU where no C++ compiler is installed
     (:func:`cpp_compiler`), before any work: otherwise the first batch fails deep inside
-    the compiler.
+    the compiler. ``"auto"`` is resolved on this machine; on CUDA nothing is checked.
 
     Raises
     ------
@@ -468,9 +474,9 @@ def check_compiler(options: ControllerOptions) -> None:
     """
     if options.compile and training_device(options.device).type == "cpu" and not cpp_compiler():
         problem = (
-            "is true, but compiling the rollout for the CPU needs a C++ compiler (g++, or the "
-            "one the CXX environment variable names) and none is installed here; false "
-            "trains the same values eagerly"
+            f"is true, but compiling the rollout for the CPU needs a C++ compiler and "
+            f"{cpp_compiler_name()!r} (the CXX environment variable, or the default) is not "
+            f"installed here; false trains the same values eagerly"
         )
         raise FieldError("compile", problem, "train", colon=True)
 

@@ -260,7 +260,7 @@ def test_compiling_without_a_cpp_compiler_is_one_line_and_exit_2_leaving_the_fol
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "train.compile: is true, but" in lines[0], proc.stderr
-    assert "C++ compiler" in lines[0]
+    assert "C++ compiler" in lines[0] and "no-such-compiler' (the CXX" in lines[0]
     after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
     assert after == before
 

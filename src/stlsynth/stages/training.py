@@ -153,12 +153,14 @@ def train_controllers(
         When ``train.executor`` is ``"ray"`` and the cluster cannot be reached.
     FieldError
         When a job compiles its rollout for the CPU and no C++ compiler is installed
-        (:func:`~stlsynth.train.check_compiler`), before any training.
+        (:func:`~stlsynth.train.check_compiler`), before any training; a Ray task raises
+        it on its own machine.
     """
     if not jobs:
         return
-    for job in jobs:
-        check_compiler(job.options)
+    if train.executor == "local":  # a Ray task checks its own machine (fit_controller)
+        for job in jobs:
+            check_compiler(job.options)
     with contextlib.ExitStack() as stack:
         bars = {j.name: stack.enter_context(progress_bar(progress, j.name, "epoch")) for j in jobs}
         local = train.executor == "local"
