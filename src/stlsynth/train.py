@@ -61,7 +61,6 @@ __all__ = [
     "check_device",
     "checkpoint_meta",
     "cpp_compiler",
-    "cpp_compiler_name",
     "fit_classifier",
     "fit_controller",
     "load_module",
@@ -449,17 +448,17 @@ def check_device(device: str, section: str) -> None:
         raise FieldError("device", problem, section, colon=True)
 
 
-def cpp_compiler_name() -> str:
-    """The C++ compiler that ``torch.compile`` builds its CPU kernels with, as torch's
-    inductor names it: the ``CXX`` environment variable, else ``g++`` (``clang++`` on
-    macOS, ``cl`` on Windows)."""
+def _cpp_compiler_name() -> str:
+    """The name :func:`cpp_compiler` looks for."""
     default = {"darwin": "clang++", "win32": "cl"}.get(sys.platform, "g++")
     return os.environ.get("CXX") or default
 
 
 def cpp_compiler() -> str | None:
-    """The path of :func:`cpp_compiler_name`, or ``None`` where it is not installed."""
-    return shutil.which(cpp_compiler_name())
+    """The path of the C++ compiler that ``torch.compile`` builds its CPU kernels with, as
+    torch's inductor names it (the ``CXX`` environment variable, else ``g++``; ``clang++``
+    on macOS, ``cl`` on Windows), or ``None`` where it is not installed."""
+    return shutil.which(_cpp_compiler_name())
 
 
 def check_compiler(options: ControllerOptions) -> None:
@@ -475,7 +474,7 @@ def check_compiler(options: ControllerOptions) -> None:
     if options.compile and training_device(options.device).type == "cpu" and not cpp_compiler():
         problem = (
             f"is true, but compiling the rollout for the CPU needs a C++ compiler and "
-            f"{cpp_compiler_name()!r} (the CXX environment variable, or the default) is not "
+            f"{_cpp_compiler_name()!r} (the CXX environment variable, or the default) is not "
             f"installed here; false trains the same values eagerly"
         )
         raise FieldError("compile", problem, "train", colon=True)
