@@ -396,9 +396,10 @@ def test_training_on_cuda_gives_the_cpus_weights_within_float32_rounding():
 
 @pytest.mark.skipif(cpp_compiler() is None, reason="compiling for the CPU needs a C++ compiler")
 def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float32_rounding():
-    # The same arithmetic, fused and reordered by the compiler: float32 rounding apart.
+    # The same arithmetic, fused and reordered by the compiler: float32 rounding apart;
+    # batches of 16, 16 and 8, the last one eager.
     sc = ReachBox()
-    x0, params = sc.sample(32, 0)
+    x0, params = sc.sample(40, 0)
     eager = ControllerOptions(epochs=1, batch_size=16, hidden=8)
     a, log_a = _fit(sc, x0, params, eager)
     b, log_b = _fit(sc, x0, params, replace(eager, compile=True))

@@ -586,12 +586,21 @@ def rollout_kernel(
 ) -> Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
     """``(x0, params) -> (X, U)``: ``model``'s closed-loop rollout over the scenario's
     horizon (:func:`~stlsynth.models.rollout`), as a ``torch.compile`` kernel if
-    ``compiled``."""
+    ``compiled``: compiled for the size of the first batch, while batches of another size
+    (an epoch's last, smaller one) run eagerly rather than compile a second kernel."""
 
     def closed_loop(x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return rollout(model, scenario.system, x0, params, scenario.horizon)
 
-    return torch.compile(closed_loop) if compiled else closed_loop
+    if not compiled:
+        return closed_loop
+    kernel, sizes = torch.compile(closed_loop, dynamic=False), []
+
+    def dispatch(x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sizes[:] = sizes or [len(x0)]
+        return (kernel if len(x0) == sizes[0] else closed_loop)(x0, params)
+
+    return dispatch
 
 
 def _controller_epoch(

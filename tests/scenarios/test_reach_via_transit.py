@@ -217,6 +217,32 @@ def test_unavoidable_collision_by_hand_and_against_random_controls():
         sc.unavoidable_collision(inst.x0[0], inst.params)
 
 
+def _hull_proof(sc, x0, params, steps=8):
+    """The proof by hulls alone, without the quick test of a reachable path first."""
+    found = np.zeros(len(x0), dtype=int)
+    for i in range(len(x0)):
+        for k, points in enumerate(sc.system.position_hulls(x0[i], steps)):
+            dist = np.linalg.norm(points[None, :, :] - params[i, :, None, :2], axis=-1)
+            if (dist.max(1) < params[i, :, 2]).any():
+                found[i] = k + 1
+                break
+    return found
+
+
+def test_the_quick_path_test_changes_no_proof():
+    sc = ReachViaTransit(reject_infeasible=False)
+    inst = sc.instances(3, "test", range(500))
+    # Discs moved onto the vehicle's early path too, so that many proofs are near misses.
+    params = inst.params.copy()
+    params[::3, 0, :2] = inst.x0[::3, :2] + 2.0 * inst.x0[::3, 3:4] * np.stack(
+        [np.cos(inst.x0[::3, 2]), np.sin(inst.x0[::3, 2])], -1
+    )
+    for p in (inst.params, params):
+        found = sc.unavoidable_collision(inst.x0, p)
+        np.testing.assert_array_equal(found, _hull_proof(sc, inst.x0, p))
+    assert (found > 0).sum() >= 20 and (found > 1).sum() >= 5
+
+
 def test_reject_infeasible_draws_only_instances_without_a_proven_collision():
     plain, strict = ReachViaTransit(reject_infeasible=False), ReachViaTransit()
     a = plain.instances(0, "test", range(300))

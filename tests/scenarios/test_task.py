@@ -58,9 +58,15 @@ def test_the_paper_scenario_as_data_draws_the_same_instances_and_specification()
     )
     u = torch.randn(8, 25, 2, dtype=torch.float64)
     torch.testing.assert_close(data.control_cost(u), python.control_cost(u))
-    np.testing.assert_array_equal(
-        data.proven_infeasible(a.x0, a.params), python.proven_infeasible(a.x0, a.params)
-    )
+    # The proofs too, where there are some: unfiltered draws, a disc moved ahead of every
+    # third vehicle.
+    c = ReachViaTransit(reject_infeasible=False).instances(3, "test", range(300))
+    params = c.params.copy()
+    heading = np.stack([np.cos(c.x0[::3, 2]), np.sin(c.x0[::3, 2])], -1)
+    params[::3, 0, :2] = c.x0[::3, :2] + 2.0 * c.x0[::3, 3:4] * heading
+    proof = python.proven_infeasible(c.x0, params)
+    np.testing.assert_array_equal(data.proven_infeasible(c.x0, params), proof)
+    assert proof.sum() >= 10
 
 
 def test_the_same_task_in_python_and_in_toml_is_the_same_scenario():

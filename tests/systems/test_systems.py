@@ -64,6 +64,7 @@ def _inside_hull(points: np.ndarray, q: np.ndarray, tol: float = 1e-9) -> bool:
         eq = ConvexHull(points).equations  # rows (a, b, c): a x + b y + c <= 0 inside
         return bool((eq[:, :2] @ q + eq[:, 2] <= tol).all())
     except QhullError:  # a point or a segment
+        points = np.unique(points.round(12), axis=0)
         if len(points) == 1:
             return bool(np.linalg.norm(points[0] - q) <= tol)
         a, b = (
@@ -103,6 +104,30 @@ def test_position_hulls_contain_every_simulated_position(seed):
         hulls[0], [x0[:2] + x0[3] * np.array([np.cos(x0[2]), np.sin(x0[2])])]
     )
     assert len(hulls[1]) == 2
+
+
+@pytest.mark.parametrize(
+    "system",
+    [
+        Vehicle(),
+        Vehicle(mass=3.0, inertia=7.0),
+        Vehicle(u_min=(0.5, -10.0), u_max=(2.0, -1.0)),  # zero outside: the nearest bound
+        DoubleIntegrator(2, 0.3),
+    ],
+)
+def test_constant_control_positions_are_a_simulated_path_inside_every_hull(system):
+    rng = np.random.default_rng(1)
+    lo, hi = np.array(system.u_min), np.array(system.u_max)
+    u = np.where(lo > 0, lo, np.where(hi < 0, hi, 0.0))  # by hand: the admissible one nearest 0
+    for _ in range(5):
+        x0 = rng.uniform(-1, 1, system.n_x)
+        if isinstance(system, Vehicle):
+            x0[3] = abs(x0[3])
+        path = system.constant_control_positions(x0, 6)
+        X = trajectory(system, torch.from_numpy(x0[None]), torch.from_numpy(np.tile(u, (1, 6, 1))))
+        np.testing.assert_allclose(path, X[0, 1:, list(system.position_dims)], atol=1e-12, rtol=0)
+        for k, points in enumerate(system.position_hulls(x0, 6)):
+            assert _inside_hull(points, path[k])
 
 
 def test_position_hulls_stop_where_the_heading_arc_reaches_pi():

@@ -72,6 +72,7 @@ SYSTEMS: Mapping[str, type[System]] = {
 }
 
 _PLACE = between(-1e6, 1e6)
+_MARGIN = 1e-9  # rounding between a reachable position and the hull that contains it
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _Corners = tuple[tuple[float, ...], tuple[float, ...]]
 _SHAPES = ("box", "disc")
@@ -267,12 +268,13 @@ def _signed_distance(point: np.ndarray, kind: str, obj: np.ndarray, d: int) -> f
     return float(np.linalg.norm(point - obj[:d])) - r
 
 
-def _inside(points: np.ndarray, kind: str, obj: np.ndarray, d: int) -> bool:
-    """Whether every point (V, d) lies strictly inside a shape (so does their hull)."""
+def _inside(points: np.ndarray, kind: str, obj: np.ndarray, d: int, margin: float = 0.0) -> bool:
+    """Whether every point (V, d) lies strictly inside a shape grown by ``margin`` (so does
+    their hull)."""
     if kind == "box":
-        return bool(((points > obj[:d]) & (points < obj[d:])).all())
+        return bool(((points > obj[:d] - margin) & (points < obj[d:] + margin)).all())
     if kind == "disc":
-        return bool(np.linalg.norm(points - obj[:d], axis=-1).max() < obj[d])
+        return bool(np.linalg.norm(points - obj[:d], axis=-1).max() < obj[d] + margin)
     return False
 
 
@@ -663,14 +665,27 @@ class Task(Scenario):
         system can reach lies inside it."""
         env, windows = self.environment(), self._windows  # type: ignore[attr-defined]
         obstacles = [(n, s, env.rows(n)) for n, s in self._samplers.items() if s.obstacle]
-        if not obstacles:
+        if not obstacles or type(self.system).position_hulls is System.position_hulls:
+            return False  # nothing to trap in, or no bound on the reachable positions
+        steps = min(8, self.horizon)
+        path = self.system.constant_control_positions(x0, steps)
+        # The obstacles forbidden at step k that hold the reachable path[k - 1] (with a
+        # margin for rounding): only they can hold the whole hull, which costs far more.
+        suspects = {
+            k: [
+                (sampler, obj)
+                for name, sampler, rws in obstacles
+                for i, obj in enumerate(rows[rws])
+                if any(a <= k <= b for a, b in windows[f"{name}{i + 1}"])
+                and _inside(path[k - 1 : k], sampler.kind, obj, sampler.dim, _MARGIN)
+            ]
+            for k in range(1, steps + 1)
+        }
+        if not any(suspects.values()):
             return False
-        for k, points in enumerate(self.system.position_hulls(x0, min(8, self.horizon)), 1):
-            for name, sampler, rws in obstacles:
-                for i, obj in enumerate(rows[rws]):
-                    forbidden = any(a <= k <= b for a, b in windows[f"{name}{i + 1}"])
-                    if forbidden and _inside(points, sampler.kind, obj, sampler.dim):
-                        return True
+        for k, points in enumerate(self.system.position_hulls(x0, steps), 1):
+            if any(_inside(points, s.kind, obj, s.dim) for s, obj in suspects[k]):
+                return True
         return False
 
     def proven_infeasible(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray | None:

@@ -55,6 +55,27 @@ class System(ABC):
         """
         return []
 
+    def constant_control_positions(self, x0: np.ndarray, steps: int) -> np.ndarray:
+        """The positions at steps 1 to ``steps`` of one admissible trajectory from ``x0``
+        (n_x,): the constant control nearest zero within the bounds.
+
+        Each lies in the hull of :meth:`position_hulls` for its step (it is reachable), so
+        a position outside an obstacle shows at once that the hull is not inside it.
+
+        Returns
+        -------
+        numpy.ndarray
+            (steps, len(position_dims)), float64.
+        """
+        u = torch.tensor(np.clip(0.0, self.u_min, self.u_max), dtype=torch.float64)[None]
+        x = torch.as_tensor(np.asarray(x0, float), dtype=torch.float64)[None]
+        out = np.empty((steps, len(self.position_dims)))
+        with torch.no_grad():
+            for k in range(steps):
+                x = self.step(x, u)
+                out[k] = x[0, list(self.position_dims)].numpy()
+        return out
+
     def track(self, x0: np.ndarray, positions: np.ndarray) -> np.ndarray | None:
         """Controls of a simple tracking law that follows planned positions (an initial
         guess for a local solver; obstacles are ignored).

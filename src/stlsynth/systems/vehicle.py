@@ -82,6 +82,20 @@ class Vehicle(System):
             u[1] / self.inertia,
         )
 
+    def constant_control_positions(self, x0: np.ndarray, steps: int) -> np.ndarray:
+        """The positions at steps 1 to ``steps`` under the constant control nearest zero
+        within the bounds (see :class:`~stlsynth.systems.System`), by :meth:`step`'s
+        arithmetic on floats: a torch step per instance would cost more than the proof it
+        spares."""
+        p1, p2, theta, v, omega = (float(c) for c in x0)
+        force, torque = np.clip(0.0, self.u_min, self.u_max).tolist()
+        out = np.empty((steps, 2))
+        for k in range(steps):
+            p1, p2 = p1 + v * math.cos(theta), p2 + v * math.sin(theta)
+            theta, v, omega = theta + omega, v + force / self.mass, omega + torque / self.inertia
+            out[k] = p1, p2
+        return out
+
     def position_hulls(self, x0: np.ndarray, steps: int) -> list[np.ndarray]:
         """Points whose convex hull contains every position reachable at steps 1, 2, ...
 
