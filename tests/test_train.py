@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from stlsynth import train
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
     ClassifierSwitch,
@@ -19,7 +20,7 @@ from stlsynth.models import (
     SimulateSelect,
     rollout,
 )
-from stlsynth.stl import Box, parse
+from stlsynth.stl import Box, parse, robustness
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import (
     ClassifierOptions,
@@ -83,6 +84,19 @@ def test_controller_training_raises_satisfaction_on_a_reach_task(tmp_path):
     assert before < 0.2 and after > 0.9, (before, after)
     assert len(log.epochs) == 8 and log.epochs[-1].satisfied > 0.9
     assert '"robustness"' in log.to_json_lines().splitlines()[0]
+
+
+def test_the_epoch_log_scores_the_first_instances_only(monkeypatch):
+    monkeypatch.setattr(train, "SCORED_INSTANCES", 100)
+    sc = ReachBox()
+    x0, params = sc.sample(300, 0)
+    x0[:100, :2] = 3.5  # the first hundred start in the goal: all satisfied, whatever the weights
+    ctl, log = _fit(sc, x0, params, ControllerOptions(epochs=1, batch_size=50, hidden=4))
+    assert log.epochs[0].satisfied == 1.0 > _satisfied(sc, ctl, x0, params)
+    with torch.no_grad():
+        X, _ = rollout(ctl, sc.system, x0[:100], params[:100], sc.horizon)
+    want = robustness(sc.spec(None), X).mean().item()
+    assert log.epochs[0].robustness == pytest.approx(want, rel=1e-5)
 
 
 def test_classifier_learns_a_planted_rule():

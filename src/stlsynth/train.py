@@ -53,6 +53,7 @@ from stlsynth.validation import (
 )
 
 __all__ = [
+    "SCORED_INSTANCES",
     "ClassifierOptions",
     "ControllerOptions",
     "EpochLog",
@@ -94,7 +95,8 @@ def torch_threads(n: int | None) -> Iterator[None]:
 @dataclass(frozen=True)
 class EpochLog:
     """One epoch: mean loss, and for controllers the exact robustness and satisfaction on the
-    training instances (after the epoch), or for the classifier the accuracies."""
+    training instances after the epoch (the first :data:`SCORED_INSTANCES` of them at most),
+    or for the classifier the accuracies."""
 
     epoch: int
     loss: float
@@ -269,6 +271,10 @@ def _train_epochs(
             saving.progress(epoch + 1, epochs, {key: getattr(entry, attribute)})
     return TrainLog(tuple(log), time.perf_counter() - t0)
 
+
+SCORED_INSTANCES = 4096
+"""How many training instances (the first) a controller's epoch log scores: all of them
+would cost a fifth of a training epoch, for a monitor."""
 
 _DIVERGED_HINT = "a smaller learning rate may help"
 
@@ -637,8 +643,9 @@ def _controller_epoch(
         opt.step()
         total += loss.item() * len(b)
     with torch.no_grad():
-        X, _ = rollout(model, scenario.system, X0, P, scenario.horizon)
-        exact = robustness(scenario.spec(P), X, Exact())
+        x0, p = X0[:SCORED_INSTANCES], P[:SCORED_INSTANCES]
+        X, _ = rollout(model, scenario.system, x0, p, scenario.horizon)
+        exact = robustness(scenario.spec(p), X, Exact())
     return EpochLog(
         epoch + 1,
         total / n,

@@ -153,7 +153,7 @@ def describe(result: AblationResult | None, config: ExperimentConfig, rundir: Ru
     ]
     lines += [
         f"{name}: {row.n_instances} instances, {row.train_time_s:.1f} s, "
-        f"satisfied {row.final_satisfied:.3f} (training set)"
+        f"satisfied {row.final_satisfied:.3f} (training sample)"
         for name, row in result.controllers.items()
     ]
     return "\n".join(lines)

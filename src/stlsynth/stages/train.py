@@ -149,7 +149,7 @@ def describe(result: TrainResult, config: ExperimentConfig, rundir: RunDir) -> s
     lines = [f"instances per cluster (Algorithm 3): {list(result.cluster_sizes)}"]
     lines += [
         f"{name}: {row.n_instances} instances, {row.epochs} epochs, "
-        f"{row.train_time_s:.1f} s, satisfied {row.final_satisfied:.3f} (training set)"
+        f"{row.train_time_s:.1f} s, satisfied {row.final_satisfied:.3f} (training sample)"
         for name, row in result.controllers.items()
     ]
     return "\n".join(lines)
