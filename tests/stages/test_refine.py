@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import config_from_dict
@@ -197,3 +198,27 @@ def test_best_controllers_by_hand():
     assert best_controllers(rho, cost, 0.01, "robustness").tolist() == [0, 1, 1, 2]
     with pytest.raises(ConfigError, match="unknown selection rule 'cheap'"):
         best_controllers(rho, cost, 0.01, "cheap")
+
+
+def test_refining_in_worker_processes_gives_the_same_weights_as_in_this_one(solved, tmp_path):
+    # Two clusters and two rounds: the second round trains in the processes the first started.
+    two = {**TINY, "cluster": {**TINY["cluster"], "k_init": 2, "kmax": 2}}
+    base = copy_folder(solved, tmp_path, "base")
+    for stage in (cluster, classify, train):
+        stage.run(config_from_dict(two), base)
+    folders = {}
+    for workers in (1, 2):
+        keys = {
+            **two,
+            "train": {**two["train"], "workers": workers},
+            "refine": {**REFINE, "rounds": 2},
+        }
+        folders[workers] = copy_folder(base, tmp_path, f"w{workers}")
+        refine.run(config_from_dict(keys), folders[workers])
+    names = sorted(p.name for p in (folders[1] / "models" / "refined").glob("*.safetensors"))
+    assert sum(name.startswith("round2-") for name in names) == 2
+    for name in names:
+        a = load_file(str(folders[1] / "models" / "refined" / name))
+        b = load_file(str(folders[2] / "models" / "refined" / name))
+        assert a.keys() == b.keys()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a), name

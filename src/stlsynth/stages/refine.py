@@ -29,7 +29,7 @@ from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_b
 from stlsynth.stages.common import current_result, drop_stale, load_trained, require
 from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
 from stlsynth.stages.robustness import robustness_matrix
-from stlsynth.stages.training import ControllerJob, train_controllers
+from stlsynth.stages.training import ControllerJob, local_workers, train_controllers
 from stlsynth.train import TrainLog, fit_classifier
 
 __all__ = ["STAGE", "describe", "run"]
@@ -134,18 +134,19 @@ def _rounds(
     """
     cfg = config.refine
     rounds, snapshots, trained = [], [], []
-    for r in range(cfg.rounds + 1):
-        rho, cost = robustness_matrix(scenario, load_controllers(paths), inst.x0, inst.params)
-        labels = best_controllers(rho, cost, scenario.gamma, "robustness")
-        best = float((rho.max(1) > 0).mean())
-        rounds.append(RefineRound(r, _counts(labels, len(paths)), best))
-        snapshots.append((list(paths), rho, cost))
-        if r == cfg.rounds:
-            break
-        jobs, paths = _round_jobs(config, rundir, inst, labels, paths, r + 1, force)
-        trained += [job.checkpoint for job in jobs]
-        for _ in train_controllers(rundir, jobs, config.train, progress):
-            pass
+    with local_workers(config.train) as workers:  # one set over the rounds
+        for r in range(cfg.rounds + 1):
+            rho, cost = robustness_matrix(scenario, load_controllers(paths), inst.x0, inst.params)
+            labels = best_controllers(rho, cost, scenario.gamma, "robustness")
+            best = float((rho.max(1) > 0).mean())
+            rounds.append(RefineRound(r, _counts(labels, len(paths)), best))
+            snapshots.append((list(paths), rho, cost))
+            if r == cfg.rounds:
+                break
+            jobs, paths = _round_jobs(config, rundir, inst, labels, paths, r + 1, force)
+            trained += [job.checkpoint for job in jobs]
+            for _ in train_controllers(rundir, jobs, config.train, progress, workers):
+                pass
     return rounds, snapshots, trained
 
 

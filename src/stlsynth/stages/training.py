@@ -41,6 +41,7 @@ __all__ = [
     "MARKER",
     "ControllerJob",
     "ShippedJob",
+    "local_workers",
     "train_controller",
     "train_controllers",
     "train_shipped",
@@ -130,6 +131,7 @@ def train_controllers(
     jobs: Sequence[ControllerJob],
     train: TrainConfig,
     progress: Bars | None = None,
+    workers: LocalExecutor | None = None,
 ) -> Iterator[tuple[str, ControllerTraining]]:
     """Train independent controllers where ``train`` says; yield ``(name, row)`` as each
     finishes, once its epoch log (and its checkpoint, from a Ray task) is in ``rundir``.
@@ -146,6 +148,10 @@ def train_controllers(
         no Ray cluster is contacted).
     progress
         Makes one bar per controller, counting epochs.
+    workers
+        The worker processes of a local training (from :func:`local_workers`), kept open
+        by the caller across calls, so that each compiles its rollout once; None opens
+        them for this call.
 
     Raises
     ------
@@ -167,7 +173,7 @@ def train_controllers(
         if local and (train.n_workers <= 1 or len(jobs) <= 1):
             results = ((job, train_controller(job, bars[job.name])) for job in jobs)
         elif local:
-            pool = stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
+            pool = workers or stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
             results = _elsewhere(jobs, pool, bars)
         else:
             address, workers = train.ray_address, train.n_workers
@@ -178,6 +184,17 @@ def train_controllers(
             rundir.write(rundir.log(job.name), lines.encode())
             bars[job.name].update(row.epochs, job.options.epochs)
             yield job.name, row
+
+
+@contextlib.contextmanager
+def local_workers(train: TrainConfig) -> Iterator[LocalExecutor | None]:
+    """The worker processes that :func:`train_controllers` trains in locally, for the
+    ``with`` block (None where it trains in this process or on Ray)."""
+    if train.executor != "local" or train.n_workers <= 1:
+        yield None
+        return
+    with LocalExecutor(train.n_workers) as pool:
+        yield pool
 
 
 def _elsewhere(
