@@ -171,9 +171,9 @@ def check_formula(phi: Formula, seed: int) -> None:
         return
     assert parse(text, predicates=PREDICATES) == phi
     rng = np.random.default_rng(seed)
-    if required_width(phi) > WIDTH:
+    if required_width(phi) > WIDTH:  # refused first, whatever the length (which may be huge)
         with pytest.raises(SignalError, match="components"):
-            robustness(phi, rng.normal(size=(1, phi.min_horizon + 1, WIDTH)))
+            robustness(phi, rng.normal(size=(1, min(phi.min_horizon, LONGEST) + 1, WIDTH)))
         return
     if phi.min_horizon > LONGEST:
         with pytest.raises(SignalError, match="needs at least"):
