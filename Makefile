@@ -31,6 +31,7 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_robustness.py
 	$(PY) benchmarks/bench_trajopt.py
 	$(PY) benchmarks/bench_cluster.py
+	$(PY) benchmarks/bench_sampling.py
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_runtime.py
 	$(PY) benchmarks/bench_stlpy.py

@@ -91,6 +91,7 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"train": {"warmup_epochs": 99}}, r"train\.warmup_epochs must be in \[0, epochs\]"),
         ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
         ({"train": {"cell": "transformer"}}, r"train\.cell must be lstm, gru or rnn"),
+        ({"train": {"compile": "yes"}}, r"^train\.compile must be true or false, or auto, got "),
         ({"evaluate": {"n_test": 0}}, r"evaluate\.n_test must be >= 1"),
         ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion must be bic, aic, mic or"),
         ({"cluster": {"weights": [1, "a"]}}, r"cluster\.weights\[1\] must be a number"),

@@ -341,13 +341,15 @@ def test_training_lists_clusters_in_order_then_the_single_and_the_clustered_tota
                 5, train_time_s=0.5, fine_tuned_from_single=True, **row
             ),
             "cluster-2": ControllerTraining(
-                40, train_time_s=2.2, fine_tuned_from_single=True, **row
+                40, train_time_s=2.2, fine_tuned_from_single=True, compiled=True, **row
             ),
         },
         cluster_sizes=(55, 40, 5),
     )
     classify = ClassifyResult("k", 3, 80, 0.2, 0.9, 0.95, 100, 4.04)
-    rows = _table_rows(render_training(train, classify, n_train=100))
+    text = render_training(train, classify, n_train=100)
+    assert "Controllers trained on: cpu, cpu (compiled rollouts)." in text
+    rows = _table_rows(text)
     assert rows[1:] == [
         ["classifier", "80", "100", "4.0"],
         ["cluster-2 (fine-tuned from single)", "40", "30", "2.2"],

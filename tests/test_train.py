@@ -25,6 +25,7 @@ from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import (
     ClassifierOptions,
     ControllerOptions,
+    compiles_rollout,
     cpp_compiler,
     fit_classifier,
     fit_controller,
@@ -420,6 +421,22 @@ def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float
     for p, q in zip(a.parameters(), b.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
     assert log_b.epochs[0].loss == pytest.approx(log_a.epochs[0].loss, rel=1e-4)
+
+
+def test_auto_compiles_where_a_compiler_is_and_trains_eagerly_elsewhere(monkeypatch, tmp_path):
+    sc = ReachBox()
+    x0, params = sc.sample(24, 0)
+    eager = ControllerOptions(epochs=1, batch_size=8, hidden=4)
+    auto = replace(eager, compile="auto")
+    monkeypatch.setenv("CXX", sys.executable)  # a program that exists: a compiler here
+    assert compiles_rollout(auto) and compiles_rollout(replace(eager, compile=True))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    assert not compiles_rollout(auto) and not compiles_rollout(eager)
+    assert compiles_rollout(replace(eager, compile=True))  # refused when training starts
+    a, _ = _fit(sc, x0, params, eager)
+    b, _ = _fit(sc, x0, params, auto)  # not refused: eager, the same arithmetic
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(p, q)
 
 
 def test_compiling_for_the_cpu_without_a_cpp_compiler_is_refused_before_any_training(

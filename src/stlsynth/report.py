@@ -696,7 +696,12 @@ def render_training(train: TrainResult, classify: ClassifyResult, n_train: int) 
     clustered = sum(r.train_time_s for n, r in train.controllers.items() if n != "single")
     rows.append(["all clustered controllers", n_train, "", f"{clustered:.1f}"])
     table = _table(["network", "instances", "epochs", "training time (s)"], rows)
-    devices = sorted({row.device for row in train.controllers.values()})
+    devices = sorted(
+        {
+            row.device + (" (compiled rollouts)" if row.compiled else "")
+            for row in train.controllers.values()
+        }
+    )
     return (
         f"## Training time (the paper's Table IV)\n\n{table}\n"
         f"Controllers trained on: {', '.join(devices)}.\n\n"

@@ -268,11 +268,14 @@ class ControllerTraining:
     train_time_s
         Summed wall time of its epochs, seconds.
     final_satisfied, final_robustness
-        Fraction satisfied and mean exact robustness on its instances after the last epoch.
+        Fraction satisfied and mean exact robustness on its instances after the last epoch
+        (the first :data:`~stlsynth.train.SCORED_INSTANCES` of them at most).
     fine_tuned_from_single
         Whether it started from the single controller's weights.
     device
         The torch device it trained on (``"cpu"``, ``"cuda"``).
+    compiled
+        Whether its rollouts ran as a ``torch.compile`` kernel (``train.compile``).
     """
 
     n_instances: int
@@ -282,6 +285,7 @@ class ControllerTraining:
     final_robustness: float
     fine_tuned_from_single: bool
     device: str = "cpu"
+    compiled: bool = False
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,7 @@ __all__ = [
     "check_compiler",
     "check_device",
     "checkpoint_meta",
+    "compiles_rollout",
     "cpp_compiler",
     "fit_classifier",
     "fit_controller",
@@ -155,7 +156,8 @@ class ControllerOptions:
     ``compile``: the training rollouts (controller and system over the horizon, forward
     and backward) run as one ``torch.compile`` kernel, compiled at the first batch; the
     same values within float32 rounding. On the CPU it needs a C++ compiler, and training
-    is refused where none is installed (:func:`check_compiler`).
+    is refused where none is installed (:func:`check_compiler`); ``"auto"`` compiles where
+    it can and trains eagerly elsewhere (:func:`compiles_rollout`).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -173,7 +175,7 @@ class ControllerOptions:
     warmup_epochs: float = option(0.0, at_least(0))
     controller_class: str = option("RNNController", omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
-    compile: bool = option(False, omit_default=True)
+    compile: bool | Literal["auto"] = option(False, omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
@@ -470,20 +472,31 @@ def cpp_compiler() -> str | None:
 def check_compiler(options: ControllerOptions) -> None:
     """Refuse ``compile = true`` for training on the CPU where no C++ compiler is installed
     (:func:`cpp_compiler`), before any work: otherwise the first batch fails deep inside
-    the compiler. ``"auto"`` is resolved on this machine; on CUDA nothing is checked.
+    the compiler. ``device = "auto"`` is resolved on this machine; on CUDA, and with
+    ``compile = "auto"`` (:func:`compiles_rollout`), nothing is checked.
 
     Raises
     ------
     FieldError
         Naming ``train.compile``.
     """
-    if options.compile and training_device(options.device).type == "cpu" and not cpp_compiler():
+    on_cpu = training_device(options.device).type == "cpu"
+    if options.compile is True and on_cpu and not cpp_compiler():
         problem = (
             f"is true, but compiling the rollout for the CPU needs a C++ compiler and "
             f"{_cpp_compiler_name()!r} (the CXX environment variable, or the default) is not "
             f"installed here; false trains the same values eagerly"
         )
         raise FieldError("compile", problem, "train", colon=True)
+
+
+def compiles_rollout(options: ControllerOptions) -> bool:
+    """Whether training with ``options`` on this machine compiles its rollout: with
+    ``compile = true``, and with ``"auto"`` on CUDA or where a C++ compiler is installed
+    (:func:`cpp_compiler`)."""
+    if options.compile == "auto":
+        return training_device(options.device).type == "cuda" or cpp_compiler() is not None
+    return bool(options.compile)
 
 
 def training_device(device: str) -> torch.device:
@@ -550,7 +563,7 @@ def fit_controller(
         if normalize:
             model.fit_normalization(*data)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-        roll = rollout_kernel(model, scenario, options.compile)
+        roll = rollout_kernel(model, scenario, compiles_rollout(options))
         run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
         log = _train_epochs(model, opt, options.epochs, run, saving)
         return model.to("cpu"), log

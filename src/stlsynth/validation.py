@@ -448,7 +448,7 @@ def _typed(value: Any, tp: Any, key: str) -> Any:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None and len(args) < len(typing.get_args(tp)):
             return None
-        return _typed(value, args[0], key)
+        return _union(value, args, key)
     if origin is tuple:
         return _tuple(value, typing.get_args(tp), key)
     check = _SCALARS.get(tp)
@@ -459,12 +459,38 @@ def _typed(value: Any, tp: Any, key: str) -> Any:
     return value
 
 
+def _union(value: Any, types_: list[Any], key: str) -> Any:
+    """``value`` as the first of ``types_`` that it checks as."""
+    if len(types_) == 1:
+        return _typed(value, types_[0], key)
+    for tp in types_:
+        try:
+            return _typed(value, tp, key)
+        except FieldError:
+            pass
+    wanted = ", or ".join(_described(tp) for tp in types_)
+    raise FieldError(key, f"must be {wanted}, got {show(value)}")
+
+
+def _described(tp: Any) -> str:
+    """What a value of type hint ``tp`` is, in the words of the errors."""
+    if typing.get_origin(tp) is Literal:
+        return _alternatives(typing.get_args(tp))
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
 def _choice(value: Any, choices: tuple[Any, ...], key: str) -> Any:
     if isinstance(value, str) and value in choices:
         return value
+    raise FieldError(key, f"must be {_alternatives(choices)}, got {show(value)}")
+
+
+def _alternatives(choices: tuple[Any, ...]) -> str:
+    """``a, b or c``."""
     names = [str(c) for c in choices]
-    alternatives = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
-    raise FieldError(key, f"must be {alternatives}, got {show(value)}")
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
 def _tuple(value: Any, args: tuple[Any, ...], key: str) -> tuple[Any, ...]:

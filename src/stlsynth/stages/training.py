@@ -35,7 +35,13 @@ from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
-from stlsynth.train import ControllerOptions, check_compiler, fit_controller, training_device
+from stlsynth.train import (
+    ControllerOptions,
+    check_compiler,
+    compiles_rollout,
+    fit_controller,
+    training_device,
+)
 
 __all__ = [
     "MARKER",
@@ -122,6 +128,7 @@ def train_controller(
         final_robustness=log.epochs[-1].robustness,
         fine_tuned_from_single=job.init is not None,
         device=training_device(job.options.device).type,
+        compiled=compiles_rollout(job.options),
     )
     return row, log.to_json_lines()
 
