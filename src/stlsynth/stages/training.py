@@ -138,7 +138,7 @@ def train_controllers(
     jobs: Sequence[ControllerJob],
     train: TrainConfig,
     progress: Bars | None = None,
-    workers: LocalExecutor | None = None,
+    processes: LocalExecutor | None = None,
 ) -> Iterator[tuple[str, ControllerTraining]]:
     """Train independent controllers where ``train`` says; yield ``(name, row)`` as each
     finishes, once its epoch log (and its checkpoint, from a Ray task) is in ``rundir``.
@@ -155,7 +155,7 @@ def train_controllers(
         no Ray cluster is contacted).
     progress
         Makes one bar per controller, counting epochs.
-    workers
+    processes
         The worker processes of a local training (from :func:`local_workers`), kept open
         by the caller across calls, so that each compiles its rollout once; None opens
         them for this call.
@@ -180,7 +180,7 @@ def train_controllers(
         if local and (train.n_workers <= 1 or len(jobs) <= 1):
             results = ((job, train_controller(job, bars[job.name])) for job in jobs)
         elif local:
-            pool = workers or stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
+            pool = processes or stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
             results = _elsewhere(jobs, pool, bars)
         else:
             address, workers = train.ray_address, train.n_workers
