@@ -132,7 +132,9 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
 # The [train] keys of every shipped file as the flat TrainConfig read them before it nested
 # ControllerOptions: the controller options they meant, written out by hand.
 SHIPPED_CONTROLLERS = {
-    "quick": ControllerOptions(epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64),
+    "quick": ControllerOptions(
+        epochs=45, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64, compile="auto"
+    ),
     "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
     "paper_b64": ControllerOptions(
         epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32

@@ -22,8 +22,8 @@ TINY = [
     "solve.n=12", "solve.workers=1", "solve.batched.iterations=30",
     "cluster.n_landmarks=8", "cluster.mds_dims=4", "classify.epochs=5",
     "train.n_train=24", "train.epochs=2", "train.batch_size=8", "train.hidden=8",
-    "train.workers=1", "refine.rounds=1", "refine.epochs=1", "refine.classifier_epochs=3",
-    "evaluate.n_test=16", "evaluate.cases=2",
+    "train.workers=1", "train.compile=false", "refine.rounds=1", "refine.epochs=1",
+    "refine.classifier_epochs=3", "evaluate.n_test=16", "evaluate.cases=2",
 ]  # fmt: skip
 
 
