@@ -241,6 +241,14 @@ def test_the_quick_path_test_changes_no_proof():
         found = sc.unavoidable_collision(inst.x0, p)
         np.testing.assert_array_equal(found, _hull_proof(sc, inst.x0, p))
     assert (found > 0).sum() >= 20 and (found > 1).sum() >= 5
+    # Controls that exclude zero put the path on the hull's edge, where only rounding (which
+    # grows with the state's size) tells them apart: the margin must grow with it.
+    edge = ReachViaTransit(u_min=(0.5, 1.0), u_max=(2.0, 10.0), n_obstacles=1)
+    x0 = np.array([[-4.657492450546526, 9.61431155709959, 12411.459350118123, 723.3154269444892]])
+    x0 = np.append(x0, [[952.8939052977121]], axis=1)
+    disc = np.array([[[784.210809586079, -519.8212410156297, 1000.0000000000002]]])
+    assert _hull_proof(edge, x0, disc)[0] > 0
+    np.testing.assert_array_equal(edge.unavoidable_collision(x0, disc), _hull_proof(edge, x0, disc))
 
 
 def test_reject_infeasible_draws_only_instances_without_a_proven_collision():

@@ -67,6 +67,13 @@ def test_the_paper_scenario_as_data_draws_the_same_instances_and_specification()
     proof = python.proven_infeasible(c.x0, params)
     np.testing.assert_array_equal(data.proven_infeasible(c.x0, params), proof)
     assert proof.sum() >= 10
+    # Against the hulls alone (every disc is forbidden at every step of this specification).
+    hulls = [data.system.position_hulls(x, 8) for x in c.x0]
+    alone = [
+        any((np.linalg.norm(h[None] - p[:, None, :2], axis=-1).max(1) < p[:, 2]).any() for h in hs)
+        for hs, p in zip(hulls, params)
+    ]
+    np.testing.assert_array_equal(proof, alone)
 
 
 def test_the_same_task_in_python_and_in_toml_is_the_same_scenario():

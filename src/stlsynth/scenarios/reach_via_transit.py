@@ -44,7 +44,7 @@ _Rect = tuple[tuple[float, float], tuple[float, float]]
 
 #: Coordinates, speeds and distances stay within +-10**6 (squares of them stay finite).
 _PLACE = between(-1e6, 1e6)
-_MARGIN = 1e-9  # rounding between a reachable position and the hull that contains it
+_MARGIN = 1e-9  # relative rounding between a reachable position and the hull that holds it
 
 
 def _box_distance(points: np.ndarray, rect: _Rect) -> np.ndarray:
@@ -285,12 +285,13 @@ class ReachViaTransit(Scenario):
                 f"need x0 (N, 5) and params (N, N_obs, 3), got {x0.shape} and {params.shape}"
             )
         found = np.zeros(len(x0), dtype=int)
-        steps = min(steps, self.horizon)
+        steps = max(0, min(steps, self.horizon))
         for i in range(len(x0)):
             # A reachable position outside every disc at every step: no hull is inside one.
             path = self.system.constant_control_positions(x0[i], steps)
             dist = np.linalg.norm(path[:, None, :] - params[i, None, :, :2], axis=-1)
-            if not (dist < params[i, :, 2] + _MARGIN).any():
+            margin = _MARGIN * (1 + np.abs(x0[i]).max()) * (1 + steps) ** 2
+            if not (dist < params[i, :, 2] + margin).any():
                 continue
             for k, points in enumerate(self.system.position_hulls(x0[i], steps)):
                 dist = np.linalg.norm(points[None, :, :] - params[i, :, None, :2], axis=-1)

@@ -72,7 +72,7 @@ SYSTEMS: Mapping[str, type[System]] = {
 }
 
 _PLACE = between(-1e6, 1e6)
-_MARGIN = 1e-9  # rounding between a reachable position and the hull that contains it
+_MARGIN = 1e-9  # relative rounding between a reachable position and the hull that holds it
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _Corners = tuple[tuple[float, ...], tuple[float, ...]]
 _SHAPES = ("box", "disc")
@@ -669,6 +669,7 @@ class Task(Scenario):
             return False  # nothing to trap in, or no bound on the reachable positions
         steps = min(8, self.horizon)
         path = self.system.constant_control_positions(x0, steps)
+        margin = _MARGIN * (1 + np.abs(x0).max()) * (1 + steps) ** 2
         # The obstacles forbidden at step k that hold the reachable path[k - 1] (with a
         # margin for rounding): only they can hold the whole hull, which costs far more.
         suspects = {
@@ -677,7 +678,7 @@ class Task(Scenario):
                 for name, sampler, rws in obstacles
                 for i, obj in enumerate(rows[rws])
                 if any(a <= k <= b for a, b in windows[f"{name}{i + 1}"])
-                and _inside(path[k - 1 : k], sampler.kind, obj, sampler.dim, _MARGIN)
+                and _inside(path[k - 1 : k], sampler.kind, obj, sampler.dim, margin)
             ]
             for k in range(1, steps + 1)
         }

@@ -203,6 +203,12 @@ class DoubleIntegrator(System):
         signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * self.dim)).reshape(self.dim, -1).T
         return [p + k * v + signs * (self.bound * k * (k - 1) / 2) for k in range(1, steps + 1)]
 
+    def constant_control_positions(self, x0: np.ndarray, steps: int) -> np.ndarray:
+        """``p + k v`` at steps ``k`` = 1 to ``steps``: zero control, within the bounds."""
+        x0 = np.asarray(x0, float)
+        k = np.arange(1, steps + 1)[:, None]
+        return x0[: self.dim] + k * x0[self.dim :]
+
     def track(self, x0: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """Aim each step at the position planned two steps ahead: ``u = q_{k+2} - p - 2 v``
         (reached exactly when within the bound), clipped to the bound."""
