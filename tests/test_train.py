@@ -32,6 +32,7 @@ from stlsynth.train import (
     load_module,
     load_policy,
     lr_scale,
+    rollout_kernel,
     save_module,
     split_by_cluster,
 )
@@ -421,6 +422,38 @@ def test_training_with_the_compiled_rollout_gives_the_eager_weights_within_float
     for p, q in zip(a.parameters(), b.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
     assert log_b.epochs[0].loss == pytest.approx(log_a.epochs[0].loss, rel=1e-4)
+
+
+def test_the_kernel_compiles_one_batch_size_and_auto_runs_eagerly_where_compiling_fails(
+    monkeypatch,
+):
+    sc = ReachBox()
+    x0, params = (torch.as_tensor(a).float() for a in sc.sample(16, 0))
+    model = RNNController.for_system(sc.system, ControllerOptions(hidden=4), 3)
+    compiled_sizes = []
+
+    def counting(fn, **_):
+        return lambda x, p: compiled_sizes.append(len(x)) or fn(x, p)
+
+    monkeypatch.setattr(torch, "compile", counting)
+    roll = rollout_kernel(model, sc, True, batch_size=16)
+    for n in (8, 16, 16, 8):
+        roll(x0[:n], params[:n])
+    assert compiled_sizes == [16, 16]
+
+    def failing(fn, **_):
+        def kernel(x, p):
+            raise RuntimeError("the C++ compiler failed")
+
+        return kernel
+
+    monkeypatch.setattr(torch, "compile", failing)
+    with pytest.raises(RuntimeError, match="compiler failed"):
+        rollout_kernel(model, sc, True)(x0, params)
+    with torch.no_grad():
+        X, U = rollout_kernel(model, sc, True, fallback=True)(x0, params)
+        want = rollout(model, sc.system, x0, params, sc.horizon)
+    assert torch.equal(X, want[0]) and torch.equal(U, want[1])
 
 
 def test_auto_compiles_where_a_compiler_is_and_trains_eagerly_elsewhere(monkeypatch, tmp_path):

@@ -201,7 +201,7 @@ def plot_training(logs: dict[str, list[dict]], path: str | Path) -> Path:
                 color="k" if name == "single" else None,
             )
     a.set_xlabel("epoch")
-    a.set_ylabel("fraction satisfied (training set, exact)")
+    a.set_ylabel("fraction satisfied (training sample, exact)")
     b.set_xlabel("epoch")
     b.set_ylabel("classifier accuracy")
     for ax in (a, b):

@@ -275,7 +275,9 @@ class ControllerTraining:
     device
         The torch device it trained on (``"cpu"``, ``"cuda"``).
     compiled
-        Whether its rollouts ran as a ``torch.compile`` kernel (``train.compile``).
+        Whether its rollouts were compiled as a ``torch.compile`` kernel (``train.compile``
+        as its machine resolved it, for a controller with at least a batch of instances;
+        under ``"auto"`` a kernel that fails to build trains eagerly after all).
     """
 
     n_instances: int

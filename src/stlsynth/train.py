@@ -275,8 +275,8 @@ def _train_epochs(
 
 
 SCORED_INSTANCES = 4096
-"""How many training instances (the first) a controller's epoch log scores: all of them
-would cost a fifth of a training epoch, for a monitor."""
+"""How many training instances (the first) a controller's epoch log scores: scoring all of
+them would cost a large share of an epoch, for a monitor."""
 
 _DIVERGED_HINT = "a smaller learning rate may help"
 
@@ -493,7 +493,8 @@ def check_compiler(options: ControllerOptions) -> None:
 def compiles_rollout(options: ControllerOptions) -> bool:
     """Whether training with ``options`` on this machine compiles its rollout: with
     ``compile = true``, and with ``"auto"`` on CUDA or where a C++ compiler is installed
-    (:func:`cpp_compiler`)."""
+    (:func:`cpp_compiler`; a compiler that then fails to build the kernel leaves the
+    training eager, see :func:`rollout_kernel`)."""
     if options.compile == "auto":
         return training_device(options.device).type == "cuda" or cpp_compiler() is not None
     return bool(options.compile)
@@ -563,7 +564,7 @@ def fit_controller(
         if normalize:
             model.fit_normalization(*data)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-        roll = rollout_kernel(model, scenario, compiles_rollout(options))
+        roll = _training_kernel(model, scenario, options)
         run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
         log = _train_epochs(model, opt, options.epochs, run, saving)
         return model.to("cpu"), log
@@ -600,24 +601,46 @@ def _legacy_arguments(scenario: Any, x0: Any, params: Any, options: Any) -> tupl
     return model, scenario, x0, params, options
 
 
+def _training_kernel(model: Controller, scenario: Any, options: ControllerOptions) -> Callable:
+    """:func:`rollout_kernel` as ``options`` ask for it on this machine."""
+    compiled, auto = compiles_rollout(options), options.compile == "auto"
+    return rollout_kernel(model, scenario, compiled, batch_size=options.batch_size, fallback=auto)
+
+
 def rollout_kernel(
-    model: Controller, scenario: Any, compiled: bool
+    model: Controller,
+    scenario: Any,
+    compiled: bool,
+    *,
+    batch_size: int | None = None,
+    fallback: bool = False,
 ) -> Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
     """``(x0, params) -> (X, U)``: ``model``'s closed-loop rollout over the scenario's
     horizon (:func:`~stlsynth.models.rollout`), as a ``torch.compile`` kernel if
-    ``compiled``: compiled for the size of the first batch, while batches of another size
-    (an epoch's last, smaller one) run eagerly rather than compile a second kernel."""
+    ``compiled``: compiled for batches of ``batch_size`` instances (None: the first batch's
+    size), while batches of another size (an epoch's last, smaller one) run eagerly rather
+    than compile a kernel each. With ``fallback``, a kernel that fails (a compiler that
+    cannot build it) leaves this and every later batch to run eagerly instead of raising."""
 
     def closed_loop(x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return rollout(model, scenario.system, x0, params, scenario.horizon)
 
     if not compiled:
         return closed_loop
-    kernel, sizes = torch.compile(closed_loop, dynamic=False), []
+    kernel = torch.compile(closed_loop, dynamic=False)
+    state: dict[str, Any] = {"size": batch_size, "kernel": kernel}
 
     def dispatch(x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        sizes[:] = sizes or [len(x0)]
-        return (kernel if len(x0) == sizes[0] else closed_loop)(x0, params)
+        state["size"] = state["size"] or len(x0)
+        if state["kernel"] is None or len(x0) != state["size"]:
+            return closed_loop(x0, params)
+        try:
+            return state["kernel"](x0, params)
+        except Exception:
+            if not fallback:
+                raise
+            state["kernel"] = None  # eager from here on: a real error raises there too
+            return closed_loop(x0, params)
 
     return dispatch
 

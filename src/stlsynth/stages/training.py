@@ -128,7 +128,7 @@ def train_controller(
         final_robustness=log.epochs[-1].robustness,
         fine_tuned_from_single=job.init is not None,
         device=training_device(job.options.device).type,
-        compiled=compiles_rollout(job.options),
+        compiled=compiles_rollout(job.options) and len(job.x0) >= job.options.batch_size,
     )
     return row, log.to_json_lines()
 
@@ -157,8 +157,8 @@ def train_controllers(
         Makes one bar per controller, counting epochs.
     processes
         The worker processes of a local training (from :func:`local_workers`), kept open
-        by the caller across calls, so that each compiles its rollout once; None opens
-        them for this call.
+        by the caller across calls, so that each compiles its rollout kernel once (for
+        controllers with at least a batch of instances); None opens them for this call.
 
     Raises
     ------
@@ -180,7 +180,9 @@ def train_controllers(
         if local and (train.n_workers <= 1 or len(jobs) <= 1):
             results = ((job, train_controller(job, bars[job.name])) for job in jobs)
         elif local:
-            pool = processes or stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
+            pool = processes
+            if pool is None:
+                pool = stack.enter_context(LocalExecutor(min(train.n_workers, len(jobs))))
             results = _elsewhere(jobs, pool, bars)
         else:
             address, workers = train.ray_address, train.n_workers

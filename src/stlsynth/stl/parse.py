@@ -298,7 +298,7 @@ def _named_predicates(predicates: Mapping[str, Predicate] | None) -> dict[str, P
     return named
 
 
-@lru_cache(maxsize=256)  # a scenario parses the same text for every batch of parameters
+@lru_cache(maxsize=32)  # a scenario parses the same text for every batch of parameters
 def _syntax_tree(text: str) -> lark.Tree:
     """The syntax tree of ``text`` (shared between calls: the transformer only reads it)."""
     try:
