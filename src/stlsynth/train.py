@@ -154,8 +154,9 @@ class ControllerOptions:
     ``device``: where the controller trains, ``"cpu"``, ``"cuda"`` (refused where torch sees
     no CUDA device) or ``"auto"`` (CUDA where there is one); see :func:`training_device`.
     ``compile``: the training rollouts (controller and system over the horizon, forward
-    and backward) run as one ``torch.compile`` kernel, compiled at the first batch; the
-    same values within float32 rounding. On the CPU it needs a C++ compiler, and training
+    and backward) run as one ``torch.compile`` kernel, compiled for batches of
+    ``batch_size`` (a smaller last batch runs eagerly; :func:`rollout_kernel`); the same
+    values within float32 rounding. On the CPU it needs a C++ compiler, and training
     is refused where none is installed (:func:`check_compiler`); ``"auto"`` compiles where
     it can and trains eagerly elsewhere (:func:`compiles_rollout`).
     """
