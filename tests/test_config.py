@@ -90,6 +90,8 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"evaluate": {"simulate_rule": "x"}}, r"evaluate\.simulate_rule must be objective"),
         ({"train": {"warmup_epochs": 99}}, r"train\.warmup_epochs must be in \[0, epochs\]"),
         ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
+        ({"train": {"adam_beta2": 1.0}}, r"^train\.adam_beta2 must be in \[0, 1\), got 1\.0"),
+        ({"train": {"rollback": 1.5}}, r"^train\.rollback must be in \[0, 1\], got 1\.5"),
         ({"train": {"cell": "transformer"}}, r"train\.cell must be lstm, gru or rnn"),
         ({"train": {"compile": "yes"}}, r"^train\.compile must be true or false, or auto, got "),
         ({"evaluate": {"n_test": 0}}, r"evaluate\.n_test must be >= 1"),
@@ -196,7 +198,7 @@ def test_train_table_holds_the_controller_options_beside_its_own_keys(tmp_path):
 def test_a_controller_table_under_train_is_an_unknown_key():
     with pytest.raises(ConfigError) as info:
         config_from_dict({"train": {"controller": {"epochs": 3}}})
-    assert str(info.value).startswith("train.controller: unknown key (known: batch_size, cell,")
+    assert str(info.value).startswith("train.controller: unknown key (known: adam_beta2, batch_size, cell,")
 
 
 def test_finetune_options_are_the_controller_options_with_the_finetuning_fields():

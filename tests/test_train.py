@@ -215,6 +215,103 @@ def test_warmup_changes_training_only_when_set():
     assert any(not torch.equal(pa, pc) for pa, pc in zip(a.parameters(), c.parameters()))
 
 
+def _scripted_scores(monkeypatch, rates):
+    """The epoch log's exact scores (alone) read ``rates`` in turn: the first ``rate`` of
+    the instances score 0.5 and the others -0.5, so ``rate`` is the satisfied fraction."""
+    script = iter(rates)
+
+    def scored(spec, X, semantics=None):
+        if isinstance(semantics, train.Exact):
+            return torch.where(torch.arange(len(X)) < next(script) * len(X), 0.5, -0.5)
+        return robustness(spec, X, semantics)
+
+    monkeypatch.setattr(train, "robustness", scored)
+
+
+def _weights_equal(a, b):
+    return all(
+        torch.allclose(pa, pb, rtol=1e-6, atol=1e-7)
+        for pa, pb in zip(a.parameters(), b.parameters())
+    )
+
+
+def test_an_epoch_whose_score_falls_is_undone_and_run_again_at_half_the_rate(monkeypatch, tmp_path):
+    """Epoch 2 scores 0 after epoch 1's 1 and is undone: the training then is the one that
+    stopped after epoch 1 and resumed at half the rate (the optimiser state restored too)."""
+    task = ReachBox()
+    x0, params = task.sample(64, 1)
+    opts = ControllerOptions(epochs=4, batch_size=32, hidden=4, lr=1e-2, rollback=0.5)
+    _scripted_scores(monkeypatch, [1, 0, 1, 1, 1])
+    undone, log = _fit(task, x0, params, opts)
+    assert [e.rollbacks for e in log.epochs] == [0, 1, 1, 1]
+    assert [e.satisfied for e in log.epochs] == [1, 1, 1, 1]
+
+    monkeypatch.setattr(train, "robustness", robustness)
+    ckpt, plain = tmp_path / "c.safetensors", replace(opts, rollback=0.0)
+    _fit(task, x0, params, replace(plain, epochs=1), checkpoint=ckpt)
+    halved = replace(plain, lr=opts.lr / 2)
+    resumed, _ = _fit(task, x0, params, halved, checkpoint=ckpt)
+    assert _weights_equal(undone, resumed)
+    straight, _ = _fit(task, x0, params, plain)
+    assert not _weights_equal(undone, straight)
+
+
+def test_a_score_is_undone_by_its_fall_below_the_best_not_below_the_last(monkeypatch):
+    task = ReachBox()
+    x0, params = task.sample(64, 3)
+    opts = ControllerOptions(epochs=5, batch_size=32, hidden=4, rollback=0.3)
+    _scripted_scores(monkeypatch, [0.75, 1.0, 0.75, 0.5, 0.75, 0.75])
+    _, log = _fit(task, x0, params, opts)
+    assert [e.satisfied for e in log.epochs] == [0.75, 1.0, 0.75, 0.75, 0.75]
+    assert [e.rollbacks for e in log.epochs] == [0, 0, 0, 1, 1]
+
+
+def test_rollbacks_stop_at_their_cap_and_resume_from_the_log(monkeypatch, tmp_path):
+    """A score that keeps falling is undone MAX_ROLLBACKS times, then stands; a killed
+    training resumes with its rollbacks and rate from the checkpoint's log."""
+    task = ReachBox()
+    x0, params = task.sample(64, 2)
+    opts = ControllerOptions(epochs=4, batch_size=32, hidden=4, lr=1e-2, rollback=0.25)
+    cap = train.MAX_ROLLBACKS
+    rates = [1] + [0] * (cap + 1) + [1, 1]
+    _scripted_scores(monkeypatch, rates)
+    ref, ref_log = _fit(task, x0, params, opts)
+    assert [e.rollbacks for e in ref_log.epochs] == [0, cap, cap, cap]
+    assert [e.satisfied for e in ref_log.epochs] == [1, 0, 1, 1]
+
+    def kill_after_two(epoch, total, info):
+        if epoch == 2:
+            raise _Kill
+
+    _scripted_scores(monkeypatch, rates)
+    ckpt = tmp_path / "k.safetensors"
+    with pytest.raises(_Kill):
+        _fit(task, x0, params, opts, checkpoint=ckpt, progress=kill_after_two)
+    _scripted_scores(monkeypatch, [1, 1])
+    resumed, log = _fit(task, x0, params, opts, checkpoint=ckpt)
+    assert [e.rollbacks for e in log.epochs] == [0, cap, cap, cap]
+    for a, b in zip(ref.parameters(), resumed.parameters()):
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("beta2", [0.999, 0.99, 0.9])
+def test_adam_beta2_decays_the_second_moment(tmp_path, beta2):
+    """After Adam's first step on a (clipped) gradient g: m = 0.1 g and v = (1 - beta2) g^2,
+    so v / m^2 = 100 (1 - beta2), whatever g is."""
+    task = ReachBox()
+    x0, params = task.sample(16, 0)
+    opts = ControllerOptions(epochs=1, batch_size=16, hidden=4, adam_beta2=beta2)
+    ckpt = tmp_path / "one-step.safetensors"
+    _fit(task, x0, params, opts, checkpoint=ckpt)
+    state = load_module(ckpt)[2]
+    m = torch.cat([v.flatten() for k, v in sorted(state.items()) if k.endswith(".exp_avg")])
+    v = torch.cat([v.flatten() for k, v in sorted(state.items()) if k.endswith(".exp_avg_sq")])
+    moving = m.abs() > 1e-6
+    assert moving.sum() > 10
+    ratio = (v[moving] / m[moving] ** 2).double()
+    assert torch.allclose(ratio, torch.full_like(ratio, 100 * (1 - beta2)), rtol=1e-3)
+
+
 def test_resume_refuses_a_checkpoint_of_another_architecture(tmp_path):
     """Same configuration hash, other width: one line, not a size-mismatch traceback."""
     sc = ReachBox()

@@ -10,6 +10,7 @@ epoch and ends with the same weights as an uninterrupted one.
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import json
 import math
@@ -19,7 +20,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -53,6 +54,7 @@ from stlsynth.validation import (
 )
 
 __all__ = [
+    "MAX_ROLLBACKS",
     "SCORED_INSTANCES",
     "ClassifierOptions",
     "ControllerOptions",
@@ -97,7 +99,8 @@ def torch_threads(n: int | None) -> Iterator[None]:
 class EpochLog:
     """One epoch: mean loss, and for controllers the exact robustness and satisfaction on the
     training instances after the epoch (the first :data:`SCORED_INSTANCES` of them at most),
-    or for the classifier the accuracies."""
+    or for the classifier the accuracies; ``rollbacks``: how many epochs a controller's
+    training has undone so far (``ControllerOptions.rollback``)."""
 
     epoch: int
     loss: float
@@ -106,6 +109,7 @@ class EpochLog:
     train_accuracy: float = float("nan")
     val_accuracy: float = float("nan")
     wall_time: float = 0.0
+    rollbacks: int = 0
 
 
 @dataclass(frozen=True)
@@ -158,7 +162,13 @@ class ControllerOptions:
     ``batch_size`` (a smaller last batch runs eagerly; :func:`rollout_kernel`); the same
     values within float32 rounding. On the CPU it needs a C++ compiler, and training
     is refused where none is installed (:func:`check_compiler`); ``"auto"`` compiles where
-    it can and trains eagerly elsewhere (:func:`compiles_rollout`).
+    it can and trains eagerly elsewhere (:func:`compiles_rollout`). ``rollback``: an epoch
+    after which the scored satisfaction rate (:data:`SCORED_INSTANCES`) lies more than this
+    below the best epoch's so far is undone, weights and optimiser state, and run again at
+    half the learning rate, which stays halved (at most :data:`MAX_ROLLBACKS` times in a
+    training; 0: never). ``adam_beta2``: the decay of Adam's second-moment estimate (its
+    first, ``beta1``, is 0.9); a shorter memory than the default 0.999 follows the
+    gradients' scale as the smooth robustness sharpens.
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -177,6 +187,8 @@ class ControllerOptions:
     controller_class: str = option("RNNController", omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
     compile: bool | Literal["auto"] = option(False, omit_default=True)
+    rollback: float = option(0.0, between(0, 1), omit_default=True)
+    adam_beta2: float = option(0.999, between(0, 1, hi_open=True), omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
@@ -251,10 +263,11 @@ def _train_epochs(
     model: torch.nn.Module,
     opt: torch.optim.Optimizer,
     epochs: int,
-    run_epoch: Callable[[int], EpochLog],
+    run_epoch: Callable[[int, tuple[EpochLog, ...]], EpochLog],
     saving: _Checkpointing,
 ) -> TrainLog:
-    """Run ``run_epoch`` for the epochs a matching checkpoint has not done, saving after each.
+    """Run ``run_epoch(epoch, log so far)`` for the epochs a matching checkpoint has not
+    done, saving after each.
 
     A checkpoint at ``saving.path`` is resumed from (see :func:`_resume`); after every epoch
     the model, the optimiser and the log so far are saved there and ``saving.progress`` is
@@ -263,7 +276,7 @@ def _train_epochs(
     start, log = _resume(saving.path, model, opt, saving.config_hash)
     t0 = time.perf_counter()
     for epoch in range(start, epochs):
-        entry = run_epoch(epoch)
+        entry = run_epoch(epoch, tuple(log))
         _check_finite(model, entry, epoch)
         log.append(entry)
         if saving.path is not None:
@@ -350,7 +363,10 @@ def fit_classifier(
         data = (X0, P, torch.as_tensor(labels), order[n_val:], order[:n_val])
         model.fit_normalization(X0[data[3]], P[data[3]])
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-        run = functools.partial(_classifier_epoch, model, opt, data, options)
+
+        def run(epoch: int, _log: tuple[EpochLog, ...]) -> EpochLog:
+            return _classifier_epoch(model, opt, data, options, epoch)
+
         return model, _train_epochs(model, opt, options.epochs, run, saving)
 
 
@@ -564,11 +580,25 @@ def fit_controller(
         torch.manual_seed(options.seed)
         if normalize:
             model.fit_normalization(*data)
-        opt = torch.optim.Adam(model.parameters(), lr=options.lr)
-        roll = _training_kernel(model, scenario, options)
-        run = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
+        opt = torch.optim.Adam(model.parameters(), lr=options.lr, betas=(0.9, options.adam_beta2))
+        run = _epoch_runner(model, opt, scenario, data, options, name)
         log = _train_epochs(model, opt, options.epochs, run, saving)
         return model.to("cpu"), log
+
+
+def _epoch_runner(
+    model: Controller,
+    opt: torch.optim.Optimizer,
+    scenario: Any,
+    data: tuple[torch.Tensor, torch.Tensor],
+    options: ControllerOptions,
+    name: str,
+) -> Callable[[int, tuple[EpochLog, ...]], EpochLog]:
+    """``(epoch, log so far) -> entry``: one epoch of ``model``'s training, with the rollout
+    kernel ``options`` ask for and their rollbacks (:func:`_epoch_with_rollback`)."""
+    roll = _training_kernel(model, scenario, options)
+    one = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
+    return functools.partial(_epoch_with_rollback, model, opt, options, one)
 
 
 def _training_data(
@@ -646,6 +676,35 @@ def rollout_kernel(
     return dispatch
 
 
+MAX_ROLLBACKS = 4
+"""How many epochs one controller training undoes at most (``ControllerOptions.rollback``):
+past it, the learning rate has fallen 16-fold and every epoch stands."""
+
+
+def _epoch_with_rollback(
+    model: Controller,
+    opt: torch.optim.Optimizer,
+    options: ControllerOptions,
+    run: Callable[[int, float], EpochLog],
+    epoch: int,
+    log: tuple[EpochLog, ...],
+) -> EpochLog:
+    """``run(epoch, lr_factor)`` at ``0.5 ** rollbacks``, undone (the model and optimiser
+    restored) and run again at half the rate while its scored satisfaction lies more than
+    ``options.rollback`` below the best of ``log``."""
+    rollbacks = log[-1].rollbacks if log else 0
+    saved = copy.deepcopy((model.state_dict(), opt.state_dict())) if options.rollback else None
+    while True:
+        entry = replace(run(epoch, 0.5**rollbacks), rollbacks=rollbacks)
+        floor = max(e.satisfied for e in log) - options.rollback if log else -math.inf
+        if saved is None or rollbacks >= MAX_ROLLBACKS or not entry.satisfied < floor:
+            return entry
+        weights, state = copy.deepcopy(saved)
+        model.load_state_dict(weights)
+        opt.load_state_dict(state)
+        rollbacks += 1
+
+
 def _controller_epoch(
     model: Controller,
     opt: torch.optim.Optimizer,
@@ -655,8 +714,10 @@ def _controller_epoch(
     name: str,
     roll: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     epoch: int,
+    lr_factor: float = 1.0,
 ) -> EpochLog:
-    """One epoch of Algorithm 4 on ``data = (X0, P)``; its log (exact scores after it)."""
+    """One epoch of Algorithm 4 on ``data = (X0, P)``, the learning rate scaled by
+    ``lr_factor`` besides its schedule; its log (exact scores after it)."""
     te = time.perf_counter()
     X0, P = data
     n = len(X0)
@@ -665,9 +726,8 @@ def _controller_epoch(
     perm = instance_rng(options.seed, f"train-{name}", epoch).permutation(n)
     total = 0.0
     for lo in range(0, n, options.batch_size):
-        if options.lr_schedule == "cosine" or options.warmup_epochs:
-            for group in opt.param_groups:
-                group["lr"] = options.lr * lr_scale(options, epoch + lo / n, n)
+        for group in opt.param_groups:
+            group["lr"] = options.lr * lr_factor * lr_scale(options, epoch + lo / n, n)
         b = torch.as_tensor(perm[lo : lo + options.batch_size], device=X0.device)
         X, U = roll(X0[b], P[b])
         rho = robustness(scenario.spec(P[b]), X, sem)
