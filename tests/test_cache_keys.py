@@ -140,7 +140,7 @@ def _others(tp: Any, value: Any, f: dataclasses.Field | None) -> list[Any]:
         fits = not upper or value + 2 <= min(upper)
         return [value + 1, value + 2] if fits else [value - 1, value - 2]
     if tp is float:
-        return [value * 1.5 if value else 0.25, value + 0.25]
+        return [v for v in (value * 1.5 if value else 0.25, value + 0.25, value / 2) if v != value]
     if tp is str:
         return [*OTHER_STRINGS.get(f.name if f else "", ()), value + "x"]
     if origin is tuple:

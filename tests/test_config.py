@@ -142,7 +142,15 @@ SHIPPED_CONTROLLERS = {
         epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
     ),
     "paper_fast": ControllerOptions(
-        epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32, compile=True
+        epochs=30,
+        batch_size=64,
+        lr=0.003,
+        lr_schedule="cosine",
+        hidden=32,
+        compile=True,
+        adam_beta2=0.99,
+        rollback=0.1,
+        keep_epoch="best",
     ),
 } | {
     f"stlpy_{name}": ControllerOptions(
@@ -161,12 +169,14 @@ SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fas
 }
 
 
-def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and_kernel():
+def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and_training():
     fast, b64 = (load_config(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64"))
     assert fast.solve.solver == "hybrid" and fast.train.controller.compile
     assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (1000, 0, b64.solve.ipopt)
     assert (b64.solve.n, b64.solve.seed) == (1000, 0)
-    eager = dataclasses.replace(fast.train.controller, compile=False)
+    eager = dataclasses.replace(
+        fast.train.controller, compile=False, adam_beta2=0.999, rollback=0.0, keep_epoch="last"
+    )
     same = dataclasses.replace(
         fast, solve=b64.solve, train=dataclasses.replace(fast.train, controller=eager)
     )
@@ -198,7 +208,9 @@ def test_train_table_holds_the_controller_options_beside_its_own_keys(tmp_path):
 def test_a_controller_table_under_train_is_an_unknown_key():
     with pytest.raises(ConfigError) as info:
         config_from_dict({"train": {"controller": {"epochs": 3}}})
-    assert str(info.value).startswith("train.controller: unknown key (known: adam_beta2, batch_size, cell,")
+    assert str(info.value).startswith(
+        "train.controller: unknown key (known: adam_beta2, batch_size, cell,"
+    )
 
 
 def test_finetune_options_are_the_controller_options_with_the_finetuning_fields():

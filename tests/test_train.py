@@ -294,6 +294,55 @@ def test_rollbacks_stop_at_their_cap_and_resume_from_the_log(monkeypatch, tmp_pa
         assert torch.equal(a, b)
 
 
+def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monkeypatch, tmp_path):
+    """Epoch 2 scores best: the training returns, and its checkpoint ends with, the weights
+    that a training stopped after epoch 2 saved; also when killed after epoch 3 and
+    resumed. A missing best-epoch file is one line, not the last weights."""
+    task = ReachBox()
+    x0, params = task.sample(64, 4)
+    opts = ControllerOptions(epochs=4, batch_size=32, hidden=4, lr=1e-2, keep_epoch="best")
+    rates = [0.5, 1.0, 0.75, 0.5]
+
+    def kill_after(n):
+        def progress(epoch, total, info):
+            if epoch == n:
+                raise _Kill
+
+        return progress
+
+    stopped = tmp_path / "stopped.safetensors"
+    with pytest.raises(_Kill):
+        _fit(task, x0, params, opts, checkpoint=stopped, progress=kill_after(2))
+    second = load_module(stopped)[0]
+    _scripted_scores(monkeypatch, rates)
+    whole = tmp_path / "whole.safetensors"
+    kept, log = _fit(task, x0, params, opts, checkpoint=whole)
+    assert log.kept == 2 and log.final.satisfied == 1.0
+    assert [e.satisfied for e in log.epochs] == rates
+    for a, b, c in zip(second.parameters(), kept.parameters(), load_module(whole)[0].parameters()):
+        assert torch.equal(a, b) and torch.equal(a, c)
+    assert not Path(f"{whole}.best").exists()
+
+    _scripted_scores(monkeypatch, rates)
+    killed = tmp_path / "killed.safetensors"
+    with pytest.raises(_Kill):
+        _fit(task, x0, params, opts, checkpoint=killed, progress=kill_after(3))
+    assert Path(f"{killed}.best").is_file()
+    _scripted_scores(monkeypatch, rates[3:])
+    resumed, log = _fit(task, x0, params, opts, checkpoint=killed)
+    assert log.kept == 2
+    assert all(torch.equal(a, b) for a, b in zip(second.parameters(), resumed.parameters()))
+
+    _scripted_scores(monkeypatch, rates)
+    lost = tmp_path / "lost.safetensors"
+    with pytest.raises(_Kill):
+        _fit(task, x0, params, opts, checkpoint=lost, progress=kill_after(3))
+    Path(f"{lost}.best").unlink()
+    _scripted_scores(monkeypatch, rates[3:])
+    with pytest.raises(StlsynthError, match=r"the best epoch's weights are missing; delete .*lost"):
+        _fit(task, x0, params, opts, checkpoint=lost)
+
+
 @pytest.mark.parametrize("beta2", [0.999, 0.99, 0.9])
 def test_adam_beta2_decays_the_second_moment(tmp_path, beta2):
     """After Adam's first step on a (clipped) gradient g: m = 0.1 g and v = (1 - beta2) g^2,

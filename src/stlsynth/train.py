@@ -114,10 +114,18 @@ class EpochLog:
 
 @dataclass(frozen=True)
 class TrainLog:
-    """Every epoch's :class:`EpochLog`, and the total wall time in seconds."""
+    """Every epoch's :class:`EpochLog`, the total wall time in seconds, and ``kept``: the
+    epoch (from 1) whose weights the training returned, where not the last
+    (``ControllerOptions.keep_epoch``)."""
 
     epochs: tuple[EpochLog, ...] = ()
     wall_time: float = 0.0
+    kept: int | None = None
+
+    @property
+    def final(self) -> EpochLog:
+        """The entry of the epoch whose weights the training returned."""
+        return self.epochs[(self.kept or len(self.epochs)) - 1]
 
     def to_json_lines(self) -> str:
         """One JSON object per epoch."""
@@ -168,7 +176,10 @@ class ControllerOptions:
     half the learning rate, which stays halved (at most :data:`MAX_ROLLBACKS` times in a
     training; 0: never). ``adam_beta2``: the decay of Adam's second-moment estimate (its
     first, ``beta1``, is 0.9); a shorter memory than the default 0.999 follows the
-    gradients' scale as the smooth robustness sharpens.
+    gradients' scale as the smooth robustness sharpens. ``keep_epoch``: the weights the
+    training returns and its checkpoint ends with, the last epoch's or ``"best"``: those of
+    the epoch with the highest scored satisfaction (the first of equals; kept beside the
+    checkpoint while it trains, see :attr:`TrainLog.kept`).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -188,6 +199,7 @@ class ControllerOptions:
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
     compile: bool | Literal["auto"] = option(False, omit_default=True)
     rollback: float = option(0.0, between(0, 1), omit_default=True)
+    keep_epoch: Literal["last", "best"] = option("last", omit_default=True)
     adam_beta2: float = option(0.999, between(0, 1, hi_open=True), omit_default=True)
 
     def __post_init__(self) -> None:
@@ -581,8 +593,8 @@ def fit_controller(
         if normalize:
             model.fit_normalization(*data)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr, betas=(0.9, options.adam_beta2))
-        run = _epoch_runner(model, opt, scenario, data, options, name)
-        log = _train_epochs(model, opt, options.epochs, run, saving)
+        run, best = _epoch_runner(model, opt, scenario, data, options, name, saving)
+        log = best.finish(model, opt, _train_epochs(model, opt, options.epochs, run, saving))
         return model.to("cpu"), log
 
 
@@ -593,12 +605,79 @@ def _epoch_runner(
     data: tuple[torch.Tensor, torch.Tensor],
     options: ControllerOptions,
     name: str,
-) -> Callable[[int, tuple[EpochLog, ...]], EpochLog]:
+    saving: _Checkpointing,
+) -> tuple[Callable[[int, tuple[EpochLog, ...]], EpochLog], _BestEpoch]:
     """``(epoch, log so far) -> entry``: one epoch of ``model``'s training, with the rollout
-    kernel ``options`` ask for and their rollbacks (:func:`_epoch_with_rollback`)."""
+    kernel ``options`` ask for and their rollbacks (:func:`_epoch_with_rollback`); and the
+    keeper of its best epoch, which sees every entry."""
     roll = _training_kernel(model, scenario, options)
     one = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
-    return functools.partial(_epoch_with_rollback, model, opt, options, one)
+    best = _BestEpoch(options.keep_epoch == "best", saving)
+
+    def run(epoch: int, log: tuple[EpochLog, ...]) -> EpochLog:
+        entry = _epoch_with_rollback(model, opt, options, one, epoch, log)
+        best.offer(model, entry, log)
+        return entry
+
+    return run, best
+
+
+@dataclass
+class _BestEpoch:
+    """The weights of the best-scoring epoch so far, where ``enabled``: in memory, and in a
+    file beside the checkpoint (its name and ``.best``) until the training has finished."""
+
+    enabled: bool
+    saving: _Checkpointing
+    weights: dict | None = None
+    ran: bool = False
+
+    @property
+    def path(self) -> Path | None:
+        """The file of the best epoch's weights, if the training has a checkpoint."""
+        return None if self.saving.path is None else Path(f"{self.saving.path}.best")
+
+    def offer(self, model: Controller, entry: EpochLog, log: tuple[EpochLog, ...]) -> None:
+        """Keep ``model``'s weights if ``entry`` scores above every earlier epoch."""
+        self.ran = True
+        if self.enabled and all(entry.satisfied > e.satisfied for e in log):
+            self.weights = copy.deepcopy(model.state_dict())
+            if self.path is not None:
+                meta = {"epoch": entry.epoch, "config_hash": self.saving.config_hash}
+                save_module(self.path, model, meta)
+
+    def finish(self, model: Controller, opt: torch.optim.Optimizer, log: TrainLog) -> TrainLog:
+        """Load the best epoch's weights into ``model`` and end the checkpoint with them."""
+        if not self.enabled or not log.epochs:
+            return log
+        scores = [e.satisfied for e in log.epochs]
+        kept = 1 + scores.index(max(scores))
+        if self.weights is None and self.path is not None and self.path.is_file():
+            self.weights = self._read(model, kept)
+        elif self.weights is None:
+            if self.ran:
+                raise StlsynthError(
+                    f"{self.path}: the best epoch's weights are missing; delete "
+                    f"{self.saving.path} to train afresh"
+                )
+            return replace(log, kept=kept)  # a finished checkpoint: it holds them
+        model.load_state_dict(self.weights)
+        if self.saving.path is not None:
+            meta = {"epoch": len(log.epochs), "config_hash": self.saving.config_hash}
+            entries = [asdict(e) for e in log.epochs]
+            save_module(self.saving.path, model, {**meta, **self.saving.meta, "log": entries}, opt)
+            self.path.unlink(missing_ok=True)
+        return replace(log, kept=kept)
+
+    def _read(self, model: Controller, kept: int) -> dict:
+        """The weights in the best epoch's file, which must be of epoch ``kept``."""
+        saved, meta, _ = load_module(self.path, kind=type(model))
+        if meta.get("config_hash") != self.saving.config_hash or meta.get("epoch") != kept:
+            raise StlsynthError(
+                f"{self.path} holds another training's best epoch; delete it and "
+                f"{self.saving.path} to train afresh"
+            )
+        return saved.state_dict()
 
 
 def _training_data(
