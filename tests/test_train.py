@@ -330,8 +330,17 @@ def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monke
     assert Path(f"{killed}.best").is_file()
     _scripted_scores(monkeypatch, rates[3:])
     resumed, log = _fit(task, x0, params, opts, checkpoint=killed)
-    assert log.kept == 2
+    assert log.kept == 2 and not Path(f"{killed}.best").exists()
     assert all(torch.equal(a, b) for a, b in zip(second.parameters(), resumed.parameters()))
+
+    _scripted_scores(monkeypatch, rates)
+    unfinished = tmp_path / "unfinished.safetensors"  # every epoch done, the best not loaded
+    with pytest.raises(_Kill):
+        _fit(task, x0, params, opts, checkpoint=unfinished, progress=kill_after(4))
+    for path in (unfinished, whole):  # resumed, and finished already: nothing left to train
+        again, log = _fit(task, x0, params, opts, checkpoint=path)
+        assert log.kept == 2 and not Path(f"{path}.best").exists()
+        assert all(torch.equal(a, b) for a, b in zip(second.parameters(), again.parameters()))
 
     _scripted_scores(monkeypatch, rates)
     lost = tmp_path / "lost.safetensors"

@@ -266,10 +266,12 @@ class ControllerTraining:
     n_instances, epochs
         Training instances and epochs.
     train_time_s
-        Summed wall time of its epochs, seconds.
+        Summed wall time of its epochs (undone attempts included), seconds.
     final_satisfied, final_robustness
-        Fraction satisfied and mean exact robustness on its instances after the last epoch
-        (the first :data:`~stlsynth.train.SCORED_INSTANCES` of them at most).
+        Fraction satisfied and mean exact robustness on its instances (the first
+        :data:`~stlsynth.train.SCORED_INSTANCES` of them at most) with the weights it kept:
+        the last epoch's, or the best one's (``keep_epoch``, :attr:`TrainLog.final
+        <stlsynth.train.TrainLog.final>`).
     fine_tuned_from_single
         Whether it started from the single controller's weights.
     device

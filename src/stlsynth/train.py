@@ -60,6 +60,7 @@ __all__ = [
     "ControllerOptions",
     "EpochLog",
     "TrainLog",
+    "best_epoch_path",
     "check_compiler",
     "check_device",
     "checkpoint_meta",
@@ -99,8 +100,9 @@ def torch_threads(n: int | None) -> Iterator[None]:
 class EpochLog:
     """One epoch: mean loss, and for controllers the exact robustness and satisfaction on the
     training instances after the epoch (the first :data:`SCORED_INSTANCES` of them at most),
-    or for the classifier the accuracies; ``rollbacks``: how many epochs a controller's
-    training has undone so far (``ControllerOptions.rollback``)."""
+    or for the classifier the accuracies; ``rollbacks``: how many times a controller's
+    training has undone an epoch so far (``ControllerOptions.rollback``), this one's
+    undone attempts included; ``wall_time`` counts those attempts too."""
 
     epoch: int
     loss: float
@@ -115,8 +117,8 @@ class EpochLog:
 @dataclass(frozen=True)
 class TrainLog:
     """Every epoch's :class:`EpochLog`, the total wall time in seconds, and ``kept``: the
-    epoch (from 1) whose weights the training returned, where not the last
-    (``ControllerOptions.keep_epoch``)."""
+    epoch (from 1) whose weights the training returned where it kept the best one
+    (``ControllerOptions.keep_epoch``; None: the last)."""
 
     epochs: tuple[EpochLog, ...] = ()
     wall_time: float = 0.0
@@ -175,11 +177,11 @@ class ControllerOptions:
     below the best epoch's so far is undone, weights and optimiser state, and run again at
     half the learning rate, which stays halved (at most :data:`MAX_ROLLBACKS` times in a
     training; 0: never). ``adam_beta2``: the decay of Adam's second-moment estimate (its
-    first, ``beta1``, is 0.9); a shorter memory than the default 0.999 follows the
-    gradients' scale as the smooth robustness sharpens. ``keep_epoch``: the weights the
+    first, ``beta1``, is 0.9): 0.99 remembers about 100 steps, the default 0.999 about
+    1 000. ``keep_epoch``: the weights the
     training returns and its checkpoint ends with, the last epoch's or ``"best"``: those of
     the epoch with the highest scored satisfaction (the first of equals; kept beside the
-    checkpoint while it trains, see :attr:`TrainLog.kept`).
+    checkpoint while it trains, :func:`best_epoch_path`; see :attr:`TrainLog.kept`).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -198,7 +200,7 @@ class ControllerOptions:
     controller_class: str = option("RNNController", omit_default=True)
     device: Literal["cpu", "cuda", "auto"] = option("cpu", omit_default=True)
     compile: bool | Literal["auto"] = option(False, omit_default=True)
-    rollback: float = option(0.0, between(0, 1), omit_default=True)
+    rollback: float = option(0.0, between(0, 1, hi_open=True), omit_default=True)
     keep_epoch: Literal["last", "best"] = option("last", omit_default=True)
     adam_beta2: float = option(0.999, between(0, 1, hi_open=True), omit_default=True)
 
@@ -635,7 +637,7 @@ class _BestEpoch:
     @property
     def path(self) -> Path | None:
         """The file of the best epoch's weights, if the training has a checkpoint."""
-        return None if self.saving.path is None else Path(f"{self.saving.path}.best")
+        return None if self.saving.path is None else best_epoch_path(self.saving.path)
 
     def offer(self, model: Controller, entry: EpochLog, log: tuple[EpochLog, ...]) -> None:
         """Keep ``model``'s weights if ``entry`` scores above every earlier epoch."""
@@ -652,32 +654,45 @@ class _BestEpoch:
             return log
         scores = [e.satisfied for e in log.epochs]
         kept = 1 + scores.index(max(scores))
-        if self.weights is None and self.path is not None and self.path.is_file():
+        if self.weights is None and self._finished(kept):
+            self.path.unlink(missing_ok=True)  # type: ignore[union-attr]
+            return replace(log, kept=kept)
+        if self.weights is None:
             self.weights = self._read(model, kept)
-        elif self.weights is None:
-            if self.ran:
-                raise StlsynthError(
-                    f"{self.path}: the best epoch's weights are missing; delete "
-                    f"{self.saving.path} to train afresh"
-                )
-            return replace(log, kept=kept)  # a finished checkpoint: it holds them
         model.load_state_dict(self.weights)
         if self.saving.path is not None:
             meta = {"epoch": len(log.epochs), "config_hash": self.saving.config_hash}
-            entries = [asdict(e) for e in log.epochs]
-            save_module(self.saving.path, model, {**meta, **self.saving.meta, "log": entries}, opt)
-            self.path.unlink(missing_ok=True)
+            meta |= {**self.saving.meta, "kept": kept, "log": [asdict(e) for e in log.epochs]}
+            save_module(self.saving.path, model, meta, opt)
+            self.path.unlink(missing_ok=True)  # type: ignore[union-attr]
         return replace(log, kept=kept)
+
+    def _finished(self, kept: int) -> bool:
+        """Whether the checkpoint, untouched by this process, already ends with epoch
+        ``kept``'s weights."""
+        path = self.saving.path
+        return not self.ran and path is not None and checkpoint_meta(path).get("kept") == kept
 
     def _read(self, model: Controller, kept: int) -> dict:
         """The weights in the best epoch's file, which must be of epoch ``kept``."""
+        if self.path is None or not self.path.is_file():
+            raise StlsynthError(
+                f"{self.path}: the best epoch's weights are missing; delete "
+                f"{self.saving.path} to train afresh"
+            )
         saved, meta, _ = load_module(self.path, kind=type(model))
         if meta.get("config_hash") != self.saving.config_hash or meta.get("epoch") != kept:
             raise StlsynthError(
-                f"{self.path} holds another training's best epoch; delete it and "
-                f"{self.saving.path} to train afresh"
+                f"{self.path} holds epoch {meta.get('epoch')} of a training, not the best epoch "
+                f"{kept} of {self.saving.path}'s; delete both to train afresh"
             )
         return saved.state_dict()
+
+
+def best_epoch_path(checkpoint: str | Path) -> Path:
+    """The file beside a controller's ``checkpoint`` that holds its best epoch's weights
+    while a training with ``keep_epoch = "best"`` runs (deleted when it ends)."""
+    return Path(f"{checkpoint}.best")
 
 
 def _training_data(
@@ -756,8 +771,9 @@ def rollout_kernel(
 
 
 MAX_ROLLBACKS = 4
-"""How many epochs one controller training undoes at most (``ControllerOptions.rollback``):
-past it, the learning rate has fallen 16-fold and every epoch stands."""
+"""How many times one controller training undoes an epoch at most
+(``ControllerOptions.rollback``): past it, the learning rate has fallen 16-fold and every
+epoch stands."""
 
 
 def _epoch_with_rollback(
@@ -770,11 +786,14 @@ def _epoch_with_rollback(
 ) -> EpochLog:
     """``run(epoch, lr_factor)`` at ``0.5 ** rollbacks``, undone (the model and optimiser
     restored) and run again at half the rate while its scored satisfaction lies more than
-    ``options.rollback`` below the best of ``log``."""
-    rollbacks = log[-1].rollbacks if log else 0
+    ``options.rollback`` below the best of ``log``; its entry's wall time is that of every
+    attempt. A fine-tuning's first epoch has no earlier score to fall below."""
+    rollbacks, spent = (log[-1].rollbacks if log else 0), 0.0
     saved = copy.deepcopy((model.state_dict(), opt.state_dict())) if options.rollback else None
     while True:
-        entry = replace(run(epoch, 0.5**rollbacks), rollbacks=rollbacks)
+        entry = run(epoch, 0.5**rollbacks)
+        spent += entry.wall_time
+        entry = replace(entry, rollbacks=rollbacks, wall_time=spent)
         floor = max(e.satisfied for e in log) - options.rollback if log else -math.inf
         if saved is None or rollbacks >= MAX_ROLLBACKS or not entry.satisfied < floor:
             return entry

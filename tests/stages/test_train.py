@@ -13,8 +13,10 @@ import subprocess
 
 import numpy as np
 import pytest
+import torch
 from safetensors.torch import load_file
 
+from stlsynth import train as train_module
 from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict, stage_key
 from stlsynth.data import atomic_write_bytes
@@ -23,6 +25,8 @@ from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train, training
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
+from stlsynth.stl import robustness
+from stlsynth.train import best_epoch_path
 
 from .tiny import STLSYNTH, TINY, copy_folder
 
@@ -213,6 +217,50 @@ def _epochs(log):
     """An epoch log's JSON lines without their wall times."""
     epochs = [json.loads(line) for line in log.splitlines()]
     return [{k: v for k, v in e.items() if k != "wall_time"} for e in epochs]
+
+
+class _Stop(Exception):
+    pass
+
+
+@dataclasses.dataclass
+class _StopAfter:
+    """A progress bar that stops the training after epoch ``epoch``."""
+
+    epoch: int
+
+    def update(self, epoch, epochs, **info):
+        if epoch == self.epoch:
+            raise _Stop
+
+
+def test_a_shipped_controller_resumes_its_best_epoch_from_the_shipped_file(
+    run, tmp_path, monkeypatch
+):
+    """Stopped after epoch 2 of 3, its first epoch the best: a task that cannot see the run
+    folder ends, from the shipped checkpoint and best epoch's file, as the training resumed
+    in place does."""
+    rates = iter([1.0, 0.5, 1.0, 0.5, 0.5, 0.5])  # the scores of here, away, then each resumed
+
+    def scored(spec, X, semantics=None):
+        if isinstance(semantics, train_module.Exact):
+            return torch.where(torch.arange(len(X)) < next(rates) * len(X), 0.5, -0.5)
+        return robustness(spec, X, semantics)
+
+    monkeypatch.setattr(train_module, "robustness", scored)
+    jobs = [_job(run, tmp_path, name) for name in ("here", "away")]
+    options = dataclasses.replace(jobs[0].options, epochs=3, keep_epoch="best")
+    jobs = [dataclasses.replace(job, options=options) for job in jobs]
+    for job in jobs:
+        with pytest.raises(_Stop):
+            train_controller(job, _StopAfter(2))
+        assert best_epoch_path(job.checkpoint).is_file()
+    row, _ = train_controller(jobs[0])
+    unseen = (tmp_path / "nowhere" / ".shared-0", "token")
+    row_away, _, weights = train_shipped(ShippedJob.of(jobs[1], unseen))
+    jobs[1].checkpoint.write_bytes(weights)
+    _assert_same_weights(jobs[0].checkpoint.parent, jobs[1].checkpoint.parent, at_least=1)
+    assert row.final_satisfied == row_away.final_satisfied == 1.0
 
 
 def test_a_shipped_controller_that_sees_the_run_folder_trains_in_place(run, tmp_path):

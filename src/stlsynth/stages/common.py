@@ -16,6 +16,7 @@ from stlsynth.errors import StlsynthError
 from stlsynth.models import Model
 from stlsynth.results import StageResult
 from stlsynth.rundir import RunDir
+from stlsynth.train import best_epoch_path
 
 __all__ = [
     "current_result",
@@ -109,13 +110,15 @@ def load_trained(
 
 
 def drop_stale(path: Path, key: str, *, force: bool = False) -> None:
-    """Delete the checkpoint ``path`` if it was written for another configuration (it
-    cannot be resumed), or in any case with ``force``."""
+    """Delete the checkpoint ``path`` (and its best epoch's file, :func:`best_epoch_path`)
+    if it was written for another configuration (it cannot be resumed), or in any case with
+    ``force``."""
+    if path.is_file() and not force and not is_current(path, key):
+        log.warning("%s was trained with another configuration; retraining", path)
+        force = True
     if force:
         path.unlink(missing_ok=True)
-    elif path.is_file() and not is_current(path, key):
-        log.warning("%s was trained with another configuration; retraining", path)
-        path.unlink()
+        best_epoch_path(path).unlink(missing_ok=True)
 
 
 def require(path: Path, stage: str) -> None:

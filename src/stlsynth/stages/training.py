@@ -37,6 +37,7 @@ from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
 from stlsynth.train import (
     ControllerOptions,
+    best_epoch_path,
     check_compiler,
     compiles_rollout,
     fit_controller,
@@ -233,6 +234,7 @@ def _elsewhere(
     ):
         if weights is not None:
             atomic_write_bytes(order[i].checkpoint, weights)
+            best_epoch_path(order[i].checkpoint).unlink(missing_ok=True)  # ended remotely
         yield order[i], (row, lines)
 
 
@@ -261,6 +263,9 @@ class ShippedJob:
         The controller.
     checkpoint
         Its checkpoint's bytes (None: there is none yet).
+    best
+        The bytes of its best epoch's file (:func:`~stlsynth.train.best_epoch_path`; None:
+        there is none).
     init
         The bytes of ``job.init`` (None where ``job.init`` is None).
     marker
@@ -269,6 +274,7 @@ class ShippedJob:
 
     job: ControllerJob
     checkpoint: bytes | None
+    best: bytes | None
     init: bytes | None
     marker: tuple[Path, str]
 
@@ -281,9 +287,14 @@ class ShippedJob:
         OSError
             When ``job.init`` cannot be read.
         """
-        saved = job.checkpoint.read_bytes() if job.checkpoint.is_file() else None
+        saved, best = (_bytes_if_any(p) for p in (job.checkpoint, best_epoch_path(job.checkpoint)))
         init = None if job.init is None else job.init.read_bytes()
-        return cls(job, saved, init, marker)
+        return cls(job, saved, best, init, marker)
+
+
+def _bytes_if_any(path: Path) -> bytes | None:
+    """The bytes of the file ``path``, None where there is none."""
+    return path.read_bytes() if path.is_file() else None
 
 
 def train_shipped(shipped: ShippedJob) -> tuple[ControllerTraining, str, bytes | None]:
@@ -306,8 +317,11 @@ def train_shipped(shipped: ShippedJob) -> tuple[ControllerTraining, str, bytes |
     with tempfile.TemporaryDirectory() as folder:
         job = shipped.job
         checkpoint = Path(folder) / job.checkpoint.name
-        if shipped.checkpoint is not None:
-            checkpoint.write_bytes(shipped.checkpoint)
+        for path, data in zip(
+            (checkpoint, best_epoch_path(checkpoint)), (shipped.checkpoint, shipped.best)
+        ):
+            if data is not None:
+                path.write_bytes(data)
         init = None
         if shipped.init is not None:
             init = Path(folder) / "init.safetensors"
