@@ -272,6 +272,13 @@ class _Checkpointing:
         """The checkpoint file, if any."""
         return Path(self.checkpoint) if self.checkpoint else None
 
+    def save(
+        self, model: torch.nn.Module, opt: torch.optim.Optimizer, log: list[EpochLog], **extra: Any
+    ) -> None:
+        """Write the checkpoint after the epochs of ``log`` (``extra`` added to its metadata)."""
+        meta = {"epoch": len(log), "config_hash": self.config_hash, **self.meta, **extra}
+        save_module(self.path, model, {**meta, "log": [asdict(e) for e in log]}, opt)
+
 
 def _train_epochs(
     model: torch.nn.Module,
@@ -294,8 +301,7 @@ def _train_epochs(
         _check_finite(model, entry, epoch)
         log.append(entry)
         if saving.path is not None:
-            meta = {"epoch": epoch + 1, "config_hash": saving.config_hash, **saving.meta}
-            save_module(saving.path, model, {**meta, "log": [asdict(e) for e in log]}, opt)
+            saving.save(model, opt, log)
         if saving.progress is not None:
             key, attribute = saving.shown
             saving.progress(epoch + 1, epochs, {key: getattr(entry, attribute)})
@@ -661,9 +667,7 @@ class _BestEpoch:
             self.weights = self._read(model, kept)
         model.load_state_dict(self.weights)
         if self.saving.path is not None:
-            meta = {"epoch": len(log.epochs), "config_hash": self.saving.config_hash}
-            meta |= {**self.saving.meta, "kept": kept, "log": [asdict(e) for e in log.epochs]}
-            save_module(self.saving.path, model, meta, opt)
+            self.saving.save(model, opt, list(log.epochs), kept=kept)
             self.path.unlink(missing_ok=True)  # type: ignore[union-attr]
         return replace(log, kept=kept)
 
