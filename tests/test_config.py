@@ -92,6 +92,10 @@ def test_defaults_round_trip_through_toml(tmp_path):
         ({"train": {"workers": -2}}, r"train\.workers must be >= 0"),
         ({"train": {"adam_beta2": 1.0}}, r"^train\.adam_beta2 must be in \[0, 1\), got 1\.0"),
         ({"train": {"rollback": 1.0}}, r"^train\.rollback must be in \[0, 1\), got 1\.0"),
+        (
+            {"classify": {"keep_epoch": "best", "val_fraction": 0}},
+            r'^classify\.keep_epoch must be "last" without a held-out split \(val_fraction = 0\)',
+        ),
         ({"train": {"cell": "transformer"}}, r"train\.cell must be lstm, gru or rnn"),
         ({"train": {"compile": "yes"}}, r"^train\.compile must be true or false, or auto, got "),
         ({"evaluate": {"n_test": 0}}, r"evaluate\.n_test must be >= 1"),

@@ -117,6 +117,41 @@ class _Kill(Exception):
     pass
 
 
+def test_classifier_keep_epoch_best_returns_the_epoch_of_highest_held_out_accuracy(tmp_path):
+    """Labels that are half noise: the held-out accuracy peaks and falls as the classifier
+    learns the noise. The classifier returned (and its checkpoint) holds the weights of a
+    training stopped after the kept epoch, the first of the highest held-out accuracy, and
+    its predictions score that epoch's logged accuracies."""
+    rng = np.random.default_rng(1)
+    x0, params = rng.uniform(-1, 1, (200, 5)), rng.uniform(0, 10, (200, 2, 3))
+    labels = np.where(rng.random(200) < 0.5, x0[:, 0] > 0, rng.random(200) < 0.5).astype(int)
+    opts = ClassifierOptions(epochs=30, batch_size=16, hidden_a=(32,), keep_epoch="best")
+    clf, log = fit_classifier(x0, params, labels, opts, checkpoint=tmp_path / "c.safetensors")
+    val = [e.val_accuracy for e in log.epochs]
+    assert log.kept == 1 + val.index(max(val)) and log.final.val_accuracy == max(val)
+
+    def stop_at(n):
+        def progress(epoch, total, info):
+            if epoch == n:
+                raise _Kill
+
+        return progress
+
+    stopped = tmp_path / "stopped.safetensors"
+    with pytest.raises(_Kill):
+        fit_classifier(x0, params, labels, opts, checkpoint=stopped, progress=stop_at(log.kept))
+    want = load_module(stopped)[0].state_dict()
+    saved = load_module(tmp_path / "c.safetensors")[0].state_dict()
+    for k, a in want.items():
+        assert torch.equal(a, clf.state_dict()[k]) and torch.equal(a, saved[k]), k
+    right = (
+        clf.predict(torch.as_tensor(x0).float(), torch.as_tensor(params).float()).numpy() == labels
+    ).sum()
+    n_val = round(opts.val_fraction * 200)
+    mixed = (200 - n_val) * log.final.train_accuracy + n_val * log.final.val_accuracy
+    assert right == pytest.approx(mixed, abs=1e-3)
+
+
 def test_killed_training_resumes_to_identical_weights(tmp_path):
     sc = ReachBox()
     x0, params = sc.sample(48, 2)

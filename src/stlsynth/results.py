@@ -241,9 +241,12 @@ class ClassifyResult(StageResult):
     val_fraction
         Fraction of them held out.
     val_accuracy, train_accuracy
-        Accuracy after the last epoch, held out and on the training part.
+        Accuracy of the weights kept, held out and on the training part.
     epochs, wall_time_s
         Epochs trained and their summed wall time in seconds.
+    kept_epoch
+        The epoch whose weights the classifier kept (``classify.keep_epoch = "best"``);
+        None: the last.
     """
 
     artifact: ClassVar[str] = "classify.json"
@@ -255,6 +258,7 @@ class ClassifyResult(StageResult):
     train_accuracy: float
     epochs: int
     wall_time_s: float
+    kept_epoch: int | None = None
 
 
 @dataclass(frozen=True)
@@ -395,7 +399,7 @@ class RefineResult(StageResult):
     n_instances
         Training instances.
     classifier_val_accuracy, classifier_train_accuracy
-        The refined classifier's accuracy after its last epoch.
+        The refined classifier's accuracy with the weights it kept.
     clustered_satisfied
         Fraction of training instances that the controller the refined classifier picks
         satisfies (the refined clustered policy of eq. (18); read from the former key

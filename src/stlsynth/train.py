@@ -136,7 +136,13 @@ class TrainLog:
 
 @dataclass(frozen=True)
 class ClassifierOptions:
-    """Algorithm 2 (paper Table II): Adam, cross-entropy, a held-out split."""
+    """Algorithm 2 (paper Table II): Adam, cross-entropy, a held-out split.
+
+    ``keep_epoch``: the weights the training returns and its checkpoint ends with, the last
+    epoch's (the paper) or ``"best"``: those of the epoch with the highest held-out accuracy
+    (the first of equals; needs a held-out split, ``val_fraction`` > 0). Its held-out
+    accuracy then no longer estimates unseen instances', since it chose the epoch.
+    """
 
     lr: float = option(1e-3, positive(), at_most(1e6))
     epochs: int = option(500, at_least(1))
@@ -146,9 +152,16 @@ class ClassifierOptions:
     hidden_b: tuple[int, ...] = option((64, 64), each(at_least(1), at_most(65536)))
     seed: int = seed_option()
     threads: int | None = option(1, at_least(1), at_most(1024))
+    keep_epoch: Literal["last", "best"] = option("last", omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "classify")
+        if self.keep_epoch == "best" and self.val_fraction == 0:
+            raise FieldError(
+                "keep_epoch",
+                'must be "last" without a held-out split (val_fraction = 0), got "best"',
+                "classify",
+            )
 
 
 @dataclass(frozen=True)
@@ -383,11 +396,16 @@ def fit_classifier(
         data = (X0, P, torch.as_tensor(labels), order[n_val:], order[:n_val])
         model.fit_normalization(X0[data[3]], P[data[3]])
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+        best = _BestEpoch(options.keep_epoch == "best", saving, "val_accuracy")
 
-        def run(epoch: int, _log: tuple[EpochLog, ...]) -> EpochLog:
-            return _classifier_epoch(model, opt, data, options, epoch)
+        def run(epoch: int, log: tuple[EpochLog, ...]) -> EpochLog:
+            entry = _classifier_epoch(model, opt, data, options, epoch)
+            best.offer(model, entry, log)
+            return entry
 
-        return model, _train_epochs(model, opt, options.epochs, run, saving)
+        return model, best.finish(
+            model, opt, _train_epochs(model, opt, options.epochs, run, saving)
+        )
 
 
 def _held_out(labels: np.ndarray, options: ClassifierOptions) -> tuple[np.ndarray, int]:
@@ -632,11 +650,14 @@ def _epoch_runner(
 
 @dataclass
 class _BestEpoch:
-    """The weights of the best-scoring epoch so far, where ``enabled``: in memory, and in a
-    file beside the checkpoint (its name and ``.best``) until the training has finished."""
+    """The weights of the best-scoring epoch so far (by its log entry's ``score``: the
+    controllers' ``satisfied``, the classifier's ``val_accuracy``), where ``enabled``: in
+    memory, and in a file beside the checkpoint (its name and ``.best``) until the training
+    has finished."""
 
     enabled: bool
     saving: _Checkpointing
+    score: str = "satisfied"
     weights: dict | None = None
     ran: bool = False
 
@@ -645,20 +666,21 @@ class _BestEpoch:
         """The file of the best epoch's weights, if the training has a checkpoint."""
         return None if self.saving.path is None else best_epoch_path(self.saving.path)
 
-    def offer(self, model: Controller, entry: EpochLog, log: tuple[EpochLog, ...]) -> None:
+    def offer(self, model: torch.nn.Module, entry: EpochLog, log: tuple[EpochLog, ...]) -> None:
         """Keep ``model``'s weights if ``entry`` scores above every earlier epoch."""
         self.ran = True
-        if self.enabled and all(entry.satisfied > e.satisfied for e in log):
+        score = getattr(entry, self.score)
+        if self.enabled and all(score > getattr(e, self.score) for e in log):
             self.weights = copy.deepcopy(model.state_dict())
             if self.path is not None:
                 meta = {"epoch": entry.epoch, "config_hash": self.saving.config_hash}
                 save_module(self.path, model, meta)
 
-    def finish(self, model: Controller, opt: torch.optim.Optimizer, log: TrainLog) -> TrainLog:
+    def finish(self, model: torch.nn.Module, opt: torch.optim.Optimizer, log: TrainLog) -> TrainLog:
         """Load the best epoch's weights into ``model`` and end the checkpoint with them."""
         if not self.enabled or not log.epochs:
             return log
-        scores = [e.satisfied for e in log.epochs]
+        scores = [getattr(e, self.score) for e in log.epochs]
         kept = 1 + scores.index(max(scores))
         if self.weights is None and self._finished(kept):
             self.path.unlink(missing_ok=True)  # type: ignore[union-attr]
@@ -677,7 +699,7 @@ class _BestEpoch:
         path = self.saving.path
         return not self.ran and path is not None and checkpoint_meta(path).get("kept") == kept
 
-    def _read(self, model: Controller, kept: int) -> dict:
+    def _read(self, model: torch.nn.Module, kept: int) -> dict:
         """The weights in the best epoch's file, which must be of epoch ``kept``."""
         if self.path is None or not self.path.is_file():
             raise StlsynthError(

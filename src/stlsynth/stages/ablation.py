@@ -140,7 +140,7 @@ def _random_classifier(
             environment=config.scenario.build().environment(),
         )
     rundir.write(rundir.log("random-classifier"), log.to_json_lines().encode())
-    return model, float(log.epochs[-1].val_accuracy)
+    return model, float(log.final.val_accuracy)
 
 
 def describe(result: AblationResult | None, config: ExperimentConfig, rundir: RunDir) -> str:

@@ -49,7 +49,7 @@ def run(
             environment=config.scenario.build().environment(),
         )
     rundir.write(rundir.log("classifier"), log.to_json_lines().encode())
-    last = log.epochs[-1]
+    last = log.final
     result = ClassifyResult(
         config_hash=key,
         n_classes=model.n_classes,
@@ -59,6 +59,7 @@ def run(
         train_accuracy=last.train_accuracy,
         epochs=len(log.epochs),
         wall_time_s=float(sum(e.wall_time for e in log.epochs)),
+        kept_epoch=log.kept,
     )
     rundir.write_json(rundir.summary("classify"), result.to_json())
     return result

@@ -83,8 +83,8 @@ def _refine(
         label=config.refine.label,
         final_label_counts=_counts(labels, len(paths)),
         n_instances=len(inst.x0),
-        classifier_val_accuracy=log.epochs[-1].val_accuracy,
-        classifier_train_accuracy=log.epochs[-1].train_accuracy,
+        classifier_val_accuracy=log.final.val_accuracy,
+        classifier_train_accuracy=log.final.train_accuracy,
         clustered_satisfied=_chosen_satisfied(classifier, inst, rho),
         # Summed from the epoch logs, so that rounds resumed or reused still count.
         controllers_train_time_s=float(
