@@ -7,6 +7,7 @@ checks through ``/proc`` that no child of it (workers, resource tracker) lives o
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import signal
 import socket
@@ -276,6 +277,8 @@ def test_map_unordered_calls_while_waiting_while_no_task_finishes():
 
 
 def test_an_error_in_a_task_leaves_the_pool_without_waiting_for_the_running_ones():
+    """And stops their workers: an interrupted run ends then, not when they finish (it
+    would wait for them at exit, its run folder's lock already released)."""
     pool = LocalExecutor(2)
     start = None
     with pytest.raises(ValueError, match="sleep length must be non-negative"):
@@ -287,6 +290,9 @@ def test_an_error_in_a_task_leaves_the_pool_without_waiting_for_the_running_ones
             finally:
                 start = time.monotonic()
     assert time.monotonic() - start < 5  # closed without waiting for task 0
+    while multiprocessing.active_children() and time.monotonic() - start < 5:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()  # task 0's worker stopped, not asleep
 
 
 _INIT = """

@@ -235,9 +235,16 @@ class LocalExecutor(Executor):
         return handle.result()
 
     def close(self, wait: bool = True) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=wait, cancel_futures=True)
-            self._pool = None
+        """Shut the pool down; without ``wait`` (an error or an interrupt) its workers are
+        stopped too, so that the process ends now rather than when their tasks would."""
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        # ProcessPoolExecutor stops its workers itself only from Python 3.14 (terminate_workers).
+        workers = [] if wait else list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=wait, cancel_futures=True)
+        for process in workers:
+            process.terminate()
 
 
 def _run_here(fn: Callable[..., Any], args: tuple) -> futures.Future:
