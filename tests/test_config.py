@@ -173,7 +173,7 @@ SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fas
 }
 
 
-def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and_training():
+def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_solver_classifier_training():
     fast, b64 = (load_config(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64"))
     assert fast.solve.solver == "hybrid" and fast.train.controller.compile
     assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (1000, 0, b64.solve.ipopt)
@@ -182,7 +182,10 @@ def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_only_solver_and
         fast.train.controller, compile=False, adam_beta2=0.999, rollback=0.0, keep_epoch="last"
     )
     same = dataclasses.replace(
-        fast, solve=b64.solve, train=dataclasses.replace(fast.train, controller=eager)
+        fast,
+        solve=b64.solve,
+        classify=dataclasses.replace(fast.classify, keep_epoch="last"),
+        train=dataclasses.replace(fast.train, controller=eager),
     )
     assert same == b64
 
