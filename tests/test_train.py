@@ -117,6 +117,16 @@ class _Kill(Exception):
     pass
 
 
+def _kill_after(n):
+    """A progress callback that raises :class:`_Kill` after epoch ``n``."""
+
+    def progress(epoch, total, info):
+        if epoch == n:
+            raise _Kill
+
+    return progress
+
+
 def test_classifier_keep_epoch_best_returns_the_epoch_of_highest_held_out_accuracy(tmp_path):
     """Labels that are half noise: the held-out accuracy peaks and falls as the classifier
     learns the noise. The classifier returned (and its checkpoint) holds the weights of a
@@ -130,16 +140,9 @@ def test_classifier_keep_epoch_best_returns_the_epoch_of_highest_held_out_accura
     val = [e.val_accuracy for e in log.epochs]
     assert log.kept == 1 + val.index(max(val)) and log.final.val_accuracy == max(val)
 
-    def stop_at(n):
-        def progress(epoch, total, info):
-            if epoch == n:
-                raise _Kill
-
-        return progress
-
     stopped = tmp_path / "stopped.safetensors"
     with pytest.raises(_Kill):
-        fit_classifier(x0, params, labels, opts, checkpoint=stopped, progress=stop_at(log.kept))
+        fit_classifier(x0, params, labels, opts, checkpoint=stopped, progress=_kill_after(log.kept))
     want = load_module(stopped)[0].state_dict()
     saved = load_module(tmp_path / "c.safetensors")[0].state_dict()
     for k, a in want.items():
@@ -338,16 +341,9 @@ def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monke
     opts = ControllerOptions(epochs=4, batch_size=32, hidden=4, lr=1e-2, keep_epoch="best")
     rates = [0.5, 1.0, 0.75, 0.5]
 
-    def kill_after(n):
-        def progress(epoch, total, info):
-            if epoch == n:
-                raise _Kill
-
-        return progress
-
     stopped = tmp_path / "stopped.safetensors"
     with pytest.raises(_Kill):
-        _fit(task, x0, params, opts, checkpoint=stopped, progress=kill_after(2))
+        _fit(task, x0, params, opts, checkpoint=stopped, progress=_kill_after(2))
     second = load_module(stopped)[0]
     _scripted_scores(monkeypatch, rates)
     whole = tmp_path / "whole.safetensors"
@@ -361,7 +357,7 @@ def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monke
     _scripted_scores(monkeypatch, rates)
     killed = tmp_path / "killed.safetensors"
     with pytest.raises(_Kill):
-        _fit(task, x0, params, opts, checkpoint=killed, progress=kill_after(3))
+        _fit(task, x0, params, opts, checkpoint=killed, progress=_kill_after(3))
     assert Path(f"{killed}.best").is_file()
     _scripted_scores(monkeypatch, rates[3:])
     resumed, log = _fit(task, x0, params, opts, checkpoint=killed)
@@ -371,7 +367,7 @@ def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monke
     _scripted_scores(monkeypatch, rates)
     unfinished = tmp_path / "unfinished.safetensors"  # every epoch done, the best not loaded
     with pytest.raises(_Kill):
-        _fit(task, x0, params, opts, checkpoint=unfinished, progress=kill_after(4))
+        _fit(task, x0, params, opts, checkpoint=unfinished, progress=_kill_after(4))
     for path in (unfinished, whole):  # resumed, and finished already: nothing left to train
         again, log = _fit(task, x0, params, opts, checkpoint=path)
         assert log.kept == 2 and not Path(f"{path}.best").exists()
@@ -380,7 +376,7 @@ def test_keep_epoch_best_returns_and_saves_the_best_scoring_epochs_weights(monke
     _scripted_scores(monkeypatch, rates)
     lost = tmp_path / "lost.safetensors"
     with pytest.raises(_Kill):
-        _fit(task, x0, params, opts, checkpoint=lost, progress=kill_after(3))
+        _fit(task, x0, params, opts, checkpoint=lost, progress=_kill_after(3))
     Path(f"{lost}.best").unlink()
     _scripted_scores(monkeypatch, rates[3:])
     with pytest.raises(StlsynthError, match=r"the best epoch's weights are missing; delete .*lost"):
