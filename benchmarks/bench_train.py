@@ -18,10 +18,14 @@
    written in elementwise operations since ``vmap`` has no rule for the fused one), eager
    and compiled, in rollouts per second of all controllers together against one
    controller's eager rollouts per second, with the largest gradient difference from the
-   controllers' separate eager gradients. Last, the ceiling: the matrix-product FLOPs of one
-   training step per rollout (``torch.utils.flop_counter``), and the rollouts per second a
-   step would reach if it did nothing but those products, at the rate measured for the LSTM
-   step's product (batch x 54 by 54 x 128) and for a 512 x 512 product, on the same thread.
+   controllers' separate eager gradients; then, as the stages run (two worker processes at
+   once, one thread each), two compiled groups of half as many controllers against two
+   compiled controllers. Where a step's time goes: milliseconds of the compiled rollout's
+   forward, the eager loss, the backward, the clipping and Adam. Last, the ceiling: the
+   matrix-product FLOPs of one training step per rollout (``torch.utils.flop_counter``), and
+   the rollouts per second a step would reach if it did nothing but those products, at the
+   rate measured for the LSTM step's product (batch x 54 by 54 x 128) and for a 512 x 512
+   product, on the same thread.
 
 5. Time to accuracy (``--time-to-accuracy``): the single RNN of the quick configuration
    (N_train = 8 000, LSTM of 64, 30 epochs at batch 64, lr 0.003 cosine) trained under
@@ -46,7 +50,9 @@ import argparse
 import copy
 import dataclasses
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -289,6 +295,87 @@ def grouped_comparison(sc: ReachViaTransit, batch: int, k: int, steps: int) -> d
     }
 
 
+def paired_rates(k: int, barrier, rounds: int = 3) -> list[tuple[float, float]]:
+    """One of two worker processes of :func:`grouped_on_two_cores`, on one thread: per round,
+    the rollouts per second of one compiled controller, then of a compiled group of ``k``,
+    each timed once both workers are ready (both kernels compiled first)."""
+    torch.set_num_threads(1)
+    sc = ReachViaTransit()
+
+    def one(steps: int) -> float:
+        return throughput(sc, 64, steps, "cpu", "compile")
+
+    def group(steps: int) -> float:
+        return grouped_throughput(sc, 64, k, steps, "compile")[0]
+
+    one(1), group(1)  # compile (and warm) both kernels
+    rates = []
+    for _ in range(rounds):
+        barrier.wait()
+        single = one(200)
+        barrier.wait()
+        rates.append((single, group(100 // k)))
+    return rates
+
+
+def grouped_on_two_cores(k: int) -> dict:
+    """Two worker processes at once, one thread each, as the stages run them: each with one
+    compiled controller against each with a compiled group of ``k``, alternated; the best
+    round's total of each."""
+    context = multiprocessing.get_context("spawn")
+    with context.Manager() as manager, ProcessPoolExecutor(2, mp_context=context) as pool:
+        barrier = manager.Barrier(2)
+        first, second = pool.map(paired_rates, [k, k], [barrier, barrier])
+    totals = [(a[0] + b[0], a[1] + b[1]) for a, b in zip(first, second, strict=True)]
+    baseline, candidate = max(t[0] for t in totals), max(t[1] for t in totals)
+    return {
+        "bench": "train_kernel_grouped_two_cores",
+        "batch": 64,
+        "workers": 2,
+        "baseline": "two processes, one compiled controller each",
+        "baseline_rollouts_per_s": round(baseline, 1),
+        "candidate": f"two processes, a compiled group of {k} controllers each",
+        "candidate_rollouts_per_s": round(candidate, 1),
+        "speedup": round(candidate / baseline, 2),
+        "rounds": [[round(t[0], 1), round(t[1], 1)] for t in totals],
+    }
+
+
+def step_breakdown(sc: ReachViaTransit, batch: int, steps: int) -> dict:
+    """Milliseconds per phase of one training step with the compiled rollout: the rollout's
+    forward, the loss's forward (smooth robustness and control cost, eager), the backward
+    through both, the gradient clipping and Adam; the mean over ``steps`` steps."""
+    inst = sc.instances(0, "bench", range(batch))
+    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
+    p = torch.as_tensor(inst.params, dtype=torch.float32)
+    torch.manual_seed(0)
+    ctl = RNNController.for_system(sc.system, ControllerOptions(seed=0), p.shape[2])
+    ctl.fit_normalization(x0, p)
+    opt, spec = torch.optim.Adam(ctl.parameters(), lr=1e-3), sc.spec(p)
+    roll = torch.compile(lambda a, b: rollout(ctl, sc.system, a, b, sc.horizon))
+    phases = ("rollout_forward", "loss_forward", "backward", "clip", "adam")
+    spent = dict.fromkeys(phases, 0.0)
+    for i in range(steps + 3):  # three warm-up steps, not counted
+        marks = [time.perf_counter()]
+        X, U = roll(x0, p)
+        marks.append(time.perf_counter())
+        loss = (
+            -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
+        )
+        marks.append(time.perf_counter())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        marks.append(time.perf_counter())
+        torch.nn.utils.clip_grad_norm_(ctl.parameters(), 1.0)
+        marks.append(time.perf_counter())
+        opt.step()
+        marks.append(time.perf_counter())
+        for name, a, b in zip(phases, marks, marks[1:], strict=False):
+            spent[name] += (b - a) * (i >= 3)
+    ms = {f"{name}_ms": round(1000 * v / steps, 2) for name, v in spent.items()}
+    return {"bench": "train_step_breakdown", "batch": batch, "kernel": "compiled rollout", **ms}
+
+
 def matmul_flops_per_rollout(sc: ReachViaTransit, batch: int) -> float:
     """Matrix-product FLOPs of one training step's forward and backward, per rollout."""
     controllers, (X0, P), spec = grouped_setup(sc, batch, 1)
@@ -468,8 +555,12 @@ def main() -> None:
         return
     for batch in (64, 256):
         print(json.dumps(kernel_comparison(sc, batch, 40, args.device)), flush=True)
+    if args.device == "cpu":
+        print(json.dumps(step_breakdown(sc, 64, 60)), flush=True)
     if args.device == "cpu" and args.group > 1:
         print(json.dumps(grouped_comparison(sc, 64, args.group, 20)), flush=True)
+    if args.device == "cpu" and args.group >= 4:
+        print(json.dumps(grouped_on_two_cores(args.group // 2)), flush=True)
     if args.device == "cpu":
         print(json.dumps(matmul_ceiling(sc, 64)), flush=True)
     if args.kernels_only:
