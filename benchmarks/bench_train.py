@@ -308,7 +308,8 @@ def paired_rates(k: int, barrier, rounds: int = 3) -> list[tuple[float, float]]:
     def group(steps: int) -> float:
         return grouped_throughput(sc, 64, k, steps, "compile")[0]
 
-    one(1), group(1)  # compile (and warm) both kernels
+    one(1)  # compile (and warm) both kernels first
+    group(1)
     rates = []
     for _ in range(rounds):
         barrier.wait()
@@ -345,13 +346,9 @@ def step_breakdown(sc: ReachViaTransit, batch: int, steps: int) -> dict:
     """Milliseconds per phase of one training step with the compiled rollout: the rollout's
     forward, the loss's forward (smooth robustness and control cost, eager), the backward
     through both, the gradient clipping and Adam; the mean over ``steps`` steps."""
-    inst = sc.instances(0, "bench", range(batch))
-    x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
-    p = torch.as_tensor(inst.params, dtype=torch.float32)
-    torch.manual_seed(0)
-    ctl = RNNController.for_system(sc.system, ControllerOptions(seed=0), p.shape[2])
-    ctl.fit_normalization(x0, p)
-    opt, spec = torch.optim.Adam(ctl.parameters(), lr=1e-3), sc.spec(p)
+    controllers, (X0, P), spec = grouped_setup(sc, batch, 1)
+    ctl, x0, p = controllers[0], X0[0], P[0]
+    opt = torch.optim.Adam(ctl.parameters(), lr=1e-3)
     roll = torch.compile(lambda a, b: rollout(ctl, sc.system, a, b, sc.horizon))
     phases = ("rollout_forward", "loss_forward", "backward", "clip", "adam")
     spent = dict.fromkeys(phases, 0.0)
@@ -359,9 +356,7 @@ def step_breakdown(sc: ReachViaTransit, batch: int, steps: int) -> dict:
         marks = [time.perf_counter()]
         X, U = roll(x0, p)
         marks.append(time.perf_counter())
-        loss = (
-            -robustness(spec, X, Smooth(10.0)).mean() + sc.gamma * sc.control_cost(U, 1e-4).mean()
-        )
+        loss = grouped_loss(sc, spec, X[None], U[None])
         marks.append(time.perf_counter())
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -370,8 +365,9 @@ def step_breakdown(sc: ReachViaTransit, batch: int, steps: int) -> dict:
         marks.append(time.perf_counter())
         opt.step()
         marks.append(time.perf_counter())
-        for name, a, b in zip(phases, marks, marks[1:], strict=False):
-            spent[name] += (b - a) * (i >= 3)
+        if i >= 3:
+            for name, a, b in zip(phases, marks, marks[1:], strict=False):
+                spent[name] += b - a
     ms = {f"{name}_ms": round(1000 * v / steps, 2) for name, v in spent.items()}
     return {"bench": "train_step_breakdown", "batch": batch, "kernel": "compiled rollout", **ms}
 
