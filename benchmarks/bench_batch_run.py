@@ -21,10 +21,11 @@ from pathlib import Path
 
 import torch
 
+from stlsynth.checkpoints import load_module
 from stlsynth.config import load_config
 from stlsynth.models import RNNController, rollout
 from stlsynth.stl import robustness
-from stlsynth.train import fit_controller, load_module
+from stlsynth.train import fit_controller
 
 
 def satisfied(scenario, controller, inst) -> float:

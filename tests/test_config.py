@@ -13,7 +13,6 @@ import tempfile
 import tomllib
 import types
 import typing
-import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -229,18 +228,12 @@ def test_finetune_options_are_the_controller_options_with_the_finetuning_fields(
     )
 
 
-def test_controller_fields_read_through_train_config_warn_and_pickle_still_works():
+def test_a_train_config_pickles_for_the_worker_processes():
     train = config_from_dict({"train": {"epochs": 7, "seed": 3}}).train
-    with pytest.warns(DeprecationWarning, match="use TrainConfig.controller.epochs"):
-        assert train.epochs == 7
-    with pytest.warns(DeprecationWarning, match="use TrainConfig.controller"):
-        assert train.controller_options() is train.controller
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert train.seed == 3  # the stage's seed, not deprecated
-        assert pickle.loads(pickle.dumps(train)) == train
-    with pytest.raises(AttributeError, match="no attribute 'colour'"):
-        _ = train.colour
+    assert pickle.loads(pickle.dumps(train)) == train
+    assert (train.controller.epochs, train.seed) == (7, 3)
+    with pytest.raises(AttributeError, match="no attribute 'epochs'"):
+        _ = train.epochs  # a controller's field is read as train.controller.epochs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -520,7 +513,7 @@ def test_the_enumeration_reaches_every_section_and_the_issues_keys():
     sections = {".".join(p) for p, _ in _sections()}
     assert sections == {
         "scenario", "solve", "solve.ipopt", "solve.batched", "cluster", "classify", "train",
-        "refine", "ablation", "evaluate",
+        "train.imitation", "refine", "ablation", "evaluate",
     }  # fmt: skip
     assert {"solve.seed", "train.threads", "classify.hidden_a", "train.control_eps",
             "train.finetune_lr", "scenario.init_speed", "scenario.R", "scenario.clearance",

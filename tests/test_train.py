@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from stlsynth import train
+from stlsynth.checkpoints import load_module, save_module
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
     ClassifierSwitch,
@@ -20,6 +21,7 @@ from stlsynth.models import (
     SimulateSelect,
     rollout,
 )
+from stlsynth.stages import load_policy
 from stlsynth.stl import Box, parse, robustness
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.train import (
@@ -29,11 +31,8 @@ from stlsynth.train import (
     cpp_compiler,
     fit_classifier,
     fit_controller,
-    load_module,
-    load_policy,
     lr_scale,
     rollout_kernel,
-    save_module,
     split_by_cluster,
 )
 
@@ -189,7 +188,7 @@ def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
     for name in ("cluster-1", "cluster-2", "single"):
         save_module(models / f"{name}.safetensors", ctl, {"epoch": 1, "cluster": name})
     assert (models / "single.safetensors").read_bytes()[8:9] == b"{"  # a JSON header
-    switching = load_policy(tmp_path, "switching")
+    switching = load_policy(tmp_path, "clustered")
     xt, pt = torch.as_tensor(x0).float(), torch.as_tensor(params).float()
     torch.testing.assert_close(switching.classifier(xt, pt), clf(xt, pt))
     single = load_policy(tmp_path, "single")
@@ -202,8 +201,8 @@ def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
 
 
 def test_checkpoint_meta_reads_the_header_alone(tmp_path):
+    from stlsynth.checkpoints import checkpoint_meta
     from stlsynth.models import RNNController
-    from stlsynth.train import checkpoint_meta, save_module
 
     path = tmp_path / "c.safetensors"
     assert checkpoint_meta(path) == {}
@@ -212,8 +211,6 @@ def test_checkpoint_meta_reads_the_header_alone(tmp_path):
     assert checkpoint_meta(path) == {"epoch": 3, "name": "x"}
     path.write_bytes(b"not a safetensors file")
     assert checkpoint_meta(path) == {}
-    from stlsynth.train import load_module
-
     with pytest.raises(StlsynthError, match="not a model file written by stlsynth"):
         load_module(path)
 
@@ -473,22 +470,6 @@ def test_fine_tuning_a_copy_keeps_its_normalization_and_starts_from_its_weights(
     assert len(log.epochs) == 1
 
 
-def test_fit_controller_in_the_old_form_warns_and_trains_the_default_controller():
-    sc = ReachBox()
-    x0, params = sc.sample(8, 0)
-    opts = ControllerOptions(epochs=1, batch_size=4, hidden=4)
-    with pytest.warns(DeprecationWarning, match="pass the model first"):
-        old, old_log = fit_controller(sc, x0, params, opts)
-    new, new_log = _fit(sc, x0, params, opts)
-    assert old.architecture() == new.architecture()
-    assert all(
-        torch.equal(a, b) for a, b in zip(old.state_dict().values(), new.state_dict().values())
-    )
-    assert [e.loss for e in old_log.epochs] == [e.loss for e in new_log.epochs]
-    with pytest.raises(TypeError, match="trains a Controller, got Linear"):
-        fit_controller(torch.nn.Linear(2, 2), sc, x0, params, opts)
-
-
 def test_fit_controller_refuses_a_controller_without_parameters():
     from stlsynth.models import Controller
 
@@ -522,20 +503,20 @@ def test_load_policy_builds_the_policy_each_selection_names(tmp_path):
         torch.manual_seed(c)
         ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=3)
         save_module(models / f"cluster-{c}.safetensors", ctl, {"epoch": 1})
-    switch = load_policy(tmp_path, "switching")
+    switch = load_policy(tmp_path, "clustered")
     assert type(switch) is ClassifierSwitch and len(switch.controllers) == 2
     cost = ReachBox().control_cost
-    sim = load_policy(tmp_path, "switching", select="simulate", rule=Objective(0.5, cost))
+    sim = load_policy(tmp_path, "clustered", select="simulate", rule=Objective(0.5, cost))
     assert type(sim) is SimulateSelect and sim.rule == Objective(0.5, cost)
     by_name = load_policy(
-        tmp_path, "switching", select="simulate", rule="objective", control_cost=cost, gamma=0.5
+        tmp_path, "clustered", select="simulate", rule="objective", control_cost=cost, gamma=0.5
     )
     assert by_name.rule == sim.rule
     for a, b in zip(switch.controllers, sim.controllers):
         assert torch.equal(a.out.weight, b.out.weight)
     assert not torch.equal(switch.controllers[0].out.weight, switch.controllers[1].out.weight)
     with pytest.raises(ConfigError, match="select must be 'classifier' or 'simulate'"):
-        load_policy(tmp_path, "switching", select="random")
+        load_policy(tmp_path, "clustered", select="random")
 
 
 def test_classifier_refuses_a_val_fraction_that_holds_out_every_instance():

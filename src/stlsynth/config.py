@@ -29,7 +29,6 @@ import functools
 import os
 import tomllib
 import typing
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ import tomli_w
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
+from stlsynth.imitation import ImitationOptions
 from stlsynth.scenarios import Scenario, make_scenario, scenario_class
 from stlsynth.train import ClassifierOptions, ControllerOptions, check_device
 from stlsynth.trajopt import IpoptOptions
@@ -233,9 +233,6 @@ class ClusterConfig:
             )
 
 
-_CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerOptions))
-
-
 @dataclass(frozen=True)
 class TrainConfig:
     """The controller-training stage (Algorithms 3 and 4), and the single-RNN baseline.
@@ -292,36 +289,17 @@ class TrainConfig:
         return self.workers or (os.cpu_count() or 1)
 
     def finetune_options(self) -> ControllerOptions:
-        """The options of the fine-tuning of cluster controllers (``init_from_single``)."""
+        """The options of the fine-tuning of cluster controllers (``init_from_single``):
+        from a trained controller, without imitation."""
         return dataclasses.replace(
             self.controller,
+            imitation=ImitationOptions(),
             epochs=self.finetune_epochs,
             lr=self.finetune_lr,
             lr_schedule="constant",
             warmup_epochs=0.0,
             temperature_start=self.controller.temperature_end,
         )
-
-    def controller_options(self) -> ControllerOptions:
-        """Deprecated: :attr:`controller`."""
-        warnings.warn(
-            "TrainConfig.controller_options() is deprecated: use TrainConfig.controller",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return self.controller
-
-    def __getattr__(self, name: str) -> Any:
-        """Deprecated: a field of :attr:`controller` read as ``train.<field>``."""
-        controller = self.__dict__.get("controller")
-        if controller is None or name not in _CONTROLLER_FIELDS:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        warnings.warn(
-            f"TrainConfig.{name} is deprecated: use TrainConfig.controller.{name}",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(controller, name)
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,8 @@ import os
 import shutil
 import sys
 import time
-import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -28,13 +27,19 @@ import numpy as np
 import torch
 
 from stlsynth.checkpoints import checkpoint_meta, load_module, restore_optimizer, save_module
-from stlsynth.data import instance_rng
+from stlsynth.data import instance_rng, load_npz, save_npz
 from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.imitation import (
+    Demonstrations,
+    ImitationOptions,
+    imitation_loss,
+    imitation_weight,
+    relabel,
+    require_demonstrations,
+)
 from stlsynth.models import (
     Controller,
     DeepSetsClassifier,
-    Policy,
-    RNNController,
     controller_class,
     rollout,
 )
@@ -47,6 +52,7 @@ from stlsynth.validation import (
     between,
     check_fields,
     each,
+    nested,
     non_empty,
     option,
     positive,
@@ -63,16 +69,13 @@ __all__ = [
     "best_epoch_path",
     "check_compiler",
     "check_device",
-    "checkpoint_meta",
     "compiles_rollout",
     "cpp_compiler",
+    "demonstrations_path",
     "fit_classifier",
     "fit_controller",
-    "load_module",
-    "load_policy",
     "lr_scale",
     "rollout_kernel",
-    "save_module",
     "split_by_cluster",
     "training_device",
 ]
@@ -195,6 +198,8 @@ class ControllerOptions:
     training returns and its checkpoint ends with, the last epoch's or ``"best"``: those of
     the epoch with the highest scored satisfaction (the first of equals; kept beside the
     checkpoint while it trains, :func:`best_epoch_path`; see :attr:`TrainLog.kept`).
+    ``imitation``: beyond the paper, the optimal controls imitated first and beside the
+    STL loss (:class:`~stlsynth.imitation.ImitationOptions`; off by default).
     """
 
     lr: float = option(1e-2, positive(), at_most(1e6))
@@ -216,6 +221,7 @@ class ControllerOptions:
     rollback: float = option(0.0, between(0, 1, hi_open=True), omit_default=True)
     keep_epoch: Literal["last", "best"] = option("last", omit_default=True)
     adam_beta2: float = option(0.999, between(0, 1, hi_open=True), omit_default=True)
+    imitation: ImitationOptions = field(default_factory=ImitationOptions, metadata=nested())
 
     def __post_init__(self) -> None:
         check_fields(self, "train")
@@ -575,53 +581,139 @@ def fit_controller(
     config_hash: str = "",
     name: str = "controller",
     progress: Callable[[int, int, dict], None] | None = None,
+    demonstrations: Demonstrations | None = None,
 ) -> tuple[Controller, TrainLog]:
     """Algorithm 4: train a controller on instances by BPTT through the dynamics.
 
     Loss per batch: ``-mean smooth robustness + gamma * mean control cost`` (eq. (16)), the
-    smooth temperature following the schedule; Adam, clipped gradients; seeded first.
+    smooth temperature following the schedule; Adam, clipped gradients; seeded first. With
+    ``options.imitation`` (beyond the paper) the controller first clones
+    ``demonstrations`` (with DAgger's relabellings), and each batch's loss adds their
+    imitation term at its annealed weight (:mod:`stlsynth.imitation`).
 
     Parameters
     ----------
     model
-        Any :class:`~stlsynth.models.Controller`, trained in place: a fresh one (e.g.
-        :meth:`RNNController.for_system <stlsynth.models.RNNController.for_system>`), or a
-        copy of a trained one to fine-tune (with ``normalize=False``).
+        Any :class:`~stlsynth.models.Controller`, trained in place: a fresh one, or a copy
+        of a trained one to fine-tune (with ``normalize=False``).
     scenario
         Provides ``system``, ``horizon``, ``gamma``, ``spec(params)`` and ``control_cost``.
     x0, params
         Training instances (N, n_x), (N, N_rows, width).
-    options
-        Hyperparameters (``hidden`` and ``cell`` are the model's, not read here).
-    normalize
-        Fit the model's input statistics on ``x0, params`` first (``fit_normalization``);
-        ``False`` keeps the model's own, as fine-tuning does.
-    checkpoint
-        File saved after every epoch and resumed from.
-    config_hash
-        Stored in the checkpoint; a checkpoint of another configuration is refused.
-    name
-        Seeds the epoch shuffles (different controllers see different orders).
+    options, normalize
+        Hyperparameters; whether to fit the model's input statistics on ``x0, params``.
+    checkpoint, config_hash, name
+        File saved after every epoch and resumed from, the hash it must carry, and the
+        name that seeds the epoch shuffles.
     progress
         Called as ``progress(epoch, epochs, info)`` after every epoch.
+    demonstrations
+        What to imitate where ``options.imitation`` asks (none: a StlsynthError).
 
     Returns
     -------
     tuple
-        ``model`` (back on the CPU) and its :class:`TrainLog` (scores after each epoch).
+        ``model`` (on the CPU) and its :class:`TrainLog` (the first epoch's time includes
+        the cloning before it).
     """
-    if not isinstance(model, Controller):
-        model, scenario, x0, params, options = _legacy_arguments(model, scenario, x0, params)
+    require_demonstrations(options.imitation, demonstrations, name)
     data = _training_data(model, x0, params, options, name)
     saving = _Checkpointing(checkpoint, config_hash, {"name": name}, progress, ("satisfied",) * 2)
     with torch_threads(options.threads):
         torch.manual_seed(options.seed)
         if normalize:
             model.fit_normalization(*data)
+        demos = _imitate_first(model, scenario, demonstrations, options, name, saving)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr, betas=(0.9, options.adam_beta2))
-        run, best = _epoch_runner(model, opt, scenario, data, options, name, saving)
+        run, best = _epoch_runner(model, opt, scenario, data, options, name, saving, demos)
         log = best.finish(model, opt, _train_epochs(model, opt, options.epochs, run, saving))
         return model.to("cpu"), log
+
+
+@dataclass(frozen=True)
+class _Imitated:
+    """The demonstrations a training imitates, as tensors ``(params, X, U, labelled)`` on
+    the model's device, and the seconds its cloning took (added to the first epoch's)."""
+
+    tensors: tuple[torch.Tensor, ...]
+    seconds: float
+
+
+def demonstrations_path(checkpoint: str | Path) -> Path:
+    """The file beside a controller's ``checkpoint`` that keeps the demonstrations its
+    DAgger rounds gathered, so that a resumed training imitates the same ones."""
+    return Path(f"{checkpoint}.demos.npz")
+
+
+def _imitate_first(
+    model: Controller,
+    scenario: Any,
+    demonstrations: Demonstrations | None,
+    options: ControllerOptions,
+    name: str,
+    saving: _Checkpointing,
+) -> _Imitated | None:
+    """Clone ``demonstrations`` before the first epoch, between DAgger rounds; a training
+    that resumes from a checkpoint skips this and reads the gathered demonstrations."""
+    imitation = options.imitation
+    if not imitation.enabled or demonstrations is None:
+        return None
+    t0 = time.perf_counter()
+    side = None if saving.path is None else demonstrations_path(saving.path)
+    if saving.path is not None and saving.path.is_file():
+        demos = _gathered(side, saving.config_hash) if imitation.dagger_rounds else demonstrations
+        return _Imitated(_as_tensors(model, demos), 0.0)
+    demos, rng = demonstrations, instance_rng(options.seed, f"dagger-{name}", 0)
+    passes = np.diff(np.linspace(0, imitation.pretrain_passes, imitation.dagger_rounds + 2))
+    for r, n_passes in enumerate(passes.round().astype(int)):
+        _clone(model, _as_tensors(model, demos), int(n_passes), options, f"{name}-{r}")
+        if r < imitation.dagger_rounds:
+            demos = demos.join(relabel(model, scenario, demonstrations, imitation, rng)[0])
+    if side is not None and imitation.dagger_rounds:
+        arrays = dict(zip(("params", "X", "U", "labelled"), demos.arrays(), strict=True))
+        save_npz(side, {**arrays, "config_hash": np.array(saving.config_hash)})
+    return _Imitated(_as_tensors(model, demos), time.perf_counter() - t0)
+
+
+def _gathered(path: Path | None, key: str) -> Demonstrations:
+    """The demonstrations a training's DAgger rounds gathered, from ``path``."""
+    arrays = load_npz(path) if path is not None and path.is_file() else {}
+    if str(arrays.get("config_hash", "")) != key:
+        raise StlsynthError(
+            f"{path}: the demonstrations of the checkpoint beside it are missing or of another "
+            f"configuration; delete the checkpoint to train afresh"
+        )
+    return Demonstrations(arrays["params"], arrays["X"], arrays["U"], arrays["labelled"])
+
+
+def _as_tensors(model: Controller, demos: Demonstrations) -> tuple[torch.Tensor, ...]:
+    """``demos`` as tensors of the model's dtype and device (``labelled`` bool)."""
+    like = next(model.parameters())
+    out = [torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in demos.arrays()[:3]]
+    return (*out, torch.as_tensor(demos.labelled, dtype=torch.bool, device=like.device))
+
+
+def _clone(
+    model: Controller,
+    demos: tuple[torch.Tensor, ...],
+    passes: int,
+    options: ControllerOptions,
+    name: str,
+) -> None:
+    """``passes`` passes of behaviour cloning over ``demos`` (Adam at ``options.lr``, in
+    batches of ``options.batch_size``, clipped gradients)."""
+    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+    m = len(demos[0])
+    for p in range(passes):
+        perm = instance_rng(options.seed, f"clone-{name}", p).permutation(m)
+        for lo in range(0, m, options.batch_size):
+            b = torch.as_tensor(perm[lo : lo + options.batch_size], device=demos[0].device)
+            loss = imitation_loss(model, *(t[b] for t in demos))
+            _check_loss(loss.detach(), 0)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
+            opt.step()
 
 
 def _epoch_runner(
@@ -632,16 +724,23 @@ def _epoch_runner(
     options: ControllerOptions,
     name: str,
     saving: _Checkpointing,
+    demos: _Imitated | None = None,
 ) -> tuple[Callable[[int, tuple[EpochLog, ...]], EpochLog], _BestEpoch]:
     """``(epoch, log so far) -> entry``: one epoch of ``model``'s training, with the rollout
     kernel ``options`` ask for and their rollbacks (:func:`_epoch_with_rollback`); and the
-    keeper of its best epoch, which sees every entry."""
+    keeper of its best epoch, which sees every entry. The first epoch's wall time includes
+    the cloning of ``demos``."""
     roll = _training_kernel(model, scenario, options)
-    one = functools.partial(_controller_epoch, model, opt, scenario, data, options, name, roll)
+    imitated = None if demos is None else demos.tensors
+    one = functools.partial(
+        _controller_epoch, model, opt, scenario, data, options, name, roll, imitated
+    )
     best = _BestEpoch(options.keep_epoch == "best", saving)
 
     def run(epoch: int, log: tuple[EpochLog, ...]) -> EpochLog:
         entry = _epoch_with_rollback(model, opt, options, one, epoch, log)
+        if demos is not None and not log:
+            entry = replace(entry, wall_time=entry.wall_time + demos.seconds)
         best.offer(model, entry, log)
         return entry
 
@@ -736,22 +835,6 @@ def _training_data(
     return X0, torch.as_tensor(params, dtype=like.dtype, device=like.device)
 
 
-def _legacy_arguments(scenario: Any, x0: Any, params: Any, options: Any) -> tuple:
-    """The arguments of ``fit_controller(scenario, x0, params[, options])``, the old form
-    that built the controller itself, in their new places, with the default controller."""
-    if not hasattr(scenario, "system"):
-        raise TypeError(f"fit_controller trains a Controller, got {type(scenario).__name__}")
-    warnings.warn(
-        "fit_controller(scenario, x0, params, options) is deprecated: pass the model first, "
-        "fit_controller(RNNController.for_system(system, options, n_param), scenario, ...)",
-        DeprecationWarning,
-        stacklevel=3,
-    )
-    options = options if isinstance(options, ControllerOptions) else ControllerOptions()
-    model = RNNController.for_system(scenario.system, options, np.shape(params)[2])
-    return model, scenario, x0, params, options
-
-
 def _training_kernel(model: Controller, scenario: Any, options: ControllerOptions) -> Callable:
     """:func:`rollout_kernel` as ``options`` ask for it on this machine."""
     compiled, auto = compiles_rollout(options), options.compile == "auto"
@@ -796,6 +879,29 @@ def rollout_kernel(
     return dispatch
 
 
+def _imitation_term(
+    model: Controller,
+    demos: tuple[torch.Tensor, ...] | None,
+    options: ControllerOptions,
+    name: str,
+    epoch: int,
+    lo: int,
+    n: int,
+) -> torch.Tensor | float:
+    """The imitation term of the batch starting at instance ``lo`` of ``n`` in ``epoch``:
+    its weight (:func:`~stlsynth.imitation.imitation_weight`) times the imitation loss of
+    a batch of ``demos`` (in an order drawn per epoch, wrapping around); 0 where the weight
+    is."""
+    weight = imitation_weight(options.imitation, epoch + lo / n)
+    if demos is None or weight == 0:
+        return 0.0
+    m, size = len(demos[0]), options.batch_size
+    perm = instance_rng(options.seed, f"imitate-{name}", epoch).permutation(m)
+    rows = perm[np.arange(lo, lo + size) % m]
+    b = torch.as_tensor(rows, device=demos[0].device)
+    return weight * imitation_loss(model, *(t[b] for t in demos))
+
+
 MAX_ROLLBACKS = 4
 """How many times one controller training undoes an epoch at most
 (``ControllerOptions.rollback``): past it, the learning rate has fallen 16-fold and every
@@ -837,11 +943,13 @@ def _controller_epoch(
     options: ControllerOptions,
     name: str,
     roll: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    demos: tuple[torch.Tensor, ...] | None,
     epoch: int,
     lr_factor: float = 1.0,
 ) -> EpochLog:
     """One epoch of Algorithm 4 on ``data = (X0, P)``, the learning rate scaled by
-    ``lr_factor`` besides its schedule; its log (exact scores after it)."""
+    ``lr_factor`` besides its schedule, each batch's loss with the imitation term of
+    ``demos`` at its weight (:func:`_imitation_term`); its log (exact scores after it)."""
     te = time.perf_counter()
     X0, P = data
     n = len(X0)
@@ -857,6 +965,7 @@ def _controller_epoch(
         rho = robustness(scenario.spec(P[b]), X, sem)
         cost = scenario.control_cost(U, options.control_eps)
         loss = -rho.mean() + scenario.gamma * cost.mean()
+        loss = loss + _imitation_term(model, demos, options, name, epoch, lo, n)
         _check_loss(loss.detach(), epoch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -874,16 +983,3 @@ def _controller_epoch(
         satisfied=(exact > 0).float().mean().item(),
         wall_time=time.perf_counter() - te,
     )
-
-
-def load_policy(run_dir: str | Path, name: str, *args: Any, **kwargs: Any) -> Policy:
-    """Deprecated: :func:`stlsynth.stages.load_policy` (the same arguments), next to the
-    run folder it reads (kept for one release)."""
-    warnings.warn(
-        "stlsynth.train.load_policy is deprecated: use stlsynth.stages.load_policy",
-        DeprecationWarning,
-        stacklevel=2,
-    )
-    from stlsynth.stages.policies import load_policy as load  # the stages import this module
-
-    return load(run_dir, name, *args, **kwargs)

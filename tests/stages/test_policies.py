@@ -70,14 +70,6 @@ def test_the_former_name_switching_is_the_clustered_policy_with_a_warning(folder
         assert torch.equal(a, b)
 
 
-def test_train_load_policy_is_a_deprecated_alias(folder):
-    from stlsynth.train import load_policy as former
-
-    with pytest.warns(DeprecationWarning, match="use stlsynth.stages.load_policy"):
-        policy = former(folder[0].path, "single")
-    assert torch.equal(policy.controller.out.weight, _controller(0).out.weight)
-
-
 @pytest.mark.parametrize(
     ("args", "kwargs", "match"),
     [

@@ -397,3 +397,41 @@ def test_an_unknown_controller_class_is_one_line_naming_the_key(name, message):
     with pytest.raises(ConfigError) as info:
         config_from_dict({"train": {"controller_class": name}})
     assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+def _imitating(**imitation):
+    return config_from_dict({**TINY, "train": {**TINY["train"], "imitation": imitation}})
+
+
+def test_controllers_imitate_their_clusters_optimal_trajectories(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    optimal, labels = classify.labelled_optimal(config_from_dict(TINY), RunDir(copy))
+    if not all(optimal.satisfied[labels == c].any() for c in range(labels.max() + 1)):
+        pytest.skip("a cluster of the tiny optimal set holds no satisfied trajectory")
+    cfg = _imitating(weight=1.0, anneal_epochs=1, pretrain_passes=2)
+    trained = train.run(cfg, copy)
+    assert trained.controllers["single"].epochs == 2
+    plain = copy_folder(run, tmp_path, "plain")
+    train.run(config_from_dict(TINY), plain, controllers="single")
+    a = load_module(RunDir(copy).controller("single"))[0].state_dict()
+    b = load_module(RunDir(plain).controller("single"))[0].state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)  # the imitation changed the training
+
+
+def test_imitation_without_satisfied_optimal_trajectories_is_one_line_and_exit_2(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    rundir, cfg = RunDir(copy), config_from_dict(TINY)
+    arrays = rundir.read_npz(rundir.optimal)
+    arrays["robustness"] = -1.0 - np.abs(arrays["robustness"])  # a set that satisfies nothing
+    rundir.write_npz(rundir.optimal, arrays, stage_key(cfg, "solve"))
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    proc = subprocess.run(
+        [*STLSYNTH, "train", "--run", str(copy), "--set", "train.imitation.weight=1"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "train.imitation: cluster-1 has no optimal trajectory" in lines[0]
+    after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert after == before

@@ -11,17 +11,19 @@ policy.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
-from stlsynth.data import instance_rng
+from stlsynth.data import OptimalSet, instance_rng
+from stlsynth.imitation import Demonstrations, ImitationOptions, require_demonstrations
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.classify import labelled_optimal
-from stlsynth.stages.common import current_result, drop_stale, require
+from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
 from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.train import fit_classifier, split_by_cluster
@@ -63,6 +65,7 @@ def _ablate(
     cfg = config.train
     inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
+    demos = _demonstrations(cfg.controller.imitation, optimal, labels)
     jobs = [
         ControllerJob(
             f"ensemble-{j}",
@@ -72,6 +75,7 @@ def _ablate(
             dataclasses.replace(cfg.controller, seed=cfg.controller.seed + j - 1),
             rundir.controller("ensemble", j),
             key,
+            demonstrations=demos(None),
         )
         for j in range(2, n_c + 1)
     ]
@@ -87,6 +91,7 @@ def _ablate(
                 cfg.controller,
                 path,
                 key,
+                demonstrations=demos(c),
             )
         )
     rows: dict[str, ControllerTraining] = {}
@@ -169,3 +174,23 @@ STAGE = Stage(
     folder_help="run folder with trained controllers",
     force_help="retrain from scratch",
 )
+
+
+def _demonstrations(
+    imitation: ImitationOptions, optimal: OptimalSet, labels: np.ndarray
+) -> Callable[[int | None], Demonstrations | None]:
+    """What each ablation controller imitates where the train stage's controllers do: an
+    ensemble member every satisfied optimal trajectory, as the single controller; a random
+    group's controller those of its random group (of the clusters' sizes), as a cluster's
+    controller those of its cluster."""
+    if not imitation.enabled:
+        return lambda cluster: None
+    of = cluster_demonstrations(optimal, labels)
+
+    def checked(cluster: int | None) -> Demonstrations:
+        demos = of(cluster)
+        name = "an ensemble member" if cluster is None else f"random-cluster-{cluster}"
+        require_demonstrations(imitation, demos, name)
+        return demos
+
+    return checked

@@ -5,20 +5,24 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import TypeVar
+
+import numpy as np
 
 from stlsynth.checkpoints import load_module
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
+from stlsynth.imitation import Demonstrations
 from stlsynth.models import Model
 from stlsynth.results import StageResult
 from stlsynth.rundir import RunDir
 from stlsynth.train import best_epoch_path
 
 __all__ = [
+    "cluster_demonstrations",
     "current_result",
     "drop_stale",
     "is_current",
@@ -132,3 +136,16 @@ def require(path: Path, stage: str) -> None:
     if not path.is_file():
         what = "is not a file" if path.exists() else "does not exist"
         raise StlsynthError(f"{path} {what}: run the {stage} stage first")
+
+
+def cluster_demonstrations(
+    optimal: OptimalSet, labels: np.ndarray
+) -> Callable[[int | None], Demonstrations]:
+    """``cluster -> Demonstrations``: the satisfied optimal trajectories labelled ``cluster``
+    (numbered from 1), or every satisfied one for ``None`` (the single controller)."""
+
+    def of(cluster: int | None) -> Demonstrations:
+        rows = optimal.satisfied & ((labels == cluster - 1) if cluster else True)
+        return Demonstrations.of(optimal.params[rows], optimal.X[rows], optimal.U[rows])
+
+    return of

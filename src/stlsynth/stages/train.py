@@ -9,11 +9,19 @@ import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import Instances
+from stlsynth.imitation import require_demonstrations
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Argument, Bars, Folder, Stage
-from stlsynth.stages.common import drop_stale, load_trained, previous_result, require
+from stlsynth.stages.classify import labelled_optimal
+from stlsynth.stages.common import (
+    cluster_demonstrations,
+    drop_stale,
+    load_trained,
+    previous_result,
+    require,
+)
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.train import split_by_cluster
 
@@ -113,6 +121,9 @@ def _todo(
 ) -> list[ControllerJob]:
     """The controllers to train: those wanted and not trained yet for ``key``."""
     cfg = config.train
+    demos = None
+    if cfg.controller.imitation.enabled:
+        demos = cluster_demonstrations(*labelled_optimal(config, rundir))
     todo = []
     for name, idx, cluster in _wanted(config, parts, controllers):
         path = rundir.controller("single" if cluster is None else "clustered", cluster)
@@ -128,11 +139,10 @@ def _todo(
             log.warning("train: cluster %s receives no instances; using all of them", name)
             idx = np.arange(cfg.n_train)
         init = rundir.controller("single") if finetune else None
-        todo.append(
-            ControllerJob(
-                name, config.scenario, inst.x0[idx], inst.params[idx], options, path, key, init
-            )
-        )
+        shown = None if demos is None or not options.imitation.enabled else demos(cluster)
+        require_demonstrations(options.imitation, shown, name)
+        job = (name, config.scenario, inst.x0[idx], inst.params[idx], options, path, key, init)
+        todo.append(ControllerJob(*job, shown))
     return todo
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import ScenarioConfig, TrainConfig
 from stlsynth.data import atomic_write_bytes
+from stlsynth.imitation import Demonstrations
 from stlsynth.models import Controller, controller_class
 from stlsynth.parallel import Executor, LocalExecutor, make_executor
 from stlsynth.progress import Progress
@@ -81,6 +82,8 @@ class ControllerJob:
     init
         The checkpoint of a trained controller to fine-tune a copy of (None: a new
         controller of ``options.controller_class``, its input statistics fitted to ``x0``).
+    demonstrations
+        The optimal trajectories it imitates where ``options.imitation`` asks for it.
     """
 
     name: str
@@ -91,6 +94,7 @@ class ControllerJob:
     checkpoint: Path
     key: str
     init: Path | None = None
+    demonstrations: Demonstrations | None = None
 
 
 def train_controller(
@@ -120,6 +124,7 @@ def train_controller(
         config_hash=job.key,
         name=job.name,
         progress=None if progress is None else epoch_callback(progress),
+        demonstrations=job.demonstrations,
     )
     row = ControllerTraining(
         n_instances=len(job.x0),
