@@ -11,6 +11,7 @@ nav:
   - Command line: cli.md
   - Configuration: configuration.md
   - Your own task: own-scenario.md
+  - Gymnasium environments: envs.md
   - The method: method.md
   - The paper's experiment: scenario.md
   - Results: results.md

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import pkgutil
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -224,3 +227,18 @@ def test_import_stlsynth_leaves_gymnasium_out_and_envs_without_it_names_the_extr
     missing = _python("import sys; sys.modules['gymnasium'] = None; import stlsynth.envs")
     assert "ImportError: stlsynth.envs needs gymnasium" in missing.stderr
     assert "pip install 'stlsynth[rl]'" in missing.stderr
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "envs.md"
+
+
+def test_the_docs_page_example_runs_and_its_names_exist(capsys):
+    text = DOCS.read_text(encoding="utf-8")
+    example = re.search(r"```python\n(.*?)```", text, re.DOTALL).group(1)
+    assert len(example.splitlines()) <= 12
+    exec(compile(example, str(DOCS), "exec"), {})
+    assert capsys.readouterr().out.split()[0] == "True"
+    names = set(re.findall(r"`(stlsynth(?:\.\w+)+)", text))
+    assert len(names) > 10
+    for name in sorted(names):
+        pkgutil.resolve_name(name)  # raises for a name that does not exist

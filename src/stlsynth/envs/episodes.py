@@ -17,7 +17,7 @@ from stlsynth.data import Instances
 from stlsynth.errors import ConfigError, SignalError
 from stlsynth.evaluate import score
 from stlsynth.scenarios import Environment, Scenario
-from stlsynth.stl import Exact, robustness
+from stlsynth.stl import Exact, Formula, robustness
 from stlsynth.validation import check_fields
 
 __all__ = ["INSTANCE_STAGE", "Episodes", "Layout", "Reward", "load_scenario"]
@@ -163,7 +163,7 @@ class Episodes:
         self.index = np.zeros(n, dtype=np.int64)
         self.steps = np.full(n, -1)  # -1: never started
         self._previous = np.zeros(n)  # prefix robustness after the last step
-        self._spec = scenario.spec(self.params)
+        self._spec: Formula | None = None  # the instances' batched specification
         self._seeds: list[int | None] = [None] * n
         self._episodes = np.full(n, -1)
 
