@@ -244,8 +244,8 @@ class Episodes:
         with torch.no_grad():
             x = self.scenario.system.step(self.X[rows, kt], u)
             self.U[rows, kt] = u
-            for j, b in enumerate(which):
-                self.X[b, k[j] + 1 :] = x[j]
+            later = torch.arange(T + 1)[None, :] > kt[:, None]  # (m, T+1): held from now
+            self.X[rows] = torch.where(later[..., None], x[:, None, :], self.X[rows])
             rewards = np.zeros(len(which))
             if self.reward.control_cost:
                 rewards -= self.scenario.gamma * self.scenario.stage_cost(u).numpy()
