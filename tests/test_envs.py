@@ -157,6 +157,18 @@ def test_the_vector_environment_equals_a_loop_of_single_environments(name):
     assert infos["episode"].tolist() == [2] * n  # the last step started every third episode
 
 
+def test_the_vector_environment_equals_gymnasiums_sync_vector_environment():
+    name, n = envs.env_id("stlpy_reach_avoid"), 2
+    ours = gymnasium.make_vec(name, n, reward=INCREMENTS)
+    sync = gymnasium.make_vec(name, n, vectorization_mode="sync", reward=INCREMENTS)
+    np.testing.assert_array_equal(ours.reset(seed=4)[0], sync.reset(seed=4)[0])
+    rng = np.random.default_rng(2)
+    for _ in range(2 * ours.horizon + 2):
+        actions = _controls(ours.scenario, rng)[:n]
+        for a, b in zip(ours.step(actions)[:4], sync.step(actions)[:4], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+
+
 def test_the_vector_environment_resets_only_the_masked_copies():
     vec = envs.make_vec("stlpy_reach_avoid", 2)
     obs, _ = vec.reset(seed=0)
