@@ -102,6 +102,7 @@ BASES = {
     "quick": "quick.toml",
     "paper_b64": "paper_b64.toml",
     "hybrid": {"solve": {"solver": "hybrid"}, "refine": {"enabled": True}},
+    "signature": {"cluster": {"features": "signature"}},
 }
 
 
@@ -184,7 +185,10 @@ def test_every_key_has_another_valid_value_to_try():
 
 
 def _in_use(config: ExperimentConfig, path: tuple[str, ...]) -> bool:
-    """The options of a solver not in use do not count."""
+    """The options of a solver not in use do not count, nor those of the signature
+    clustering under another feature."""
+    if path in (("cluster", "min_share"), ("cluster", "signature_order")):
+        return config.cluster.features == "signature"
     solver = config.solve.solver
     if path[:2] == ("solve", "ipopt"):
         return solver in ("ipopt", "hybrid")

@@ -189,7 +189,12 @@ class ClusterConfig:
     ----------
     features
         ``"landmark_mds"`` (default: an embedding of the Algorithm 1 distances through
-        landmark trajectories) or ``"distance_rows"`` (the paper's rows of ``D``).
+        landmark trajectories), ``"distance_rows"`` (the paper's rows of ``D``) or
+        ``"signature"`` (beyond the paper: no X-means; one cluster per frequent signature of
+        the trajectories under the specification, which option of each disjunction and
+        object set they satisfy first, :func:`stlsynth.cluster.cluster_signatures`). The
+        X-means keys do not apply to it. It needs a specification that makes a choice
+        (:func:`stlsynth.cluster.choice_points`).
     criterion
         ``"pyclustering_bic"`` (default: the criterion the paper ran), ``"bic"`` (Pelleg and
         Moore), ``"aic"`` or ``"mic"`` (the paper's appendix).
@@ -208,9 +213,14 @@ class ClusterConfig:
     max_samples
         X-means chooses the number of clusters on at most this many trajectories (then
         k-means labels all of them); 0 for no limit.
+    min_share, signature_order
+        ``"signature"``: the smallest share of the trajectories whose signature makes a
+        cluster of its own (rarer ones join the nearest such one; so at most
+        ``1 / min_share`` clusters), and whether the order in which the choice points are
+        satisfied tells signatures apart too.
     """
 
-    features: Literal["landmark_mds", "distance_rows"] = "landmark_mds"
+    features: Literal["landmark_mds", "distance_rows", "signature"] = "landmark_mds"
     criterion: Literal["bic", "aic", "mic", "pyclustering_bic"] = "pyclustering_bic"
     covariance: Literal["spherical", "diagonal"] = "spherical"
     kmax: int = option(20, at_least(1))
@@ -221,6 +231,8 @@ class ClusterConfig:
     mds_dims: int = option(20, at_least(1))
     weights: tuple[float, ...] = option((), each(at_least(0), at_most(1e6)))
     max_samples: int = option(1000, Interval(lo=2, also=(0,)))
+    min_share: float = option(0.02, between(0, 1), used_if=("features", "signature"))
+    signature_order: bool = option(False, used_if=("features", "signature"))
 
     def __post_init__(self) -> None:
         check_fields(self, "cluster")
@@ -231,6 +243,20 @@ class ClusterConfig:
             raise FieldError(
                 "k_init", f"must be <= kmax ({self.kmax}), got {self.k_init}", "cluster"
             )
+
+    def check_scenario(self, scenario: Scenario) -> None:
+        """Refuse a specification that makes no choice for ``features = "signature"`` (on
+        one sampled instance): a :class:`FieldError` naming ``cluster.features``."""
+        from stlsynth.cluster import choice_points  # scikit-learn: slow import
+
+        params = scenario.instances(0, "solve", [0]).params[0]
+        if not choice_points(scenario.spec(params), scenario.horizon + 1):
+            problem = (
+                f'is "signature", but the specification {scenario.spec_text()!r} makes no '
+                "choice: it has no disjunction (|) and no set of two or more objects that it "
+                "requires outside a negation"
+            )
+            raise FieldError("features", problem, "cluster")
 
 
 _CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerOptions))
@@ -496,6 +522,8 @@ class ExperimentConfig:
                 f"got {len(weights)}",
                 "cluster",
             )
+        if self.cluster.features == "signature":
+            self.cluster.check_scenario(self.scenario.build())
 
 
 # ------------------------------------------------------------------------------ parsing

@@ -475,6 +475,13 @@ def render_header(title: str) -> str:
     )
 
 
+def _criterion(config: ExperimentConfig) -> str:
+    """How the cluster stage chose its clusters: the X-means criterion, or the signatures'
+    smallest share."""
+    cfg = config.cluster
+    return f"min_share {cfg.min_share:g}" if cfg.features == "signature" else cfg.criterion
+
+
 def render_configuration(config: ExperimentConfig, scenario: Scenario, solve: SolveSummary) -> str:
     """The scenario, the specification and each stage's main options (markdown)."""
     plain = config_to_dict(config)["scenario"]
@@ -489,7 +496,7 @@ def render_configuration(config: ExperimentConfig, scenario: Scenario, solve: So
 - specification: `{scenario.spec_text()}`
 - optimal trajectories: {solve.n_instances} instances solved with `{config.solve.solver}`,
   {solve.satisfied_fraction:.1%} satisfied (exact robustness > 0)
-- clustering: `{config.cluster.criterion}` on `{config.cluster.features}` features
+- clustering: `{_criterion(config)}` on `{config.cluster.features}` features
 - training: N_train = {config.train.n_train}, {ctl.epochs} epochs, batch {ctl.batch_size}, \
 lr {ctl.lr},
   {ctl.cell.upper()} of {ctl.hidden}

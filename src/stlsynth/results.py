@@ -208,13 +208,15 @@ class ClusterResult(StageResult):
     sizes
         Trajectories per cluster, (n_clusters,), decreasing.
     criterion, covariance, features
-        The X-means criterion, its covariance model and the feature kind.
+        The X-means criterion, its covariance model and the feature kind; for
+        ``features = "signature"``, ``"min_share S"`` and ``""``.
     feature_dims
         Columns of the feature matrix.
     n_trajectories, n_failed_left_out
         Optimal trajectories clustered, and failed solves left out (label -1).
     history
-        Number of centres after each X-means improve-structure step.
+        Number of centres after each X-means improve-structure step; for
+        ``features = "signature"``, the distinct signatures and the clusters.
     """
 
     artifact: ClassVar[str] = "clusters.json"

@@ -1,10 +1,16 @@
 """Signatures of trajectories under their specification: hand-built paths name the option
-they take and the step, a property over object sets, planted modes recovered as clusters
-and the merge of rare signatures."""
+they take and the step, a property over object sets, planted modes recovered as clusters,
+the merge of rare signatures, and the configuration refusing a specification without a
+choice."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.metrics import adjusted_rand_score
@@ -16,8 +22,11 @@ from stlsynth.cluster import (
     cluster_signatures,
     signature,
 )
+from stlsynth.config import config_from_dict, read_config_dict, with_overrides
+from stlsynth.errors import ConfigError
 from stlsynth.stl import AnyOf, Box, parse
 
+ROOT = Path(__file__).resolve().parents[2]
 FAR = (50.0, 50.0)
 
 
@@ -189,3 +198,20 @@ def test_a_rare_signature_joins_the_nearest_frequent_one():
     assert twins.order().tolist() == [[0, 1], [1, 0], [0, 0]]
     assert cluster_signatures(twins, 0.0).sizes.tolist() == [3]
     assert cluster_signatures(twins, 0.0, order=True).sizes.tolist() == [1, 1, 1]
+
+
+def test_the_signature_feature_needs_a_specification_with_a_choice(tmp_path):
+    data = read_config_dict(ROOT / "configs" / "stlpy_reach_avoid.toml")
+    bad = with_overrides(data, ["cluster.features=signature"])
+    with pytest.raises(ConfigError, match=r'^cluster\.features is "signature", but'):
+        config_from_dict(bad)
+    # The command line says so in one line and exits 2 before it writes anything.
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "stlsynth", "run", "--config", "stlpy_reach_avoid"]
+    cmd += ["--out", str(out), "--set", "cluster.features=signature"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 2 and not out.exists()
+    assert proc.stderr.strip().count("\n") == 0 and "cluster.features" in proc.stderr
+    # A specification with a disjunction or a set of targets passes.
+    either = read_config_dict(ROOT / "configs" / "stlpy_either_or.toml")
+    assert config_from_dict(with_overrides(either, ["cluster.features=signature"]))

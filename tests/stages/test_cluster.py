@@ -9,11 +9,13 @@ import subprocess
 import numpy as np
 import pytest
 
+from stlsynth.cluster import signature
 from stlsynth.config import config_from_dict, dump_config
 from stlsynth.errors import StlsynthError
 from stlsynth.results import ClusterResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import cluster
+from stlsynth.stages.common import read_optimal
 
 from .tiny import OTHER_SOLVE, STLSYNTH, TINY, copy_folder
 
@@ -82,3 +84,28 @@ def test_refused_solve_keeps_config_toml_and_cluster_still_uses_it(run, tmp_path
 def test_cluster_refuses_an_optimal_set_of_another_configuration(run):
     with pytest.raises(StlsynthError, match=r"optimal\.npz was computed for another config"):
         cluster.run(config_from_dict(OTHER_SOLVE), run, force=True)
+
+
+def test_signature_clusters_are_the_distinct_signatures_of_the_optimal_trajectories(run):
+    cfg = config_from_dict(
+        {**TINY, "cluster": {**TINY["cluster"], "features": "signature", "min_share": 0.0}}
+    )
+    result = cluster.run(cfg, run)
+    rundir = RunDir(run)
+    optimal = read_optimal(cfg, rundir)
+    usable = ~optimal.failed
+    X = optimal.X[usable]
+    sig = signature(cfg.scenario.build().spec(optimal.params[usable]), X)
+    with np.load(rundir.clusters) as data:
+        labels, features = data["labels"], data["features"]
+    # The paper's specification chooses one of two transit regions: one choice point.
+    assert sig.paths == ("spec.args[0]",)
+    assert np.array_equal(features, np.hstack([sig.chosen, sig.first]))
+    # min_share 0: one cluster per distinct signature, the largest first.
+    distinct = {tuple(row) for row in sig.chosen}
+    assert result.n_clusters == len(distinct) == len(set(labels[usable].tolist()))
+    for c in range(result.n_clusters):
+        assert len({tuple(row) for row in sig.chosen[labels[usable] == c]}) == 1
+    assert list(result.sizes) == sorted(result.sizes, reverse=True)
+    assert result.features == "signature" and result.history == (len(distinct),) * 2
+    assert result.criterion == "min_share 0"

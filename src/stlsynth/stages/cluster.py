@@ -1,4 +1,5 @@
-"""The cluster stage (Algorithm 1's features, then X-means) of the optimal trajectories."""
+"""The cluster stage (Algorithm 1's features, then X-means) of the optimal trajectories, or
+beyond the paper their signatures under the specification (``features = "signature"``)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result, read_optimal
+from stlsynth.stl import Formula
 
 __all__ = ["STAGE", "describe", "run"]
 
@@ -26,8 +28,11 @@ def run(
     Reads ``rundir.optimal``; writes ``rundir.clusters`` (``labels`` (N,), ``index`` (N,),
     ``features`` (n_usable, d)), the summary and the figure ``rundir.figure("clusters")``
     (the paper's Fig. 5). Failed solves are left out and get label -1; clusters are
-    numbered by decreasing size. Skipped when the summary exists for the same
-    configuration, unless ``force``. ``progress`` is not used.
+    numbered by decreasing size. With ``features = "signature"`` the clusters are the
+    frequent signatures (:func:`stlsynth.cluster.cluster_signatures`), the features the
+    signatures, and the summary's ``history`` is ``(distinct signatures, clusters)``.
+    Skipped when the summary exists for the same configuration, unless ``force``.
+    ``progress`` is not used.
 
     Raises
     ------
@@ -45,8 +50,14 @@ def run(
     usable = ~optimal.failed
     if usable.sum() < 2:
         raise StlsynthError(f"only {int(usable.sum())} usable optimal trajectories: cannot cluster")
-    features = _features(config.cluster, scenario, optimal.X[usable])
-    found, n_clusters, history = _xmeans(config.cluster, features)
+    if config.cluster.features == "signature":
+        params = optimal.params[usable]
+        features, found, n_clusters, history = _signatures(
+            config.cluster, scenario.spec(params), optimal.X[usable]
+        )
+    else:
+        features = _features(config.cluster, scenario, optimal.X[usable])
+        found, n_clusters, history = _xmeans(config.cluster, features)
     labels = np.full(len(optimal), -1, dtype=np.int64)
     labels[usable] = found
     result = _result(config.cluster, key, labels, n_clusters, features, history)
@@ -68,6 +79,21 @@ def _features(cfg: ClusterConfig, scenario: Scenario, X: np.ndarray) -> np.ndarr
         return distance_features(X, M, position_dims=dims)
     rng = instance_rng(cfg.seed, "cluster", 0)
     return landmark_mds(X, cfg.n_landmarks, cfg.mds_dims, M, position_dims=dims, rng=rng)
+
+
+def _signatures(
+    cfg: ClusterConfig, spec: Formula, X: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int, list[int]]:
+    """The signatures of the trajectories ``X`` (N, T+1, n_x) under ``spec`` (parameters
+    batched, one row each), and their clusters: the features (N, 2P) (the option taken at
+    each of the P choice points, then its first step), the labels (N,) (0 the largest), the
+    number of clusters and ``[distinct signatures, clusters]``."""
+    from stlsynth.cluster import cluster_signatures, signature
+
+    sig = signature(spec, X)
+    found = cluster_signatures(sig, cfg.min_share, cfg.signature_order)
+    features = np.hstack([sig.chosen, sig.first]).astype(np.float64)
+    return features, found.labels, len(found.sizes), [found.n_distinct, len(found.sizes)]
 
 
 def _xmeans(cfg: ClusterConfig, features: np.ndarray) -> tuple[np.ndarray, int, list[int]]:
@@ -99,12 +125,13 @@ def _result(
 ) -> ClusterResult:
     """The summary of a clustering: ``labels`` (N,), -1 for trajectories left out."""
     usable = labels >= 0
+    by_signature = cfg.features == "signature"
     return ClusterResult(
         config_hash=key,
         n_clusters=n_clusters,
         sizes=tuple(np.bincount(labels[usable], minlength=n_clusters).tolist()),
-        criterion=cfg.criterion,
-        covariance=cfg.covariance,
+        criterion=f"min_share {cfg.min_share:g}" if by_signature else cfg.criterion,
+        covariance="" if by_signature else cfg.covariance,
         features=cfg.features,
         feature_dims=int(features.shape[1]),
         n_trajectories=int(usable.sum()),
