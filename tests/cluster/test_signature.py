@@ -93,6 +93,13 @@ def test_only_the_steps_inside_the_window_count():
     X = path({1: (0.5, 0.5), 4: (3.5, 0.5), 6: (0.5, 0.5)}, 8)
     sig = signature(spec, X)
     assert sig.chosen.tolist() == [[1]] and sig.first.tolist() == [[4]]
+    # Nested windows add up: G[0,2] at step 0 reads F[1,2] at 0..2, which reads 1..4;
+    # the right operand of U[1,3] is read at 1..3, the left one at 0..3.
+    nested = parse("G[0,2] F[1,2] (a | b)", predicates={"a": unit_box(0, 0), "b": unit_box(3, 0)})
+    assert np.flatnonzero(choice_points(nested, 8)[0].steps).tolist() == [1, 2, 3, 4]
+    preds = {"a": unit_box(0, 0), "b": unit_box(3, 0), "c": unit_box(6, 0), "d": unit_box(9, 0)}
+    until = choice_points(parse("(c | d) U[1,3] (a | b)", predicates=preds), 8)
+    assert [np.flatnonzero(p.steps).tolist() for p in until] == [[0, 1, 2, 3], [1, 2, 3]]
 
 
 def test_dwelling_options_are_satisfied_first_where_the_dwell_starts():
@@ -198,6 +205,8 @@ def test_a_rare_signature_joins_the_nearest_frequent_one():
     assert twins.order().tolist() == [[0, 1], [1, 0], [0, 0]]
     assert cluster_signatures(twins, 0.0).sizes.tolist() == [3]
     assert cluster_signatures(twins, 0.0, order=True).sizes.tolist() == [1, 1, 1]
+    with pytest.raises(ConfigError, match=r"min_share must lie in \[0, 1\], got 1.5"):
+        cluster_signatures(twins, 1.5)
 
 
 def test_the_signature_feature_needs_a_specification_with_a_choice(tmp_path):

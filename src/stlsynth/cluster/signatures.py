@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from stlsynth.errors import SpecError
+from stlsynth.errors import ConfigError, SpecError
 from stlsynth.stl import formula as nodes
 from stlsynth.stl.formula import Formula, Interval, check_length
 from stlsynth.stl.predicates import AnyOf
@@ -360,9 +360,14 @@ def cluster_signatures(
     Returns
     -------
     SignatureClusters
+
+    Raises
+    ------
+    ConfigError
+        For ``min_share`` outside ``[0, 1]``.
     """
     if not 0.0 <= min_share <= 1.0:
-        raise ValueError(f"min_share must lie in [0, 1], got {min_share}")
+        raise ConfigError(f"min_share must lie in [0, 1], got {min_share}")
     keys = sig.keys(order)
     batch, width = keys.shape[0], sig.chosen.shape[1]
     uniq, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
