@@ -105,13 +105,26 @@ class _Page:
         self.file = type("File", (), {"src_path": src_path})()
 
 
+def _readme_prose() -> str:
+    """The README with its line breaks as spaces, so that a phrase may wrap."""
+    return " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
+
+
+def _rendered_results(hooks) -> str:
+    page = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+    return hooks.on_page_markdown(page, _Page("results.md"), None, None)
+
+
 def test_the_readme_headline_table_is_the_recorded_quick_run():
     hooks = _hooks()
     record = hooks.records()["quick"]
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert hooks.metrics_table(record) in readme
-    for how in ("command", "commit", "wall"):
-        assert record[how] in readme
+    for how in ("command", "wall", "machine"):
+        assert " ".join(record[how].split()) in _readme_prose(), how
+    # The commit that produced it is on the results page, not on the front page.
+    assert record["commit"] not in readme
+    assert record["commit"] in _rendered_results(hooks)
 
 
 def test_the_readme_scenario_table_is_the_recorded_bench_of_every_built_in_scenario():
@@ -122,6 +135,18 @@ def test_the_readme_scenario_table_is_the_recorded_bench_of_every_built_in_scena
     record = json.loads(bench.RECORD.read_text(encoding="utf-8"))
     assert [row["scenario"] for row in record["rows"]] == bench.scenario_names()
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert bench.table(record) in readme and record["commit"] in readme
+    assert bench.table(record) in readme and record["commit"] not in readme
+    for how in ("command", "machine"):
+        assert " ".join(record[how].split()) in _readme_prose(), how
     rendered = hooks.on_page_markdown("<!-- scenario table -->", _Page("results.md"), None, None)
-    assert bench.table(record) in rendered
+    assert bench.table(record) in rendered and record["commit"] in rendered
+
+
+def test_the_readme_is_a_front_page():
+    """At most 150 lines, no commit hashes, and no install of a package that is not published."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(readme.splitlines()) <= 150
+    words = re.findall(r"\b[0-9a-f]{7,40}\b", readme)
+    hashes = [w for w in words if re.search(r"[a-f]", w) and re.search(r"[0-9]", w)]
+    assert hashes == []
+    assert re.search(r"pip install\s+['\"]?stlsynth\b", readme) is None
