@@ -92,7 +92,7 @@ def test_configs_show_prints_the_file_so_that_it_loads_back(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["configs", "show", "nonesuch"], "built-in: paper"),
+        (["configs", "show", "nonesuch"], "built-in: hard_either_or, hard_reach_avoid, paper"),
         (["configs", "show"], "needs the NAME"),
         (["configs", "remove", "quick"], "invalid choice"),
     ],
