@@ -126,6 +126,32 @@ def test_reset_with_a_seed_draws_the_same_instance_and_other_seeds_others():
     np.testing.assert_array_equal(env.unwrapped.instance.params, drawn.params)
 
 
+def test_reset_to_a_given_instance_flies_it_and_leaves_the_seeds_sequence():
+    env = envs.make("stlpy_reach_avoid")
+    scenario = env.unwrapped.scenario
+    test = scenario.instances(0, "test", range(2))
+    env.reset(seed=3)
+    obs, info = env.reset(options={"instance": (test.x0[1], test.params[1])})
+    assert info == {"seed": None, "episode": None}
+    x, params, step = env.unwrapped.layout.split(obs)
+    np.testing.assert_allclose(x, test.x0[1], rtol=1e-6)
+    np.testing.assert_allclose(params, test.params[1], rtol=1e-6)
+    assert step == 0.0
+    controls = _controls(scenario, np.random.default_rng(1))
+    for u in controls:
+        *_, info = env.step(u)
+    _, rho = _flown(scenario, test.x0[1], test.params[1], controls)
+    assert info["robustness"] == pytest.approx(rho, rel=1e-12, abs=1e-12)
+    _, info = env.reset()  # the seed's sequence goes on where it was
+    assert info == {"seed": 3, "episode": 1}
+    with pytest.raises(SignalError, match="must be x0"):
+        env.reset(options={"instance": (test.x0[0][:2], test.params[0])})
+    with pytest.raises(SignalError, match="non-finite"):
+        env.reset(options={"instance": (np.full(4, np.nan), test.params[0])})
+    with pytest.raises(SignalError, match="no options but instance"):
+        env.reset(options={"instance": (test.x0[0], test.params[0]), "other": 1})
+
+
 @pytest.mark.parametrize("name", KINDS[:2])
 def test_the_vector_environment_equals_a_loop_of_single_environments(name):
     n, seed = 3, 11

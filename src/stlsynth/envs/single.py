@@ -44,7 +44,8 @@ class ScenarioEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     ``reset(seed=s)`` flies ``scenario.instances(s, "env", [0])``, each later ``reset()``
     the next instance of that seed (``[1]``, ``[2]``, ...); the reset ``info`` names it
-    (``seed``, ``episode``). Actions outside the control box are clipped to it (infinite
+    (``seed``, ``episode``). ``reset(options={"instance": (x0, params)})`` flies a given
+    instance (a test set's). Actions outside the control box are clipped to it (infinite
     ones too); an action with a NaN entry, or of another shape, raises a ``ValueError``
     (:class:`~stlsynth.errors.SignalError`) naming it, and so does a step after the last
     or before the first reset. The last step's ``info`` holds ``robustness`` (exact,
@@ -83,19 +84,59 @@ class ScenarioEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode on the next instance (on instance 0 of ``seed`` if given).
+        """Start an episode on the next instance (on instance 0 of ``seed`` if given), or on
+        the instance ``options["instance"]`` names.
+
+        Parameters
+        ----------
+        seed
+            Start over on instance 0 of this seed.
+        options
+            ``{"instance": (x0, params)}``: fly this instance, an initial state (n_x,) and
+            parameters (rows, width), instead of a drawn one (a test set's, say); the seed's
+            sequence of instances is left where it was. No other option is known.
 
         Returns
         -------
         tuple
             The observation (size,) of ``x_0`` and ``{"seed": s, "episode": e}``: the
-            instance is ``scenario.instances(s, "env", [e])``.
+            instance is ``scenario.instances(s, "env", [e])``; both ``None`` for a given
+            instance.
+
+        Raises
+        ------
+        SignalError
+            For another option, or an instance of the wrong shapes or not finite.
         """
         super().reset(seed=seed)
+        options = dict(options or {})
+        given = options.pop("instance", None)
         if options:
-            raise SignalError(f"reset takes no options, got {sorted(options)}")
-        info = self._episodes.reset(_ONE, [seed], self._fresh_seed)[0]
+            raise SignalError(f"reset takes no options but instance, got {sorted(options)}")
+        if given is None:
+            info = self._episodes.reset(_ONE, [seed], self._fresh_seed)[0]
+        else:
+            self._episodes.start(_ONE, self._given(given))
+            info = {"seed": None, "episode": None}
         return self._episodes.observations(_ONE)[0], info
+
+    def _given(self, instance: Any) -> Instances:
+        """The instance ``(x0, params)`` of ``reset(options={"instance": ...})``, checked."""
+        try:
+            x0, params = (np.asarray(a, dtype=np.float64) for a in instance)
+        except (TypeError, ValueError) as exc:
+            raise SignalError(
+                f"options['instance'] must be (x0, params) arrays, got {instance!r}"
+            ) from exc
+        want = ((self.n_x,), (self.rows, self.width))
+        if (x0.shape, params.shape) != want:
+            raise SignalError(
+                f"options['instance'] must be x0 {want[0]} and params {want[1]}, got "
+                f"{x0.shape} and {params.shape}"
+            )
+        if not (np.isfinite(x0).all() and np.isfinite(params).all()):
+            raise SignalError("options['instance'] has a non-finite entry")
+        return Instances(x0[None], params[None], np.full(1, -1, dtype=np.int64))
 
     def _fresh_seed(self) -> int:
         return int(self.np_random.integers(2**63 - 1))
