@@ -44,8 +44,6 @@ def test_every_public_module_is_on_the_api_page():
     missing = []
     for name in _public_modules():
         module = importlib.import_module(name)
-        if module.__name__ != name:  # a deprecated alias of another module
-            continue
         exported = getattr(module, "__all__", None)
         # A module is covered by its own entry, or by a package entry that re-exports it all.
         if name in documented:

@@ -1,13 +1,12 @@
 """The stages composed (``stlsynth.stages``): the pipeline's order, ``run`` and the command
 line built from the stage list, a new stage registered in one line; the integrity of the
 run folder across stages (a damaged artifact refused by the stage that reads it, naming
-it, and recovered from); the former ``stlsynth.pipeline`` names."""
+it, and recovered from)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
-import warnings
 
 import pytest
 
@@ -104,19 +103,6 @@ def test_stlsynth_run_is_the_stages_run():
     assert stlsynth.run is stlsynth.stages.run
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         _ = stlsynth.nothing
-
-
-def test_the_former_pipeline_module_is_the_stages_package_with_its_former_names():
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        import stlsynth.pipeline as former
-
-        solve_stage = former.solve_stage
-    assert former is stlsynth.stages and former.run is stlsynth.stages.run
-    assert solve_stage is stlsynth.stages.solve.run
-    assert any("solve_stage is deprecated" in str(w.message) for w in caught)
-    with pytest.raises(AttributeError):
-        _ = former.no_such_stage
 
 
 # ------------------------------------------------------- integrity of the run folder's files

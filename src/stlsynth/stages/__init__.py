@@ -20,7 +20,6 @@ seeds).
 from __future__ import annotations
 
 import importlib
-import warnings
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
@@ -92,25 +91,3 @@ def run(
     rundir = RunDir(out)
     results = {s.name: s.run(config, rundir, force=force, progress=progress) for s in PIPELINE}
     return MappingProxyType(results)
-
-
-_FORMER_NAMES = {f"{name}_stage": name for name in ORDER}
-
-
-def __getattr__(name: str) -> Any:
-    """The names of the former ``stlsynth.pipeline`` (``solve_stage``...), deprecated."""
-    if name == "best_controllers":
-        from stlsynth.models import best_controllers
-
-        warnings.warn(
-            "stlsynth.pipeline.best_controllers is deprecated: use "
-            "stlsynth.models.best_controllers",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return best_controllers
-    if name not in _FORMER_NAMES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    new = f"{__name__}.{_FORMER_NAMES[name]}.run"
-    warnings.warn(f"{name} is deprecated: use {new}", DeprecationWarning, stacklevel=2)
-    return stage(_FORMER_NAMES[name]).run
