@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.errors import ConfigError, SignalError
+from stlsynth.errors import SignalError
 from stlsynth.models import (
     ClassifierSwitch,
     DeepSetsClassifier,
@@ -17,7 +17,6 @@ from stlsynth.models import (
     Robustness,
     SimulateSelect,
     SinglePolicy,
-    SwitchingPolicy,
     rollout,
 )
 from stlsynth.models.deepsets import canonical_order
@@ -185,45 +184,14 @@ def test_policies_refuse_misuse_in_one_line():
         Objective(0.1, None)
     with pytest.raises(TypeError, match="runs a Controller or a Policy, got Linear"):
         rollout(torch.nn.Linear(2, 2), veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), 2)
+    with pytest.raises(TypeError, match="runs a Controller or a Policy, got Vehicle"):
+        rollout(veh, ctl, torch.zeros(1, 5), torch.zeros(1, 1, 3), 2)  # the system first
     with pytest.raises(SignalError, match=r"x0 must have shape \(B, 5\), got \(1, 4\)"):
         rollout(ctl, veh, torch.zeros(1, 4), torch.zeros(1, 1, 3), 2)
     with pytest.raises(SignalError, match=r"params must have shape \(2, N_rows, width\)"):
         rollout(ctl, veh, torch.zeros(2, 5), torch.zeros(1, 1, 3), 2)
     with pytest.raises(ValueError, match="horizon must be an integer >= 0, got -1"):
         rollout(ctl, veh, torch.zeros(1, 5), torch.zeros(1, 1, 3), -1)
-
-
-def test_switching_policy_alias_warns_and_builds_the_policy_it_named():
-    veh = Vehicle()
-    clf = DeepSetsClassifier(5, 2)
-    ctls = [RNNController(5, 2, veh.u_min, veh.u_max) for _ in range(2)]
-    with pytest.warns(DeprecationWarning, match="use ClassifierSwitch"):
-        by_classifier = SwitchingPolicy(clf, ctls)
-    assert type(by_classifier) is ClassifierSwitch and by_classifier.classifier is clf
-    with pytest.warns(DeprecationWarning):
-        library = SwitchingPolicy(
-            None, ctls, select="simulate", rule="objective", control_cost=abs, gamma=0.25
-        )
-    assert type(library) is SimulateSelect and library.rule == Objective(0.25, abs)
-    assert isinstance(library, SwitchingPolicy) and isinstance(by_classifier, SwitchingPolicy)
-    assert not isinstance(SinglePolicy(ctls[0]), SwitchingPolicy)
-    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="needs a classifier"):
-        SwitchingPolicy(None, ctls)
-    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="control cost"):
-        SwitchingPolicy(clf, ctls, select="simulate", rule="objective")
-    with pytest.warns(DeprecationWarning), pytest.raises(ConfigError, match="'cheapest'"):
-        SwitchingPolicy(clf, ctls, select="simulate", rule="cheapest")
-
-
-def test_rollout_in_the_old_argument_order_warns_and_gives_the_same_run():
-    torch.manual_seed(5)
-    veh = Vehicle()
-    ctl = RNNController(5, 2, veh.u_min, veh.u_max)
-    x0, p = torch.randn(4, 5), _params(4, 2)
-    with pytest.warns(DeprecationWarning, match=r"call rollout\(policy, system"):
-        X_old, U_old = rollout(veh, SinglePolicy(ctl), x0, p, 5)
-    X, U = rollout(ctl, veh, x0, p, 5)
-    assert torch.equal(X_old, X) and torch.equal(U_old, U)
 
 
 def test_bad_cell_name():

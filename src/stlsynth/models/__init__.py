@@ -15,7 +15,6 @@ from stlsynth.models.policy import (
     Policy,
     SimulateSelect,
     SinglePolicy,
-    SwitchingPolicy,
     rollout,
 )
 from stlsynth.models.selection import (
@@ -40,7 +39,6 @@ __all__ = [
     "SelectionRule",
     "SimulateSelect",
     "SinglePolicy",
-    "SwitchingPolicy",
     "best_controllers",
     "controller_class",
     "rollout",

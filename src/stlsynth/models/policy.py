@@ -11,17 +11,15 @@ out on the model and keeps, per instance, the one that serves it best by a selec
 from __future__ import annotations
 
 import itertools
-import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
-from typing import Any, ClassVar
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from stlsynth.errors import SignalError
-from stlsynth.models import selection
 from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import DeepSetsClassifier
 from stlsynth.models.selection import Objective, Robustness, SelectionRule, best_controllers
@@ -33,7 +31,6 @@ __all__ = [
     "Policy",
     "SimulateSelect",
     "SinglePolicy",
-    "SwitchingPolicy",
     "rollout",
 ]
 
@@ -111,9 +108,6 @@ class ClassifierSwitch(Policy):
         One controller per cluster, in cluster order.
     """
 
-    #: How the controller is picked (read by code written for ``SwitchingPolicy``).
-    select: ClassVar[str] = "classifier"
-
     def __init__(self, classifier: DeepSetsClassifier, controllers: Sequence[Controller]):
         super().__init__()
         if not (hasattr(classifier, "n_classes") and hasattr(classifier, "predict")):
@@ -159,9 +153,6 @@ class SimulateSelect(Policy):
     rule
         :class:`Robustness` (the highest exact robustness) or :class:`Objective`.
     """
-
-    #: How the controller is picked (read by code written for ``SwitchingPolicy``).
-    select: ClassVar[str] = "simulate"
 
     def __init__(
         self,
@@ -217,46 +208,6 @@ class SimulateSelect(Policy):
         X = torch.stack([r[0] for r in runs], 0)[pick, rows]
         U = torch.stack([r[1] for r in runs], 0)[pick, rows]
         return X, U
-
-
-class _SwitchingAlias(type):
-    """``SwitchingPolicy(...)`` builds the policy it named; instances of both match it."""
-
-    def __instancecheck__(cls, obj: object) -> bool:
-        return isinstance(obj, ClassifierSwitch | SimulateSelect)
-
-    def __subclasscheck__(cls, sub: type) -> bool:
-        return issubclass(sub, ClassifierSwitch | SimulateSelect)
-
-    def __call__(
-        cls,
-        classifier: DeepSetsClassifier | None,
-        controllers: Sequence[Controller],
-        select: str = "classifier",
-        rule: str = "robustness",
-        control_cost: Callable[[Tensor], Tensor] | None = None,
-        gamma: float = 0.0,
-    ) -> Policy:
-        warnings.warn(
-            "SwitchingPolicy is deprecated: use ClassifierSwitch(classifier, controllers) or "
-            "SimulateSelect(controllers, rule)",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        if select == "simulate":
-            return SimulateSelect(controllers, selection.selection_rule(rule, gamma, control_cost))
-        if select != "classifier":
-            raise ValueError(f"select must be 'classifier' or 'simulate', got {select!r}")
-        if classifier is None:
-            raise ValueError("select='classifier' needs a classifier (got None)")
-        return ClassifierSwitch(classifier, controllers)
-
-
-class SwitchingPolicy(metaclass=_SwitchingAlias):
-    """Deprecated: ``SwitchingPolicy(classifier, controllers)`` is
-    :class:`ClassifierSwitch`, ``SwitchingPolicy(_, controllers, select="simulate",
-    rule=..., control_cost=..., gamma=...)`` is :class:`SimulateSelect` with the rule
-    :func:`~stlsynth.models.selection_rule` names. Both are instances of this name."""
 
 
 def _parameter_like(model: nn.Module) -> Tensor | None:
@@ -316,13 +267,6 @@ def rollout(
         differentiable with respect to the model's weights (backpropagation through time
         through the dynamics).
     """
-    if isinstance(model, System) and isinstance(system, Controller | Policy):
-        warnings.warn(
-            "rollout(system, policy, ...) is deprecated: call rollout(policy, system, ...)",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        model, system = system, model
     if not isinstance(model, Controller | Policy):
         raise TypeError(f"rollout runs a Controller or a Policy, got {type(model).__name__}")
     x0, params = _checked_inputs(model, system, x0, params, horizon)
