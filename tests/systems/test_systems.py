@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth import systems
 from stlsynth.errors import ConfigError, SignalError
 from stlsynth.systems import DoubleIntegrator, Vehicle, trajectory, trajectory_casadi
 
@@ -135,14 +134,11 @@ def test_position_hulls_stop_where_the_heading_arc_reaches_pi():
     assert len(veh.position_hulls(np.array([0, 0, 0, 1.0, 0]), 10)) == 2
 
 
-def test_the_old_names_of_trajectory_warn_and_give_the_states_by_hand():
+def test_trajectory_and_its_casadi_twin_give_the_states_by_hand():
     system = DoubleIntegrator(2)  # p+ = p + v, v+ = v + u
     x0 = torch.tensor([[0.0, 1.0, 0.5, -0.5]], dtype=torch.float64)
     u = torch.tensor([[[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]], dtype=torch.float64)
     want = [[0, 1, 0.5, -0.5], [0.5, 0.5, 1.5, -0.5], [2, 0, 1.5, -1.5], [3.5, -1.5, 2, -1]]
     assert trajectory(system, x0, u)[0].tolist() == want
-    with pytest.warns(DeprecationWarning, match="use stlsynth.systems.trajectory"):
-        assert systems.rollout(system, x0, u)[0].tolist() == want
-    with pytest.warns(DeprecationWarning, match="use stlsynth.systems.trajectory_casadi"):
-        old = systems.rollout_casadi(system, x0[0].numpy(), casadi.DM(u[0].numpy()))
-    assert np.array(old).tolist() == want
+    symbolic = trajectory_casadi(system, x0[0].numpy(), casadi.DM(u[0].numpy()))
+    assert np.array(symbolic).tolist() == want

@@ -4,8 +4,6 @@
 
 from stlsynth.systems.base import (
     System,
-    rollout,
-    rollout_casadi,
     trajectory,
     trajectory_casadi,
 )
@@ -16,8 +14,6 @@ __all__ = [
     "System",
     "Unicycle",
     "Vehicle",
-    "rollout",
-    "rollout_casadi",
     "trajectory",
     "trajectory_casadi",
 ]

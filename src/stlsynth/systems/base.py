@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -12,7 +11,7 @@ import torch
 
 from stlsynth.errors import SignalError
 
-__all__ = ["System", "rollout", "rollout_casadi", "trajectory", "trajectory_casadi"]
+__all__ = ["System", "trajectory", "trajectory_casadi"]
 
 
 class System(ABC):
@@ -152,24 +151,3 @@ def trajectory_casadi(system: System, x0: Any, controls: Any) -> Any:
         x = system.step_casadi(x, controls[k, :].T)
         rows.append(x.T)
     return casadi.vertcat(*rows)
-
-
-def _renamed(old: str, new: str) -> None:
-    warnings.warn(
-        f"stlsynth.systems.{old} is deprecated: use stlsynth.systems.{new}",
-        DeprecationWarning,
-        stacklevel=3,
-    )
-
-
-def rollout(system: System, x0: Any, controls: Any) -> torch.Tensor:
-    """Deprecated name of :func:`trajectory` (a closed-loop rollout is
-    :func:`stlsynth.models.rollout`)."""
-    _renamed("rollout", "trajectory")
-    return trajectory(system, x0, controls)
-
-
-def rollout_casadi(system: System, x0: Any, controls: Any) -> Any:
-    """Deprecated name of :func:`trajectory_casadi`."""
-    _renamed("rollout_casadi", "trajectory_casadi")
-    return trajectory_casadi(system, x0, controls)
