@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, roll_out, wilson_interval
+from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, wilson_interval
 from stlsynth.models import (
     ClassifierSwitch,
     DeepSetsClassifier,
@@ -108,15 +108,6 @@ def test_simulate_select_scores_the_best_of_its_controllers():
     best = evaluate_policy(sc, SimulateSelect(ctls, Robustness()), inst).robustness
     each = np.stack([evaluate_policy(sc, SinglePolicy(c), inst).robustness for c in ctls])
     np.testing.assert_allclose(best, each.max(0), atol=1e-6)
-
-
-def test_roll_out_is_a_deprecated_name_of_evaluate_policy():
-    sc = ReachViaTransit()
-    inst = sc.instances(0, "test", range(3))
-    policy = SinglePolicy(_controllers(sc, 1)[0])
-    with pytest.warns(DeprecationWarning, match="use evaluate_policy"):
-        old = roll_out(sc, policy, inst)
-    np.testing.assert_array_equal(old.X, evaluate_policy(sc, policy, inst).X)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")

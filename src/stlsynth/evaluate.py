@@ -11,7 +11,6 @@ Beyond the paper: a 95% Wilson confidence interval for the accuracy.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +29,6 @@ __all__ = [
     "PolicyRollouts",
     "compare",
     "evaluate_policy",
-    "roll_out",
     "score",
     "wilson_interval",
 ]
@@ -178,16 +176,6 @@ def _chosen_clusters(policy: Policy, x0: torch.Tensor, params: torch.Tensor) -> 
     if choose is None:
         return np.full(len(x0), -1)
     return np.asarray(choose(x0, params).cpu().numpy())
-
-
-def roll_out(scenario: Scenario, policy: Policy, instances: Instances) -> PolicyRollouts:
-    """Deprecated name of :func:`evaluate_policy` (kept for one release)."""
-    warnings.warn(
-        "stlsynth.evaluate.roll_out is deprecated: use evaluate_policy",
-        DeprecationWarning,
-        stacklevel=2,
-    )
-    return evaluate_policy(scenario, policy, instances)
 
 
 def compare(runs: Mapping[str, PolicyRollouts], gamma: float) -> dict[str, Metrics]:
