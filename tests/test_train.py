@@ -189,7 +189,7 @@ def test_checkpoints_are_safetensors_and_rebuild_policies(tmp_path):
     for name in ("cluster-1", "cluster-2", "single"):
         save_module(models / f"{name}.safetensors", ctl, {"epoch": 1, "cluster": name})
     assert (models / "single.safetensors").read_bytes()[8:9] == b"{"  # a JSON header
-    switching = load_policy(tmp_path, "switching")
+    switching = load_policy(tmp_path, "clustered")
     xt, pt = torch.as_tensor(x0).float(), torch.as_tensor(params).float()
     torch.testing.assert_close(switching.classifier(xt, pt), clf(xt, pt))
     single = load_policy(tmp_path, "single")
@@ -522,20 +522,20 @@ def test_load_policy_builds_the_policy_each_selection_names(tmp_path):
         torch.manual_seed(c)
         ctl = RNNController(5, 2, (-2.0, -10.0), (2.0, 10.0), hidden=3)
         save_module(models / f"cluster-{c}.safetensors", ctl, {"epoch": 1})
-    switch = load_policy(tmp_path, "switching")
+    switch = load_policy(tmp_path, "clustered")
     assert type(switch) is ClassifierSwitch and len(switch.controllers) == 2
     cost = ReachBox().control_cost
-    sim = load_policy(tmp_path, "switching", select="simulate", rule=Objective(0.5, cost))
+    sim = load_policy(tmp_path, "clustered", select="simulate", rule=Objective(0.5, cost))
     assert type(sim) is SimulateSelect and sim.rule == Objective(0.5, cost)
     by_name = load_policy(
-        tmp_path, "switching", select="simulate", rule="objective", control_cost=cost, gamma=0.5
+        tmp_path, "clustered", select="simulate", rule="objective", control_cost=cost, gamma=0.5
     )
     assert by_name.rule == sim.rule
     for a, b in zip(switch.controllers, sim.controllers):
         assert torch.equal(a.out.weight, b.out.weight)
     assert not torch.equal(switch.controllers[0].out.weight, switch.controllers[1].out.weight)
     with pytest.raises(ConfigError, match="select must be 'classifier' or 'simulate'"):
-        load_policy(tmp_path, "switching", select="random")
+        load_policy(tmp_path, "clustered", select="random")
 
 
 def test_classifier_refuses_a_val_fraction_that_holds_out_every_instance():

@@ -1,5 +1,5 @@
 """The policies of a run folder rebuilt from the checkpoints where the run folder keeps
-them: each name, the former name "switching", the deprecated ``stlsynth.train`` entry."""
+them: each name, an unknown name refused, the deprecated ``stlsynth.train`` entry."""
 
 from __future__ import annotations
 
@@ -62,14 +62,6 @@ def test_each_policy_is_built_from_the_files_the_run_folder_names(folder):
     assert round_controllers(rundir, 0) == [files[2], files[3]]
 
 
-def test_the_former_name_switching_is_the_clustered_policy_with_a_warning(folder):
-    rundir, _ = folder
-    with pytest.warns(DeprecationWarning, match="policy 'switching' is deprecated"):
-        switching = load_policy(rundir, "switching")
-    for a, b in zip(_weights(switching), _weights(load_policy(rundir, "clustered"))):
-        assert torch.equal(a, b)
-
-
 def test_train_load_policy_is_a_deprecated_alias(folder):
     from stlsynth.train import load_policy as former
 
@@ -82,6 +74,7 @@ def test_train_load_policy_is_a_deprecated_alias(folder):
     ("args", "kwargs", "match"),
     [
         (("best",), {}, r"unknown policy 'best' \(known: single, clustered, refined, refined_"),
+        (("switching",), {}, r"unknown policy 'switching' \(known: single, clustered"),
         (("clustered", "random"), {}, "select must be 'classifier' or 'simulate'"),
         (("refined_rounds",), {"rounds": 1}, "has no classifier"),
         (("refined_rounds", "simulate"), {}, "needs rounds >= 0, got None"),

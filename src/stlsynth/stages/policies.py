@@ -12,7 +12,6 @@ classifier of random labels and its part's controllers).
 from __future__ import annotations
 
 import re
-import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -126,8 +125,7 @@ def load_policy(
     rundir
         The run folder.
     name
-        One of :data:`POLICIES` (``"switching"``, the former name of ``"clustered"``, is
-        accepted with a :class:`DeprecationWarning`). ``"single"`` is a
+        One of :data:`POLICIES`. ``"single"`` is a
         :class:`~stlsynth.models.SinglePolicy`; ``"clustered"`` and ``"refined"`` a
         classifier and one controller per cluster; ``"refined_rounds"`` (with
         ``select="simulate"`` only) a library without a classifier, see
@@ -161,17 +159,9 @@ def load_policy(
 
 
 def _checked_name(name: str, select: str, rounds: int | None) -> str:
-    """The policy's name (``"switching"`` read as ``"clustered"``), once the arguments of
-    :func:`load_policy` are known to fit it."""
+    """The policy's name, once the arguments of :func:`load_policy` are known to fit it."""
     if select not in ("classifier", "simulate"):
         raise ConfigError(f"select must be 'classifier' or 'simulate', got {select!r}")
-    if name == "switching":
-        warnings.warn(
-            "policy 'switching' is deprecated: it is named 'clustered'",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-        name = "clustered"
     if name not in POLICIES:
         raise ConfigError(f"unknown policy {name!r} (known: {', '.join(POLICIES)})")
     if name in ("refined_rounds", "ensemble") and select != "simulate":
