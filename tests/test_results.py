@@ -220,13 +220,11 @@ def test_refine_result_reads_its_rounds_in_order():
     assert result.to_json() == data
 
 
-def test_refine_result_reads_the_former_key_switching_satisfied():
+def test_refine_result_refuses_the_former_key_switching_satisfied():
     new = _refine_json()
     old = {("switching_satisfied" if k == "clustered_satisfied" else k): v for k, v in new.items()}
-    result = RefineResult.from_json(old)
-    assert result.clustered_satisfied == 0.5
-    assert result == RefineResult.from_json(new)
-    assert result.to_json() == new  # written back under the new key only
+    with pytest.raises(StlsynthError, match=r"field 'clustered_satisfied' is missing"):
+        RefineResult.from_json(old)
     with pytest.raises(StlsynthError, match=r"field 'switching_satisfied' is not one of"):
         RefineResult.from_json({**new, "switching_satisfied": 0.5})
 

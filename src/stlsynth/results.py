@@ -402,8 +402,7 @@ class RefineResult(StageResult):
         The refined classifier's accuracy with the weights it kept.
     clustered_satisfied
         Fraction of training instances that the controller the refined classifier picks
-        satisfies (the refined clustered policy of eq. (18); read from the former key
-        ``switching_satisfied`` of files written before).
+        satisfies (the refined clustered policy of eq. (18)).
     controllers_train_time_s, classifier_train_time_s, wall_time_s
         Seconds spent fine-tuning controllers (all rounds), training the classifier, and
         in the whole stage.
@@ -422,15 +421,6 @@ class RefineResult(StageResult):
     controllers_train_time_s: float
     classifier_train_time_s: float
     wall_time_s: float
-
-    @classmethod
-    def decode(cls, data: Any, source: str, where: str) -> RefineResult:
-        """Read the result found at ``where`` in ``source``; the key ``switching_satisfied``
-        of files written before is read as ``clustered_satisfied``."""
-        old, new = "switching_satisfied", "clustered_satisfied"
-        if isinstance(data, dict) and old in data and new not in data:
-            data = {(new if k == old else k): v for k, v in data.items()}
-        return super().decode(data, source, where)
 
 
 @dataclass(frozen=True)
