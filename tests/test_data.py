@@ -225,8 +225,9 @@ def test_shard_store_refuses_truncated_or_scribbled_shards(cut, offset, junk):
         (b'{"config_hash": "abc", "shard_size": 5, "shards": {"x": 1}}', "not a shard number"),
         (b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": 7}}', "not an object"),
         (
-            b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": "../../etc/passwd"}}',
-            "is not shard-00000.npz",
+            b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": {"file": '
+            b'"../../etc/passwd"}}}',
+            "file is not shard-00000.npz",
         ),
         (
             b'{"config_hash": "abc", "shard_size": 5, "shards": {"0": {"file": '
@@ -271,22 +272,16 @@ def test_another_configuration_message_names_no_command_line_flag(tmp_path):
     assert "--" not in str(err.value) and "recompute the stage" in str(err.value)
 
 
-def test_shard_store_reverifies_the_shards_of_an_older_manifest(tmp_path):
+def test_shard_store_refuses_an_older_manifest_of_file_names_only(tmp_path):
     _filled_store(tmp_path, n=10)
     old = {"config_hash": "abc", "n_items": 10, "shard_size": 5}
     old["shards"] = {"0": "shard-00000.npz", "1": "shard-00001.npz"}
     (tmp_path / "manifest.json").write_text(json.dumps(old))
-    store = ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
-    assert store.pending() == [] and store.read(1)["index"].tolist() == [5, 6, 7, 8, 9]
-    entry = _manifest(tmp_path)["shards"]["1"]
-    assert (
-        entry["sha256"] == hashlib.sha256((tmp_path / "shard-00001.npz").read_bytes()).hexdigest()
-    )
-    # An older manifest whose file holds another shard's items is refused.
-    shutil.copyfile(tmp_path / "shard-00000.npz", tmp_path / "shard-00001.npz")
-    (tmp_path / "manifest.json").write_text(json.dumps(old))
-    with pytest.raises(StlsynthError, match=r"shard-00001\.npz holds items 0-4, not those"):
+    with pytest.raises(StlsynthError) as err:
         ShardStore(tmp_path, "abc", n_items=10, shard_size=5)
+    message = str(err.value)
+    assert "manifest.json is not a shard manifest (shard '0': not an object)" in message
+    assert "\n" not in message and "delete the file" in message
 
 
 def test_shard_store_recomputes_a_last_shard_written_for_fewer_items(tmp_path):

@@ -328,9 +328,6 @@ class ShardStore:
     hash raises :class:`~stlsynth.errors.ConfigError` rather than mixing results; a shard
     whose content or items differ from the manifest is refused when read.
 
-    A manifest of an older version, which lists file names only, is accepted once each of
-    its files is checked to hold the items of its shard; their hashes are then recorded.
-
     Parameters
     ----------
     folder
@@ -347,8 +344,7 @@ class ShardStore:
     ConfigError
         When the folder holds shards for another configuration hash or shard size.
     StlsynthError
-        When the manifest is unreadable or malformed, or a shard of an older manifest
-        holds the wrong items; the message names the file.
+        When the manifest is unreadable or malformed; the message names the file.
     """
 
     def __init__(self, folder: str | Path, config_hash: str, n_items: int, shard_size: int):
@@ -377,8 +373,6 @@ class ShardStore:
                 "the stage, which deletes them"
             )
         self._done = manifest["shards"]
-        if self._adopt_legacy():
-            self._write_manifest()
 
     @property
     def manifest_path(self) -> Path:
@@ -482,23 +476,6 @@ class ShardStore:
         raw["shards"] = {int(k): v for k, v in raw.get("shards", {}).items()}
         return raw
 
-    def _adopt_legacy(self) -> bool:
-        """Check and record the shards an older manifest lists by file name only."""
-        legacy = [s for s, entry in self._done.items() if isinstance(entry, str)]
-        for s in legacy:
-            path = self.folder / self._done.pop(s)
-            if not path.is_file():
-                continue
-            data = path.read_bytes()
-            index = _index_list(load_npz_bytes(data, path))
-            if _index_problem(index, s, self.shard_size):
-                raise StlsynthError(
-                    f"{path} holds items {_describe(index)}, not those of shard {s}: "
-                    "recompute the stage or delete the file"
-                )
-            self._done[s] = {"file": path.name, "sha256": content_hash(data), "index": index}
-        return bool(legacy)
-
     def _write_manifest(self) -> None:
         head = {"config_hash": self.config_hash, "n_items": self.n_items}
         head["shard_size"] = self.shard_size
@@ -545,8 +522,6 @@ def _entry_problem(key: str, entry: Any, shard_size: int) -> str | None:
     if not (key.isascii() and key.isdigit() and len(key) < 10):
         return "not a shard number"
     name = _shard_name(int(key))
-    if isinstance(entry, str):  # an older manifest: the file name alone
-        return None if entry == name else f"file {entry!r} is not {name}"
     if not isinstance(entry, dict):
         return "not an object"
     if entry.get("file") != name:

@@ -256,7 +256,7 @@ def test_solve_files_honour_the_umask(tmp_path):
     assert {stat.S_IMODE(p.stat().st_mode) for p in files} == {0o640}
 
 
-def test_solve_reverifies_the_shards_of_an_older_folder(ref_dir, reference, tmp_path):
+def test_solve_refuses_the_manifest_of_an_older_folder_naming_it(ref_dir, tmp_path):
     # A folder written before hashes were recorded: file names only, no artifacts.json.
     run = _copy(ref_dir, tmp_path)
     manifest = json.loads((run / "solve" / "manifest.json").read_text())
@@ -264,10 +264,12 @@ def test_solve_reverifies_the_shards_of_an_older_folder(ref_dir, reference, tmp_
     (run / "solve" / "manifest.json").write_text(json.dumps(manifest))
     (run / "artifacts.json").unlink()
     stamps = [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))]
-    _assert_same(reference, solve.run(config_from_dict(TINY), run))
+    with pytest.raises(StlsynthError) as err:
+        solve.run(config_from_dict(TINY), run)
+    message = str(err.value)
+    assert "manifest.json is not a shard manifest (shard '0': not an object)" in message
+    assert "\n" not in message and "delete the file" in message
     assert [p.stat().st_mtime_ns for p in sorted((run / "solve").glob("shard-*.npz"))] == stamps
-    upgraded = json.loads((run / "solve" / "manifest.json").read_text())["shards"]
-    assert all(len(entry["sha256"]) == 64 for entry in upgraded.values())
 
 
 def test_solve_raises_when_every_instance_failed_after_writing_the_results(tmp_path):
