@@ -15,7 +15,6 @@ import functools
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,19 +36,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def load_signal(path: str | Path) -> np.ndarray:
-    """Read a signal file; kept here for compatibility, see :func:`stlsynth.signals.load_signal`.
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape (B, T+1, n), float64, every value finite.
-    """
-    from stlsynth.signals import load_signal as load
-
-    return load(path)
-
-
 def _json_row(index: int, rho: float, satisfied: bool) -> str:
     """One strict-JSON line of ``check-spec --json``: a non-finite robustness is null, as text."""
     row: dict[str, object] = {"signal": index, "robustness": rho, "satisfied": satisfied}
@@ -60,6 +46,7 @@ def _json_row(index: int, rho: float, satisfied: bool) -> str:
 
 
 def _check_spec(args: argparse.Namespace) -> int:
+    from stlsynth.signals import load_signal
     from stlsynth.stl import Exact, Smooth, parse, robustness
 
     phi = parse(args.formula)
