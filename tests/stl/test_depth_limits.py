@@ -158,6 +158,62 @@ def test_parse_refuses_text_longer_than_the_limit_before_reading_it():
         parse(just)  # accepted text, but str() of it would be too long to parse back
 
 
+def _generated_spec(rng: np.random.Generator, n_chars: int) -> tuple[str, list]:
+    """A conjunction of pairs ``(G[a,b] (x[i] > c) | F[a,b] (x[j] < d))``, written as ``str``
+    prints it, of at least ``n_chars`` characters; and its terms, to evaluate by hand."""
+    pairs, text = [], ""
+    while len(text) < n_chars:
+        a, i, j = (int(v) for v in rng.integers(0, 3, 3))
+        b = a + int(rng.integers(0, 5))
+        c, d = (round(float(v), 2) for v in rng.uniform(-1, 1, 2))
+        pairs.append(((a, b, i, c), (a, b, j, d)))
+        term = f"(G[{a},{b}] (x[{i}] > {c}) | F[{a},{b}] (x[{j}] < {d}))"
+        text = term if not text else f"{text} & {term}"
+    return text, pairs
+
+
+def _robustness_by_hand(pairs: list, x: np.ndarray) -> float:
+    """Robustness at step 0 of :func:`_generated_spec`'s formula on one signal ``x`` (T+1, n),
+    from the definitions: G is the min over its window, F the max, | the max, & the min."""
+    values = []
+    for (a, b, i, c), (_, _, j, d) in pairs:
+        always = min(x[t, i] - c for t in range(a, b + 1))
+        eventually = max(d - x[t, j] for t in range(a, b + 1))
+        values.append(max(always, eventually))
+    return min(values)
+
+
+def test_a_raised_length_limit_parses_a_generated_spec_of_40000_characters():
+    rng = np.random.default_rng(7)
+    text, pairs = _generated_spec(rng, 40_000)
+    assert 40_000 <= len(text) < 40_100
+    with pytest.raises(SpecError, match=r"the limit is MAX_LENGTH = 20000 \(parse\(\.\.\., max_"):
+        parse(text)  # the default refuses it
+    with pytest.raises(
+        SpecError, match=rf"{len(text)} characters; the limit is max_length = 40000"
+    ):
+        parse(text, max_length=40_000)
+    phi = parse(text, max_length=len(text))
+    assert str(phi) == text and phi.depth == 4  # And, Or, G or F, the predicate
+    x = rng.normal(size=(3, 8, 3))
+    rho = robustness(phi, x).numpy()
+    np.testing.assert_allclose(rho, [_robustness_by_hand(pairs, s) for s in x], rtol=0, atol=1e-12)
+
+
+def test_a_formula_printing_past_a_raised_limit_is_refused_with_that_limit():
+    text = "x[0]>0" + "&x[0]>0" * 5000  # 35 006 characters
+    printed = "x[0] > 0.0" + " & x[0] > 0.0" * 5000  # 10 + 13 * 5000 = 65 010
+    assert str(parse(text, max_length=65_010)) == printed
+    with pytest.raises(SpecError, match=r"prints to 65010 characters .* max_length = 65009$"):
+        parse(text, max_length=65_009)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "40000", None])
+def test_a_length_limit_that_is_not_a_positive_integer_is_refused(bad):
+    with pytest.raises(ValueError, match=rf"max_length must be an integer >= 1, got {bad!r}"):
+        parse("x[0] > 0", max_length=bad)
+
+
 def test_parse_refuses_numbers_with_more_digits_than_python_converts():
     with pytest.raises(SpecError, match="interval end has too many digits") as info:
         parse("F[0," + "9" * 5000 + "] x[0] > 0")

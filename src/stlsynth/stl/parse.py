@@ -14,8 +14,9 @@ interval (``F phi``) means ``[0,inf]``. ``>=`` and ``<=`` are read as ``>`` and 
 the same robustness). Names refer to the ``predicates`` mapping; ``F``, ``G``, ``U``, ``x`` and
 ``inf`` are reserved.
 
-Limits: a text of at most :data:`MAX_LENGTH` characters whose formula also prints (``str``,
-which writes numbers and intervals in full) in at most that many, and a formula nested at most
+Limits: a text of at most :data:`MAX_LENGTH` characters (``max_length=`` raises or lowers it
+for one call) whose formula also prints (``str``, which writes numbers and intervals in full)
+in at most that many, and a formula nested at most
 :data:`~stlsynth.stl.formula.MAX_DEPTH` levels deep (nodes on the longest root-to-leaf path,
 the predicate included; parentheses do not count). Longer or deeper input raises
 :class:`~stlsynth.errors.SpecError`, the depth error with the position of the operator that
@@ -42,7 +43,8 @@ __all__ = ["MAX_DEPTH", "MAX_LENGTH", "parse"]
 
 #: The longest formula text :func:`parse` accepts, in characters, and the longest ``str`` of a
 #: formula it returns (so that the text parses back). Parsing takes time linear in the length;
-#: the limit bounds it, far above the length of any scenario's specification.
+#: the limit bounds it, far above the length of any hand-written specification. A caller with
+#: a longer, generated one passes ``parse(text, max_length=...)``.
 MAX_LENGTH = 20_000
 
 _GRAMMAR = r"""
@@ -232,17 +234,27 @@ def _expected(exc: lark.exceptions.UnexpectedInput) -> str:
     return ", ".join(words) if words else "something else"
 
 
-def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formula:
+def parse(
+    text: str,
+    predicates: Mapping[str, Predicate] | None = None,
+    *,
+    max_length: int = MAX_LENGTH,
+) -> Formula:
     """Parse STL text into a :class:`~stlsynth.stl.Formula`.
 
     Parameters
     ----------
     text
         The formula, e.g. ``"F[0,25] goal & G[0,25] !obs1 & (F[0,25] t1 | F[0,25] t2)"``, at
-        most :data:`MAX_LENGTH` characters, nested at most :data:`MAX_DEPTH` levels deep.
+        most ``max_length`` characters, nested at most :data:`MAX_DEPTH` levels deep.
     predicates
         The predicates that names in ``text`` refer to. A predicate whose ``name`` differs
         from its key is renamed to the key, so ``str`` of the result round-trips.
+    max_length
+        The longest text accepted, and the longest ``str`` of the formula returned (so that
+        it parses back with the same limit), in characters; default :data:`MAX_LENGTH`.
+        Parsing takes time linear in the length: raise it for a long generated
+        specification, e.g. ``max_length=50_000``.
 
     Returns
     -------
@@ -253,9 +265,11 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
     ------
     SpecError
         A syntax error (with line, column and what was expected there), an unknown predicate
-        name, an invalid interval or threshold, a text longer than :data:`MAX_LENGTH` or a
+        name, an invalid interval or threshold, a text longer than ``max_length`` or a
         formula whose ``str`` is, or a formula nested deeper than :data:`MAX_DEPTH` (with the
         position where it goes past).
+    ValueError
+        When ``max_length`` is not an integer >= 1.
 
     Examples
     --------
@@ -265,19 +279,27 @@ def parse(text: str, predicates: Mapping[str, Predicate] | None = None) -> Formu
     """
     if not isinstance(text, str):
         raise SpecError(f"formula text must be a string, got {type(text).__name__}")
-    if len(text) > MAX_LENGTH:
-        raise SpecError(
-            f"formula text has {len(text)} characters; the limit is MAX_LENGTH = {MAX_LENGTH}"
-        )
+    limit = _length_limit(max_length)
+    if len(text) > max_length:
+        raise SpecError(f"formula text has {len(text)} characters; the limit is {limit}")
     named = _named_predicates(predicates)
     formula = _ToFormula(named).transform(_syntax_tree(text))
     printed = len(str(formula))
-    if printed > MAX_LENGTH:  # str(formula) must parse back, and it can be longer than text
+    if printed > max_length:  # str(formula) must parse back, and it can be longer than text
         raise SpecError(
             f"formula prints to {printed} characters (numbers in full, intervals and spaces "
-            f"written out); the limit is MAX_LENGTH = {MAX_LENGTH}"
+            f"written out); the limit is {limit}"
         )
     return formula
+
+
+def _length_limit(max_length: Any) -> str:
+    """How a message names the length limit ``max_length`` (ValueError if it is not one)."""
+    if isinstance(max_length, bool) or not isinstance(max_length, int) or max_length < 1:
+        raise ValueError(f"max_length must be an integer >= 1, got {max_length!r}")
+    if max_length == MAX_LENGTH:
+        return f"MAX_LENGTH = {MAX_LENGTH} (parse(..., max_length=N) raises it)"
+    return f"max_length = {max_length}"
 
 
 def _named_predicates(predicates: Mapping[str, Predicate] | None) -> dict[str, Predicate]:
