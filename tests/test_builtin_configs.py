@@ -43,6 +43,35 @@ def test_unknown_config_name_lists_the_known_ones():
         resolve_config("some/folder/missing.toml")
 
 
+def test_a_config_naming_a_directory_says_so(tmp_path, monkeypatch):
+    folder = tmp_path / "configs.d"
+    folder.mkdir()
+    for value in (folder, str(folder) + "/"):
+        with pytest.raises(ConfigError, match=r"'.*configs\.d' is a directory, not a file$"):
+            resolve_config(value)
+    with pytest.raises(ConfigError, match=r"configs\.d' is a directory, not a file$"):
+        load_config(folder)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").mkdir()
+    with pytest.raises(ConfigError, match=r"^config file 'mine' is a directory, not a file$"):
+        resolve_config("mine")
+    (tmp_path / "quick").mkdir()  # a built-in name is the built-in configuration
+    assert resolve_config("quick") == config_path("quick")
+
+
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_the_command_line_with_a_directory_as_config_is_one_line_with_status_2(
+    tmp_path, capsys, command
+):
+    folder = tmp_path / "configs.d"
+    folder.mkdir()
+    assert main([command, "--config", str(folder), "--out", str(tmp_path / "r")]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err == f"stlsynth: error: config file {str(folder)!r} is a directory, not a file\n"
+    assert not (tmp_path / "r").exists()
+
+
 def test_run_without_config_is_the_quick_experiment(tmp_path, monkeypatch):
     seen = {}
 

@@ -64,12 +64,23 @@ def resolve_config(value: str | Path | None) -> Path:
     value
         A path to an existing file; else the name of a built-in configuration (``"quick"``,
         with or without ``.toml``); ``None`` means the default experiment.
+
+    Raises
+    ------
+    ConfigError
+        When ``value`` names a directory, a file that does not exist, or no built-in
+        configuration.
     """
     if value is None:
         return config_path(DEFAULT)
     path = Path(value)
     if path.is_file():
         return path
-    if path.parent == Path(".") and path.suffix in ("", ".toml"):
+    named = path.parent == Path(".") and path.suffix in ("", ".toml")
+    if named and path.stem in config_names():
+        return config_path(path.stem)
+    if path.is_dir():
+        raise ConfigError(f"config file {str(path)!r} is a directory, not a file")
+    if named:
         return config_path(path.stem)
     raise ConfigError(f"config file {str(path)!r} does not exist")
