@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import ReachViaTransit, make_scenario
 from stlsynth.stl import Smooth, parse, robustness, to_casadi
@@ -119,10 +120,19 @@ def test_cross_field_constraints_name_the_field():
 
 def test_unsatisfiable_sampler_gives_a_clear_error_in_bounded_time():
     sc = ReachViaTransit(n_obstacles=12, max_tries=200)
-    with pytest.raises(ConfigError, match="could not place 12 obstacles"):
+    with pytest.raises(ConfigError, match=r"^scenario.n_obstacles: could not place 12 obstacles"):
         sc.sample(1, np.random.default_rng(0))
     with pytest.raises(ConfigError, match="n must be"):
         ReachViaTransit().sample(0, np.random.default_rng(0))
+
+
+def test_a_configuration_with_more_obstacles_than_fit_is_refused_naming_the_key():
+    scenario = config_from_dict({"scenario": {"n_obstacles": 500}}).scenario.build()
+    with pytest.raises(ConfigError) as info:
+        scenario.sample(1, np.random.default_rng(0))
+    message = str(info.value)
+    assert message.startswith("scenario.n_obstacles: could not place 500 obstacles")
+    assert "within scenario.max_tries = 10000 draws" in message and "\n" not in message
 
 
 def test_registry():

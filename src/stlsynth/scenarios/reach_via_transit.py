@@ -213,11 +213,13 @@ class ReachViaTransit(Scenario):
                 if self.reject_infeasible and self.unavoidable_collision(x0[None], params[None])[0]:
                     continue
                 return x0, params
+        collision = " (and no unavoidable collision)" if self.reject_infeasible else ""
         raise ConfigError(
-            f"could not place {self.n_obstacles} obstacles (radius {self.obstacle_radius}) in "
-            f"obstacle_region {self.obstacle_region} clear of the transits, the goal and the "
-            f"initial position{' (and no unavoidable collision)' if self.reject_infeasible else ''}"
-            f" within max_tries={self.max_tries} draws"
+            f"scenario.n_obstacles: could not place {self.n_obstacles} obstacles (radius "
+            f"{self.obstacle_radius}) in scenario.obstacle_region {self.obstacle_region} clear "
+            f"of the transits, the goal and the initial position{collision} within "
+            f"scenario.max_tries = {self.max_tries} draws: lower scenario.n_obstacles or "
+            "scenario.obstacle_radius, or raise scenario.max_tries"
         )
 
     # ------------------------------------------------------------------ specification
