@@ -372,6 +372,9 @@ def test_tables_compare_and_hash_in_order():
         ({"system": {"kind": "double_integrator", "dim": 2.5}}, "scenario.system.dim must be"),
         ({"system": {"kind": "double_integrator", "bound": "x"}}, "system.bound must be a number"),
         ({"system": {"kind": "unicycle", "u_min": 3}}, "system.u_min must be a list"),
+        ({"system": "hovercraft"}, "scenario.system: unknown system 'hovercraft' (known: double"),
+        ({"system": "no_such_module:Craft"}, "scenario.system: "),
+        ({"system": 5}, "scenario.system must be a table {kind = ...}, a system's name or a"),
         ({"initial": {"high": [-1, -1, 0, 0]}}, "initial: low [0.0, 0.0, 0.0, 0.0] exceeds"),
         ({"guide": [["none"]], "objects": {"none": {"count": 0}}}, "guide[0] names the object"),
         ({"specification": "F[0,5] t1", "objects": {"t": {"kind": "point"}}}, "points and empty"),
@@ -384,6 +387,33 @@ def test_wrong_types_and_unusable_names_are_one_line_naming_the_key(options, mes
     with pytest.raises(ConfigError) as info:
         config_from_dict({"scenario": scenario})
     assert message in str(info.value) and "\n" not in str(info.value)
+
+
+_OWN_SYSTEM = """
+from dataclasses import dataclass
+
+from stlsynth.systems import DoubleIntegrator
+
+
+@dataclass(frozen=True)
+class Slow(DoubleIntegrator):
+    bound: float = 0.25
+"""
+
+
+def test_a_system_is_named_by_a_string_or_by_a_table_of_its_kind(tmp_path, monkeypatch):
+    (tmp_path / "own_systems.py").write_text(_OWN_SYSTEM)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    built = {}
+    for form in ('"own_systems:Slow"', '{kind = "own_systems:Slow"}', '"double_integrator"'):
+        path = tmp_path / "task.toml"
+        path.write_text(_config_text(system=form))
+        built[form] = _task(path).system
+    slow = built['"own_systems:Slow"']
+    assert type(slow).__name__ == "Slow" and (slow.dim, slow.bound) == (2, 0.25)
+    assert built['{kind = "own_systems:Slow"}'] == slow
+    assert built['"double_integrator"'] == DoubleIntegrator()  # its default options
+    assert Task(specification="F[0,5] x[0] > 1", system="unicycle").system.n_x == 3
 
 
 def test_discs_beside_boxes_are_drawn_with_their_radius_and_3d_discs_need_no_size():

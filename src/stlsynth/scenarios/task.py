@@ -225,26 +225,30 @@ def _region(name: str, table: Any, dim: int) -> tuple[str, np.ndarray]:
 
 
 def _system(table: Any) -> System:
-    """The system a ``system`` table names by ``kind``, built from its other keys (or the
-    system itself)."""
+    """The system a ``system`` table names by ``kind``, built from its other keys; the system
+    a string names, built with its defaults; or the system itself."""
     if isinstance(table, System):
         return table
+    where = "system" if isinstance(table, str) else "system.kind"
+    if isinstance(table, str):  # system = "kind" is system = {kind = "kind"}
+        table = {"kind": table}
     if not isinstance(table, Mapping):
-        raise FieldError("system", f"must be a table {{kind = ...}} or a System, got {show(table)}")
+        problem = f"must be a table {{kind = ...}}, a system's name or a System, got {show(table)}"
+        raise FieldError("system", problem)
     options = dict(table)
     kind = options.pop("kind", None)
     known = f"{', '.join(SYSTEMS)}; or 'package.module:Class'"
     if not isinstance(kind, str):
-        raise FieldError("system.kind", f"must name a system ({known}), got {show(kind)}")
+        raise FieldError(where, f"must name a system ({known}), got {show(kind)}")
     if kind in SYSTEMS:
         cls = SYSTEMS[kind]
     elif ":" in kind:
         try:
             cls = concrete_class(kind, System)
         except ValueError as exc:
-            raise FieldError("system.kind", str(exc), colon=True) from None
+            raise FieldError(where, str(exc), colon=True) from None
     else:
-        raise FieldError("system.kind", f"unknown system {kind!r} (known: {known})", colon=True)
+        raise FieldError(where, f"unknown system {kind!r} (known: {known})", colon=True)
     hints = typing.get_type_hints(cls)
     options = {
         k: typed_value(frozen(v), hints[k], f"system.{k}") if k in hints else v
@@ -330,7 +334,8 @@ class Task(Scenario):
         ``{kind = ..., ...}``: ``"double_integrator"`` (``dim``, ``bound``), ``"unicycle"``
         (``dt``, ``u_min``, ``u_max``), ``"vehicle"`` (``mass``, ``inertia``, ``u_min``,
         ``u_max``) or ``"package.module:Class"`` (a :class:`~stlsynth.systems.System`
-        dataclass); the other keys are its options.
+        dataclass); the other keys are its options. The name alone (``system =
+        "package.module:Class"``) is the system with its default options.
     horizon
         ``T``, control steps (1 to 10 000).
     gamma
