@@ -58,6 +58,16 @@ def test_csv_reads_header_spaces_crlf_blank_lines_and_comments(tmp_path):
     np.testing.assert_array_equal(load_signal(path), [[[0.0, 1.5], [-20.0, 3.0]]])
 
 
+def test_csv_comment_lines_count_in_the_line_numbers_and_the_help_says_so(tmp_path, capsys):
+    path = _write(tmp_path, "s.csv", "x,y\n1,2\n\t# a comment\n3,x\n")
+    with pytest.raises(SignalError, match=r"line 4, column 2: 'x' is not a number"):
+        load_signal(path)
+    with pytest.raises(SystemExit):
+        main(["check-spec", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "CSV lines starting with # are comments, skipped" in help_text
+
+
 def test_csv_first_row_after_a_bom_is_data_not_header(tmp_path):
     path = _write(tmp_path, "b.csv", b"\xef\xbb\xbf-1,0\n5,0\n5,0\n")
     np.testing.assert_array_equal(load_signal(path), [[[-1.0, 0.0], [5.0, 0.0], [5.0, 0.0]]])

@@ -185,7 +185,8 @@ def _add_check_spec(sub: argparse._SubParsersAction) -> None:
         required=True,
         metavar="FILE",
         help=".npy of shape (T+1, n) or (B, T+1, n), or .csv of one signal: a row per step, "
-        "a comma-separated column per component, an optional first row of names",
+        "a comma-separated column per component, an optional first row of names; CSV lines "
+        "starting with # are comments, skipped",
     )
     check.add_argument(
         "--temperature",
