@@ -1,5 +1,5 @@
 """The policies of a run folder rebuilt from the checkpoints where the run folder keeps
-them: each name, an unknown name refused, the deprecated ``stlsynth.train`` entry."""
+them: each name, and an unknown name or selection refused."""
 
 from __future__ import annotations
 
@@ -60,14 +60,6 @@ def test_each_policy_is_built_from_the_files_the_run_folder_names(folder):
     assert all(torch.equal(w, _controller(s).out.weight) for w, s in zip(_weights(pool), [2, 3, 1]))
     assert round_controllers(rundir, 1) == [files[2], files[3], files[1]]
     assert round_controllers(rundir, 0) == [files[2], files[3]]
-
-
-def test_train_load_policy_is_a_deprecated_alias(folder):
-    from stlsynth.train import load_policy as former
-
-    with pytest.warns(DeprecationWarning, match="use stlsynth.stages.load_policy"):
-        policy = former(folder[0].path, "single")
-    assert torch.equal(policy.controller.out.weight, _controller(0).out.weight)
 
 
 @pytest.mark.parametrize(
