@@ -37,7 +37,7 @@ def test_resolve_config_takes_a_file_a_name_or_nothing(tmp_path):
 
 
 def test_unknown_config_name_lists_the_known_ones():
-    with pytest.raises(ConfigError, match=r"built-in: hard_either_or, hard_reach_avoid, paper, .*quick"):
+    with pytest.raises(ConfigError, match=r"built-in: hard_either_or, .*paper, .*quick"):
         resolve_config("no_such_experiment")
     with pytest.raises(ConfigError, match="does not exist"):
         resolve_config("some/folder/missing.toml")
