@@ -1,4 +1,5 @@
-"""The RNN controller (paper eqs. (6)-(7)), seeing the state and the obstacles."""
+"""The RNN controller (paper eqs. (6)-(7)), seeing the state and the obstacles, and the
+layers it is made of (:class:`EnvironmentRNN`), which other controllers share."""
 
 from __future__ import annotations
 
@@ -16,13 +17,206 @@ if TYPE_CHECKING:
     from stlsynth.systems import System
     from stlsynth.train import ControllerOptions
 
-__all__ = ["RNNController"]
+__all__ = ["EnvironmentRNN", "RNNController", "rnn_arguments"]
 
 _CELLS = {"lstm": nn.LSTMCell, "gru": nn.GRUCell, "rnn": nn.RNNCell}
 
 
+def rnn_arguments(
+    system: System, options: ControllerOptions, environment: Environment | int
+) -> dict[str, Any]:
+    """The constructor arguments of an RNN controller of ``system`` (:class:`EnvironmentRNN`'s
+    :meth:`~EnvironmentRNN.build_rnn`): ``options.hidden`` units of ``options.cell``, seeing
+    the system's angles and heading.
+
+    Parameters
+    ----------
+    system
+        Gives ``n_x``, ``n_u``, the control bounds, ``position_dims``, ``angle_dims`` and
+        ``heading_dim``.
+    options
+        ``hidden`` and ``cell`` are read.
+    environment
+        The scenario's environment schema, or the width of one set of obstacles
+        (:meth:`~stlsynth.scenarios.environment.Environment.of_width`).
+
+    Returns
+    -------
+    dict
+        ``n_x``, ``n_u``, ``u_min``, ``u_max``, ``hidden``, ``cell``, ``n_param``,
+        ``position_dims``, ``angle_dims``, ``heading_dim`` and ``environment`` (described).
+    """
+    if isinstance(environment, int):
+        environment = Environment.of_width(environment, len(system.position_dims))
+    return {
+        "n_x": system.n_x,
+        "n_u": system.n_u,
+        "u_min": system.u_min,
+        "u_max": system.u_max,
+        "hidden": options.hidden,
+        "cell": options.cell,
+        "n_param": environment.width,
+        "position_dims": system.position_dims,
+        "angle_dims": system.angle_dims,
+        "heading_dim": system.heading_dim,
+        "environment": environment.describe(),
+    }
+
+
+class EnvironmentRNN:
+    """The layers and the step of an RNN controller that sees the environment: a mixin of
+    :class:`~stlsynth.models.Controller` subclasses (before it among the bases), whose
+    ``__init__`` calls :meth:`build_rnn`.
+
+    Its input at step k is ``[x_k, e_k]`` (:meth:`observe`) and whatever the subclass puts
+    beside it (``extra_inputs`` more columns); its output is eq. (7)'s bounded control
+    (:meth:`recur`). :class:`RNNController` is this alone.
+    """
+
+    def build_rnn(
+        self,
+        n_x: int,
+        n_u: int,
+        u_min: Sequence[float],
+        u_max: Sequence[float],
+        hidden: int = 32,
+        cell: str = "lstm",
+        n_param: int = 3,
+        position_dims: Sequence[int] = (0, 1),
+        obstacle_features: int = 16,
+        angle_dims: Sequence[int] = (),
+        heading_dim: int | None = None,
+        environment: Sequence[Sequence[Any]] | None = None,
+        extra_inputs: int = 0,
+    ) -> None:
+        """Make the layers (the arguments of :class:`RNNController`); the cell's input has
+        ``extra_inputs`` columns more than :meth:`observe` gives."""
+        if cell not in _CELLS:
+            raise ValueError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
+        self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
+        self.position_dims = tuple(position_dims)
+        self.obstacle_features = obstacle_features
+        self.angle_dims = tuple(angle_dims)
+        if len(self.position_dims) != 2 and heading_dim is not None:
+            raise ValueError("heading_dim needs a planar position (two position_dims)")
+        self.heading_dim = heading_dim
+        if environment is None:
+            env = Environment.of_width(n_param, len(self.position_dims))
+        else:
+            env = Environment.from_description(environment)
+        self.environment, self.n_param = env, env.width
+        n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
+        self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
+        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
+        self.norm_x = Normalizer(n_in)
+        sizes = [s.encoding_size(heading_dim is not None) for s in env.sets]
+        self.norm_p = nn.ModuleList(Normalizer(n) for n in sizes)
+        self.phi = nn.ModuleList(mlp([n, 32, obstacle_features], activation=nn.Tanh) for n in sizes)
+        n_env = obstacle_features * len(sizes)
+        self.cell = _CELLS[cell](n_in + n_env + extra_inputs, hidden)
+        self.out = nn.Linear(hidden, n_u)
+
+    def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
+        """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N,
+        N_rows, width) (the objects seen from the initial positions)."""
+        self.norm_x.fit(self._state_features(x0))
+        for norm, z in zip(self.norm_p, self.obstacle_inputs(x0, params), strict=True):
+            norm.fit(z)
+
+    def _state_features(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.angle_dims:
+            return x
+        keep = [i for i in range(self.n_x) if i not in self.angle_dims]
+        ang = x[..., list(self.angle_dims)]
+        return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
+
+    def obstacle_inputs(
+        self, x: torch.Tensor, params: torch.Tensor, canonical: bool = False
+    ) -> list[torch.Tensor]:
+        """What the controller sees of each object, per set, before normalisation.
+
+        Parameters
+        ----------
+        x
+            States (B, n_x).
+        params
+            Environment parameters (B, N_rows, width).
+        canonical
+            Whether each set's rows come in :func:`canonical_order` (as the controller
+            sums them) rather than as given.
+
+        Returns
+        -------
+        list of torch.Tensor
+            One (B, count, size) per set of the environment
+            (:func:`~stlsynth.scenarios.environment.object_inputs`): for discs the offset
+            of each centre from the position, the radius, the clearance, then with a
+            ``heading_dim`` the offset in the body frame (ahead, left).
+        """
+        p = x[:, list(self.position_dims)]  # (B, nd)
+        heading = x[:, self.heading_dim] if self.heading_dim is not None else None
+        parts = self.environment.split(params)
+        if canonical:
+            parts = [canonical_order(part) for part in parts]
+        return [
+            object_inputs(s, p, heading, part)
+            for s, part in zip(self.environment.sets, parts, strict=True)
+        ]
+
+    def observe(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """``[x_k, e_k]`` normalised: the state (its angles as sine and cosine) and the sums
+        of the objects' codes, per set, for ``x`` (B, n_x) and ``params`` (B, N_rows,
+        width); (B, n_in + n_env)."""
+        codes = [self.norm_x(self._state_features(x))]
+        seen = self.obstacle_inputs(x, params, canonical=True)
+        for phi, norm, z in zip(self.phi, self.norm_p, seen, strict=True):
+            codes.append(phi(norm(z)).sum(-2))
+        return torch.cat(codes, -1)
+
+    def zero_state(self, x0: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
+        ``(h,)`` otherwise."""
+        h = x0.new_zeros(x0.shape[0], self.hidden)  # not len(): export keeps B symbolic
+        return (h, h.clone()) if self.cell_type == "lstm" else (h,)
+
+    def recur(
+        self, inp: torch.Tensor, state: tuple[torch.Tensor, ...]
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """The cell on ``inp`` (B, cell inputs) from ``state``: the control ``u`` (B, n_u)
+        of eq. (7), inside its bounds, and the next recurrent state."""
+        if self.cell_type == "lstm":
+            h, c = self.cell(inp, state)
+            new_state: tuple[torch.Tensor, ...] = (h, c)
+        else:
+            h = self.cell(inp, state[0])
+            new_state = (h,)
+        lo, hi = self.u_min.to(h), self.u_max.to(h)
+        u = (hi - lo) / 2 * torch.tanh(self.out(h)) + (hi + lo) / 2  # eq. (7)
+        # Rounding can put (hi - lo)/2 + (hi + lo)/2 an ulp past hi; the clamp makes the
+        # bounds exact without changing the value anywhere else.
+        return torch.maximum(torch.minimum(u, hi), lo), new_state
+
+    def rnn_architecture(self) -> dict[str, Any]:
+        """The arguments of :meth:`build_rnn` (less ``extra_inputs``), with the kind."""
+        return {
+            "kind": self.kind,
+            "n_x": self.n_x,
+            "n_u": self.n_u,
+            "u_min": self.u_min.tolist(),
+            "u_max": self.u_max.tolist(),
+            "hidden": self.hidden,
+            "cell": self.cell_type,
+            "n_param": self.n_param,
+            "position_dims": list(self.position_dims),
+            "obstacle_features": self.obstacle_features,
+            "angle_dims": list(self.angle_dims),
+            "heading_dim": self.heading_dim,
+            "environment": self.environment.describe(),
+        }
+
+
 @final
-class RNNController(Controller):
+class RNNController(EnvironmentRNN, Controller):
     """``h_k = cell(h_{k-1}, [x_k, e_k])``, ``u_k = (u_max - u_min)/2 tanh(W h_k) + (u_max +
     u_min)/2``.
 
@@ -81,30 +275,10 @@ class RNNController(Controller):
         environment: Sequence[Sequence[Any]] | None = None,
     ):
         super().__init__()
-        if cell not in _CELLS:
-            raise ValueError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
-        self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
-        self.position_dims = tuple(position_dims)
-        self.obstacle_features = obstacle_features
-        self.angle_dims = tuple(angle_dims)
-        if len(self.position_dims) != 2 and heading_dim is not None:
-            raise ValueError("heading_dim needs a planar position (two position_dims)")
-        self.heading_dim = heading_dim
-        if environment is None:
-            env = Environment.of_width(n_param, len(self.position_dims))
-        else:
-            env = Environment.from_description(environment)
-        self.environment, self.n_param = env, env.width
-        n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
-        self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
-        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
-        self.norm_x = Normalizer(n_in)
-        sizes = [s.encoding_size(heading_dim is not None) for s in env.sets]
-        self.norm_p = nn.ModuleList(Normalizer(n) for n in sizes)
-        self.phi = nn.ModuleList(mlp([n, 32, obstacle_features], activation=nn.Tanh) for n in sizes)
-        n_env = obstacle_features * len(sizes)
-        self.cell = _CELLS[cell](n_in + n_env, hidden)
-        self.out = nn.Linear(hidden, n_u)
+        self.build_rnn(
+            n_x, n_u, u_min, u_max, hidden, cell, n_param, position_dims, obstacle_features,
+            angle_dims, heading_dim, environment,
+        )  # fmt: skip
 
     @classmethod
     def for_system(
@@ -130,112 +304,21 @@ class RNNController(Controller):
             Untrained (its normalisation not yet fitted); the global random state is left
             as it was.
         """
-        if isinstance(environment, int):
-            environment = Environment.of_width(environment, len(system.position_dims))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.seed)
-            return cls(
-                system.n_x,
-                system.n_u,
-                system.u_min,
-                system.u_max,
-                options.hidden,
-                options.cell,
-                environment.width,
-                system.position_dims,
-                angle_dims=system.angle_dims,
-                heading_dim=system.heading_dim,
-                environment=environment.describe(),
-            )
-
-    def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
-        """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N,
-        N_rows, width) (the objects seen from the initial positions)."""
-        self.norm_x.fit(self._state_features(x0))
-        for norm, z in zip(self.norm_p, self.obstacle_inputs(x0, params), strict=True):
-            norm.fit(z)
-
-    def _state_features(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.angle_dims:
-            return x
-        keep = [i for i in range(self.n_x) if i not in self.angle_dims]
-        ang = x[..., list(self.angle_dims)]
-        return torch.cat([x[..., keep], torch.sin(ang), torch.cos(ang)], -1)
-
-    def obstacle_inputs(
-        self, x: torch.Tensor, params: torch.Tensor, canonical: bool = False
-    ) -> list[torch.Tensor]:
-        """What the controller sees of each object, per set, before normalisation.
-
-        Parameters
-        ----------
-        x
-            States (B, n_x).
-        params
-            Environment parameters (B, N_rows, width).
-        canonical
-            Whether each set's rows come in :func:`canonical_order` (as the controller
-            sums them) rather than as given.
-
-        Returns
-        -------
-        list of torch.Tensor
-            One (B, count, size) per set of the environment
-            (:func:`~stlsynth.scenarios.environment.object_inputs`): for discs the offset
-            of each centre from the position, the radius, the clearance, then with a
-            ``heading_dim`` the offset in the body frame (ahead, left).
-        """
-        p = x[:, list(self.position_dims)]  # (B, nd)
-        heading = x[:, self.heading_dim] if self.heading_dim is not None else None
-        parts = self.environment.split(params)
-        if canonical:
-            parts = [canonical_order(part) for part in parts]
-        return [
-            object_inputs(s, p, heading, part)
-            for s, part in zip(self.environment.sets, parts, strict=True)
-        ]
+            return cls(**rnn_arguments(system, options, environment))
 
     def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
         ``(h,)`` otherwise."""
-        h = x0.new_zeros(x0.shape[0], self.hidden)  # not len(): export keeps B symbolic
-        return (h, h.clone()) if self.cell_type == "lstm" else (h,)
+        return self.zero_state(x0)
 
     def step(
         self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One control step: ``x`` (B, n_x), ``params`` (B, N_rows, width) -> ``u`` (B, n_u)."""
-        codes = [self.norm_x(self._state_features(x))]
-        seen = self.obstacle_inputs(x, params, canonical=True)
-        for phi, norm, z in zip(self.phi, self.norm_p, seen, strict=True):
-            codes.append(phi(norm(z)).sum(-2))
-        inp = torch.cat(codes, -1)
-        if self.cell_type == "lstm":
-            h, c = self.cell(inp, state)
-            new_state: tuple[torch.Tensor, ...] = (h, c)
-        else:
-            h = self.cell(inp, state[0])
-            new_state = (h,)
-        lo, hi = self.u_min.to(h), self.u_max.to(h)
-        u = (hi - lo) / 2 * torch.tanh(self.out(h)) + (hi + lo) / 2  # eq. (7)
-        # Rounding can put (hi - lo)/2 + (hi + lo)/2 an ulp past hi; the clamp makes the
-        # bounds exact without changing the value anywhere else.
-        return torch.maximum(torch.minimum(u, hi), lo), new_state
+        return self.recur(self.observe(x, params), state)
 
     def architecture(self) -> dict[str, Any]:
         """Constructor arguments, for saving and rebuilding."""
-        return {
-            "kind": self.kind,
-            "n_x": self.n_x,
-            "n_u": self.n_u,
-            "u_min": self.u_min.tolist(),
-            "u_max": self.u_max.tolist(),
-            "hidden": self.hidden,
-            "cell": self.cell_type,
-            "n_param": self.n_param,
-            "position_dims": list(self.position_dims),
-            "obstacle_features": self.obstacle_features,
-            "angle_dims": list(self.angle_dims),
-            "heading_dim": self.heading_dim,
-            "environment": self.environment.describe(),
-        }
+        return self.rnn_architecture()
