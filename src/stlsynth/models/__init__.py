@@ -1,6 +1,7 @@
 """Neural networks of the method: the :class:`Controller` contract and its RNN controller,
-the classifier, the policies built from controllers and their selection rules, and
-:func:`rollout`, which runs a controller or a policy in closed loop on a system.
+the mode-conditioned controller (one network told the cluster), the classifier, the
+policies built from controllers and their selection rules, and :func:`rollout`, which runs
+a controller or a policy in closed loop on a system.
 
 A new controller is a subclass of :class:`Controller` (registered by its class statement,
 see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.train` and
@@ -8,7 +9,8 @@ see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.trai
 """
 
 from stlsynth.models.base import KINDS, Controller, Model, controller_class
-from stlsynth.models.controller import RNNController
+from stlsynth.models.conditioned import ModeConditionedController
+from stlsynth.models.controller import EnvironmentRNN, RNNController, rnn_arguments
 from stlsynth.models.deepsets import DeepSetsClassifier, Normalizer
 from stlsynth.models.policy import (
     ClassifierSwitch,
@@ -31,6 +33,8 @@ __all__ = [
     "ClassifierSwitch",
     "Controller",
     "DeepSetsClassifier",
+    "EnvironmentRNN",
+    "ModeConditionedController",
     "Model",
     "Normalizer",
     "Objective",
@@ -43,6 +47,7 @@ __all__ = [
     "SwitchingPolicy",
     "best_controllers",
     "controller_class",
+    "rnn_arguments",
     "rollout",
     "selection_rule",
 ]
