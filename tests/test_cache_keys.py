@@ -47,10 +47,13 @@ SECTION_STAGE = {
     "evaluate": "evaluate",
 }  # fmt: skip
 #: Fields that enter a later stage than their section's: the solve stage's set of ``n``
-#: instances (its shards do not depend on ``n``), and what the refine stage uses after its
-#: rounds (a round's controllers do not depend on how many rounds follow).
+#: instances (its shards do not depend on ``n``), what the refine stage uses after its
+#: rounds (a round's controllers do not depend on how many rounds follow), and the
+#: mode-conditioned controller of the train stage (the other controllers do not depend on
+#: whether it is trained beside them; the evaluation does).
 LATER = {
     "solve.n": "solve",
+    "train.conditioned": "evaluate",
     "refine.rounds": "refine",
     "refine.classifier_epochs": "refine",
     "refine.classifier_batch_size": "refine",

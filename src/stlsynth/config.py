@@ -281,6 +281,13 @@ class TrainConfig:
         ``controller.temperature_end``), instead of training each from scratch.
     finetune_epochs, finetune_lr
         The fine-tuning of ``init_from_single``.
+    conditioned
+        Beyond the paper: also train one mode-conditioned controller
+        (:class:`~stlsynth.models.ModeConditionedController`, ``"conditioned"``) on all
+        ``n_train`` instances, told each instance's cluster by the classify stage's
+        classifier, which it holds; the evaluation reports it beside the paper's policies.
+        It enters the keys from the evaluate stage on: turning it on trains this controller
+        alone and keeps the others.
     workers
         Controllers trained at the same time, each in its own process (0 = one per CPU
         core). It changes where they are trained, not what they learn.
@@ -297,6 +304,7 @@ class TrainConfig:
     init_from_single: bool = False
     finetune_epochs: int = option(10, at_least(1))
     finetune_lr: float = option(1e-3, positive(), at_most(1e6))
+    conditioned: bool = option(False, first_stage="evaluate", omit_default=True)
     workers: int = option(0, at_least(0), at_most(1024), affects_results=False)
     executor: Literal["local", "ray"] = option("local", affects_results=False)
     ray_address: str = option("", affects_results=False)

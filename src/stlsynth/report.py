@@ -240,6 +240,8 @@ LABELS = MappingProxyType(
         "ensemble_simulate": "ensemble of single RNNs, simulate-select",
         "random_partition": "random partition",
         "random_partition_simulate": "random partition, simulate-select",
+        "conditioned": "mode-conditioned RNN",
+        "conditioned_simulate": "mode-conditioned RNN, simulate-select over its modes",
     }
 )
 """The report's column title of each policy name of ``evaluate.json``."""
@@ -685,9 +687,11 @@ controllers of all rounds, {refine.classifier_train_time_s:.0f} s for the classi
 """
 
 
-def _controller_order(name: str) -> tuple[bool, int, str]:
-    """Clusters in order, then the baseline (``train.json`` lists them as they finished)."""
-    return (name == "single", len(name), name)
+def _controller_order(name: str) -> tuple[int, int, str]:
+    """Clusters in order, then the baseline, then the mode-conditioned controller
+    (``train.json`` lists them as they finished)."""
+    rank = {"single": 1, "conditioned": 2}.get(name, 0)
+    return (rank, len(name), name)
 
 
 def render_training(train: TrainResult, classify: ClassifyResult, n_train: int) -> str:
@@ -700,7 +704,9 @@ def render_training(train: TrainResult, classify: ClassifyResult, n_train: int) 
         row = train.controllers[name]
         label = f"{name} (fine-tuned from single)" if row.fine_tuned_from_single else name
         rows.append([label, row.n_instances, row.epochs, f"{row.train_time_s:.1f}"])
-    clustered = sum(r.train_time_s for n, r in train.controllers.items() if n != "single")
+    clustered = sum(
+        r.train_time_s for n, r in train.controllers.items() if n.startswith("cluster-")
+    )
     rows.append(["all clustered controllers", n_train, "", f"{clustered:.1f}"])
     table = _table(["network", "instances", "epochs", "training time (s)"], rows)
     devices = sorted(

@@ -19,6 +19,7 @@ Layout of a run folder, with the :class:`RunDir` member that names each path::
     seeds/seed-<s>/                             seed_folder(s) (the run of seed s >= 2)
     logs/<name>.jsonl                           log(name) (one JSON line per epoch)
     models/single.safetensors                   controller("single")
+    models/conditioned.safetensors              controller("conditioned") (train.conditioned)
     models/cluster-<c>.safetensors              controller("clustered", c)
     models/classifier.safetensors               classifier("clustered")
     models/refined/cluster-<c>.safetensors      controller("refined", c)
@@ -243,8 +244,10 @@ class RunDir:
         Parameters
         ----------
         policy
-            ``"single"`` (the single-RNN baseline; no ``cluster``), ``"clustered"`` (the
-            train stage's controller of a cluster), ``"refined"`` (the refine stage's),
+            ``"single"`` (the single-RNN baseline; no ``cluster``), ``"conditioned"`` (the
+            train stage's mode-conditioned controller, ``train.conditioned``; no
+            ``cluster``), ``"clustered"`` (the train stage's controller of a cluster),
+            ``"refined"`` (the refine stage's),
             ``"ensemble"`` or ``"random"`` (the ablation stage's, see
             :class:`~stlsynth.config.AblationConfig`).
         cluster
@@ -260,10 +263,10 @@ class RunDir:
             For another policy, a cluster number or round that is missing, not a positive
             integer or not wanted.
         """
-        if policy == "single":
+        if policy in ("single", "conditioned"):
             if cluster is not None or round is not None:
-                raise ValueError("the single controller has no cluster and no round")
-            return self.path / "models" / "single.safetensors"
+                raise ValueError(f"the {policy} controller has no cluster and no round")
+            return self.path / "models" / f"{policy}.safetensors"
         folder = self._policy_folder(policy)
         role = "member" if policy == "ensemble" else "cluster"
         name = f"{role}-{_number(cluster, role)}"
@@ -283,7 +286,7 @@ class RunDir:
 
     def _policy_folder(self, policy: str) -> Path:
         if policy not in _POLICY_FOLDERS:
-            known = ", ".join(("single", *_POLICY_FOLDERS))
+            known = ", ".join(("single", "conditioned", *_POLICY_FOLDERS))
             raise ValueError(f"unknown policy {policy!r} (known: {known})")
         return self.path / _POLICY_FOLDERS[policy]
 

@@ -142,3 +142,30 @@ def test_a_stage_run_with_set_records_its_configuration_for_the_next_command(ful
     assert main(["evaluate", "--run", str(copy), "--set", "evaluate.cases=1"]) == 0
     assert load_config(RunDir(copy).config).evaluate.cases == 1
     assert main(["report", "--run", str(copy)]) == 0  # the same configuration, no --set
+
+
+def test_the_mode_conditioned_controller_is_evaluated_and_reported_when_trained(full, tmp_path):
+    copy = copy_folder(full, tmp_path)
+    plain = EvaluateResult.from_json(json.loads(RunDir(copy).summary("evaluate").read_text()))
+    assert not {"conditioned", "conditioned_simulate"} & set(plain.metrics)
+    cfg = config_from_dict({**FULL, "train": {**FULL["train"], "conditioned": True}})
+    stlsynth.stages.run(cfg, copy)  # trains the conditioned controller alone, evaluates again
+    result = EvaluateResult.from_json(json.loads(RunDir(copy).summary("evaluate").read_text()))
+    assert result.config_hash == stage_key(cfg, "evaluate")
+    assert set(result.metrics) == set(plain.metrics) | {"conditioned", "conditioned_simulate"}
+    n_modes = plain.simulate_pools["clustered_simulate"]  # one mode per cluster
+    assert result.simulate_pools["conditioned_simulate"] == n_modes
+    assert set(result.vs_single) >= {"conditioned", "conditioned_simulate"}
+    # Simulate-select over the modes keeps each instance's best mode: never below the mode
+    # the classifier picks on accuracy.
+    picked, best = result.metrics["conditioned"], result.metrics["conditioned_simulate"]
+    assert best.accuracy >= picked.accuracy
+    for name in ("single", "clustered", "clustered_refined"):  # the same policies, same rows
+        assert json.dumps(result.metrics[name], default=vars) == json.dumps(
+            plain.metrics[name], default=vars
+        )
+    arrays = RunDir(copy).read_npz(RunDir(copy).rollouts, stage_key(cfg, "evaluate"))
+    assert arrays["conditioned.X"].shape == arrays["single.X"].shape
+    text = (copy / "report.md").read_text()
+    assert "mode-conditioned RNN" in text and "mode-conditioned RNN, simulate-select" in text
+    assert "| conditioned |" in text  # its row of the training table

@@ -87,7 +87,8 @@ def test_a_policy_that_does_not_exist_is_refused_in_one_line(folder, args, kwarg
 def test_a_missing_checkpoint_is_named(tmp_path):
     with pytest.raises(StlsynthError, match=r"single\.safetensors.*does not exist"):
         load_policy(tmp_path, "single")
-    assert POLICIES == ("single", "clustered", "refined", "refined_rounds", "ensemble", "random")
+    known = ("single", "clustered", "refined", "refined_rounds", "ensemble", "random")
+    assert POLICIES == (*known, "conditioned")
 
 
 def _classifier(folder):

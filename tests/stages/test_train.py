@@ -24,6 +24,7 @@ from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train, training
+from stlsynth.stages.common import cluster_demonstrations
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
 from stlsynth.stl import robustness
 from stlsynth.train import best_epoch_path
@@ -435,3 +436,85 @@ def test_imitation_without_satisfied_optimal_trajectories_is_one_line_and_exit_2
     assert len(lines) == 1 and "train.imitation: cluster-1 has no optimal trajectory" in lines[0]
     after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
     assert after == before
+
+
+def _conditioned(**train_keys):
+    train_section = {**TINY["train"], "conditioned": True, **train_keys}
+    return config_from_dict({**TINY, "train": train_section})
+
+
+def test_train_conditioned_adds_one_mode_conditioned_controller_and_keeps_the_others(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    plain, cfg = config_from_dict(TINY), _conditioned()
+    # The switch enters the keys from the evaluate stage on: the paper's controllers stay.
+    for stage in ("classify", "train", "refine", "ablation"):
+        assert stage_key(cfg, stage) == stage_key(plain, stage)
+    assert stage_key(cfg, "evaluate") != stage_key(plain, "evaluate")
+    first = train.run(plain, copy)
+    rundir = RunDir(copy)
+    assert "conditioned" not in first.controllers and not rundir.controller("conditioned").exists()
+    stamps = {p: p.stat().st_mtime_ns for p in (copy / "models").glob("*.safetensors")}
+    trained = train.run(cfg, copy)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing else retrained
+    row = trained.controllers["conditioned"]
+    assert row.n_instances == 24 and row.epochs == 2 and not row.fine_tuned_from_single
+    assert set(trained.controllers) == set(first.controllers) | {"conditioned"}
+    model, meta, _ = load_module(rundir.controller("conditioned"))
+    assert type(model).__name__ == "ModeConditionedController"
+    assert meta["config_hash"] == stage_key(cfg, "train") and meta["name"] == "conditioned"
+    classifier = load_module(rundir.classifier("clustered"))[0]
+    assert model.n_modes == classifier.n_classes and model.forced_mode is None
+    held, trained_classifier = model.classifier.state_dict(), classifier.state_dict()
+    assert held.keys() == trained_classifier.keys()
+    assert all(torch.equal(held[k], trained_classifier[k]) for k in held)
+    alone = load_policy(copy, "conditioned")
+    assert alone.controller.architecture() == model.architecture()
+    modes = load_policy(copy, "conditioned", "simulate")
+    assert [c.forced_mode for c in modes.controllers] == list(range(model.n_modes))
+
+
+def test_train_conditioned_without_a_classifier_says_to_run_the_classify_stage(solved, tmp_path):
+    copy = copy_folder(solved, tmp_path)
+    with pytest.raises(
+        StlsynthError, match=r"classifier\.safetensors does not exist: run the "
+    ) as info:
+        train.run(_conditioned(), copy)
+    assert "\n" not in str(info.value)
+    with pytest.raises(StlsynthError) as info:
+        load_policy(copy, "conditioned")
+    message = str(info.value)
+    assert (
+        message.endswith(
+            "conditioned.safetensors does not exist: run the train stage with "
+            "train.conditioned = true"
+        )
+        and "\n" not in message
+    )
+
+
+def test_the_conditioned_controller_imitates_every_satisfied_optimal_trajectory(run, tmp_path):
+    copy = copy_folder(run, tmp_path)
+    rundir = RunDir(copy)
+    optimal, labels = classify.labelled_optimal(config_from_dict(TINY), rundir)
+    if not optimal.satisfied.any():
+        pytest.skip("the tiny optimal set holds no satisfied trajectory")
+    cfg = _conditioned(epochs=1, imitation={"pretrain_passes": 1})
+    train.run(cfg, copy)
+    staged = load_module(rundir.controller("conditioned"))[0].state_dict()
+    # The same training by hand, shown every satisfied optimal trajectory, or none.
+    inst = cfg.scenario.build().instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    classifier = load_module(rundir.classifier("clustered"))[0]
+    every = cluster_demonstrations(optimal, labels)(None)
+    assert len(every) == optimal.satisfied.sum()
+    by_hand = {}
+    for shown, options in (
+        (every, cfg.train.controller),
+        (None, _conditioned(epochs=1).train.controller),
+    ):
+        path = tmp_path / f"by-hand-{shown is None}.safetensors"
+        job = ("conditioned", cfg.scenario, inst.x0, inst.params, options, path, "k")
+        train_controller(ControllerJob(*job, demonstrations=shown, conditioned_on=classifier))
+        by_hand[shown is None] = load_module(path)[0].state_dict()
+    assert all(torch.equal(staged[k], by_hand[False][k]) for k in staged)
+    moved = [k for k in staged if not torch.equal(staged[k], by_hand[True][k])]
+    assert moved and not any(k.startswith("classifier.") for k in moved)

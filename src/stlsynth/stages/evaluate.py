@@ -97,8 +97,9 @@ def run(
 def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> dict[str, Policy]:
     """The policies the stage compares, by their names in the results: ``"single"``,
     ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``,
-    ``"clustered_refined_simulate"`` and the ablation's ``"ensemble_simulate"``,
-    ``"random_partition"`` and ``"random_partition_simulate"``."""
+    ``"clustered_refined_simulate"``, the ablation's ``"ensemble_simulate"``,
+    ``"random_partition"`` and ``"random_partition_simulate"``, and the mode-conditioned
+    controller's ``"conditioned"`` and ``"conditioned_simulate"``."""
     cfg = config.evaluate
     keys = policy_keys(config)
     out = {
@@ -127,6 +128,12 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
         if cfg.simulate:
             out["random_partition_simulate"] = load_policy(
                 rundir, "random", "simulate", rule=rule, keys=keys
+            )
+    if config.train.conditioned:
+        out["conditioned"] = load_policy(rundir, "conditioned", keys=keys)
+        if cfg.simulate:
+            out["conditioned_simulate"] = load_policy(
+                rundir, "conditioned", "simulate", rule=rule, keys=keys
             )
     return out
 

@@ -4,9 +4,11 @@ Policy names: ``"single"`` (the single-RNN baseline), ``"clustered"`` (the
 clustering-based policy of eq. (18): Algorithm 2's classifier and the train stage's
 cluster controllers), ``"refined"`` (the refine stage's classifier and controllers),
 ``"refined_rounds"`` (every controller the refine stage went through, for simulate-select
-only), and the ablation stage's ``"ensemble"`` (the single RNN and the controllers
+only), the ablation stage's ``"ensemble"`` (the single RNN and the controllers
 trained like it from other seeds, for simulate-select only) and ``"random"`` (the
-classifier of random labels and its part's controllers).
+classifier of random labels and its part's controllers), and ``"conditioned"`` (the train
+stage's mode-conditioned controller, with ``train.conditioned``: its classifier picks the
+mode, or simulate-select picks among its modes).
 """
 
 from __future__ import annotations
@@ -19,11 +21,12 @@ from pathlib import Path
 import torch
 
 from stlsynth.config import ExperimentConfig, stage_key
-from stlsynth.errors import ConfigError
+from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
     ClassifierSwitch,
     Controller,
     DeepSetsClassifier,
+    ModeConditionedController,
     Policy,
     SelectionRule,
     SimulateSelect,
@@ -43,7 +46,15 @@ __all__ = [
     "round_controllers",
 ]
 
-POLICIES = ("single", "clustered", "refined", "refined_rounds", "ensemble", "random")
+POLICIES = (
+    "single",
+    "clustered",
+    "refined",
+    "refined_rounds",
+    "ensemble",
+    "random",
+    "conditioned",
+)
 """The names :func:`load_policy` knows."""
 
 
@@ -131,7 +142,11 @@ def load_policy(
         :class:`~stlsynth.models.SinglePolicy`; ``"clustered"`` and ``"refined"`` a
         classifier and one controller per cluster; ``"refined_rounds"`` (with
         ``select="simulate"`` only) a library without a classifier, see
-        :func:`round_controllers`. The controllers may be of any registered kind.
+        :func:`round_controllers`; ``"conditioned"`` a
+        :class:`~stlsynth.models.SinglePolicy` of the mode-conditioned controller (its
+        classifier picks the mode) or, with ``select="simulate"``, a simulate-select over
+        its modes (:meth:`~stlsynth.models.ModeConditionedController.with_mode`). The
+        controllers may be of any registered kind.
     select
         ``"classifier"``: the classifier picks a controller
         (:class:`~stlsynth.models.ClassifierSwitch`); ``"simulate"``: simulation does
@@ -194,6 +209,8 @@ def _build(
     train = _key(keys, "train")
     if name == "single":
         return SinglePolicy(load_controllers([rundir.controller("single")], train)[0])
+    if name == "conditioned":
+        return _conditioned(rundir, select, rule, train)
     if name == "ensemble":
         n_c = cluster_count(rundir, "clustered", keys)
         members = [rundir.controller("ensemble", j) for j in range(2, n_c + 1)]
@@ -220,3 +237,18 @@ def _build(
     if select == "simulate":
         return SimulateSelect(controllers, rule)
     return ClassifierSwitch(classifier, controllers)
+
+
+def _conditioned(rundir: RunDir, select: str, rule: SelectionRule, keys: set[str] | None) -> Policy:
+    """The policy of the mode-conditioned controller of ``rundir`` (trained for one of
+    ``keys``, None: any): the controller alone, or a simulate-select over its modes."""
+    path = rundir.controller("conditioned")
+    if not path.is_file():
+        raise StlsynthError(
+            f"{path} does not exist: run the train stage with train.conditioned = true"
+        )
+    model = load_trained(path, ModeConditionedController, keys, "train", "conditioned")
+    assert isinstance(model, ModeConditionedController)
+    if select == "simulate":
+        return SimulateSelect([model.with_mode(m) for m in range(model.n_modes)], rule)
+    return SinglePolicy(model)

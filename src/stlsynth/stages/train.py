@@ -1,9 +1,17 @@
 """The train stage (Algorithms 3 and 4): one controller per cluster, and the single-RNN
-baseline."""
+baseline.
+
+Beyond the paper, with ``train.conditioned``, also one
+:class:`~stlsynth.models.ModeConditionedController` on all the training instances
+(``rundir.controller("conditioned")``), holding the classifier that picks each instance's
+mode: trained like the single controller, from scratch (never fine-tuned from it), and,
+with imitation, shown every satisfied optimal trajectory as the single controller is (the
+mode of each is the classifier's, as in closed loop)."""
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 
@@ -48,9 +56,10 @@ def run(
     solve or test stages), splits them by the classifier's prediction, and trains one
     controller per cluster on its share (``rundir.controller("clustered", c)``) and the
     single baseline on all of them (``rundir.controller("single")``), each with the same
-    epochs. Every controller resumes from its last finished epoch; those already trained
-    for the configuration are kept. Controllers train ``train.workers`` at a time, each
-    in its own process.
+    epochs; with ``train.conditioned`` (and ``controllers="all"``) also the
+    mode-conditioned controller (see the module). Every controller resumes from its last
+    finished epoch; those already trained for the configuration are kept. Controllers
+    train ``train.workers`` at a time, each in its own process.
 
     Parameters
     ----------
@@ -85,7 +94,7 @@ def run(
     previous = previous_result(rundir, "train", TrainResult, force=force)
     rows = dict(previous.controllers) if previous and previous.config_hash == key else {}
     sizes = tuple(len(p) for p in parts)
-    todo = _todo(config, rundir, inst, parts, controllers, rows, key, force)
+    todo = _todo(config, rundir, inst, parts, controllers, rows, key, force, classifier)
     for wave in _waves(todo, cfg.init_from_single):
         for name, row in train_controllers(rundir, wave, cfg, progress):
             rows[name] = row
@@ -104,9 +113,19 @@ def _wanted(config: ExperimentConfig, parts: list[np.ndarray], controllers: str)
         wanted.append(("single", np.arange(cfg.n_train), None))
     if controllers in ("clustered", "all"):
         wanted += [(f"cluster-{c + 1}", p, c + 1) for c, p in enumerate(parts)]
+    if controllers == "all" and cfg.conditioned:
+        wanted.append(("conditioned", np.arange(cfg.n_train), None))
     if not cfg.init_from_single:  # the paper's order: clusters, then the baseline
         wanted.sort(key=lambda w: w[0] == "single")
     return wanted
+
+
+def _checkpoint(rundir: RunDir, name: str, cluster: int | None) -> Path:
+    """The checkpoint of the controller ``name`` (of ``cluster``, None for the single and
+    the conditioned ones)."""
+    if name == "conditioned":
+        return rundir.controller("conditioned")
+    return rundir.controller("single" if cluster is None else "clustered", cluster)
 
 
 def _todo(
@@ -118,15 +137,17 @@ def _todo(
     rows: dict[str, ControllerTraining],
     key: str,
     force: bool,
+    classifier: DeepSetsClassifier,
 ) -> list[ControllerJob]:
-    """The controllers to train: those wanted and not trained yet for ``key``."""
+    """The controllers to train: those wanted and not trained yet for ``key`` (the
+    conditioned one holding ``classifier``)."""
     cfg = config.train
     demos = None
     if cfg.controller.imitation.enabled:
         demos = cluster_demonstrations(*labelled_optimal(config, rundir))
     todo = []
     for name, idx, cluster in _wanted(config, parts, controllers):
-        path = rundir.controller("single" if cluster is None else "clustered", cluster)
+        path = _checkpoint(rundir, name, cluster)
         drop_stale(path, key, force=force)
         finetune = cfg.init_from_single and cluster is not None
         options = cfg.finetune_options() if finetune else cfg.controller
@@ -142,7 +163,8 @@ def _todo(
         shown = None if demos is None or not options.imitation.enabled else demos(cluster)
         require_demonstrations(options.imitation, shown, name)
         job = (name, config.scenario, inst.x0[idx], inst.params[idx], options, path, key, init)
-        todo.append(ControllerJob(*job, shown))
+        held = classifier if name == "conditioned" else None
+        todo.append(ControllerJob(*job, shown, conditioned_on=held))
     return todo
 
 

@@ -30,7 +30,12 @@ from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import ScenarioConfig, TrainConfig
 from stlsynth.data import atomic_write_bytes
 from stlsynth.imitation import Demonstrations
-from stlsynth.models import Controller, controller_class
+from stlsynth.models import (
+    Controller,
+    DeepSetsClassifier,
+    ModeConditionedController,
+    controller_class,
+)
 from stlsynth.parallel import Executor, LocalExecutor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
@@ -84,6 +89,10 @@ class ControllerJob:
         controller of ``options.controller_class``, its input statistics fitted to ``x0``).
     demonstrations
         The optimal trajectories it imitates where ``options.imitation`` asks for it.
+    conditioned_on
+        A classifier: the controller is a new
+        :class:`~stlsynth.models.ModeConditionedController` holding it, with a mode per
+        cluster (``options.controller_class`` is not read); None: see ``init``.
     """
 
     name: str
@@ -95,6 +104,7 @@ class ControllerJob:
     key: str
     init: Path | None = None
     demonstrations: Demonstrations | None = None
+    conditioned_on: DeepSetsClassifier | None = None
 
 
 def train_controller(
@@ -110,6 +120,11 @@ def train_controller(
     scenario = job.scenario.build()
     if job.init is not None:
         model = load_module(job.init, kind=Controller)[0]
+    elif job.conditioned_on is not None:
+        env = scenario.environment()
+        model = ModeConditionedController.conditioned_on(
+            job.conditioned_on, scenario.system, job.options, env
+        )
     else:
         kind = controller_class(job.options.controller_class)
         model = kind.for_system(scenario.system, job.options, scenario.environment())
