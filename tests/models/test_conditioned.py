@@ -1,7 +1,7 @@
 """The mode-conditioned controller: with one mode it is a plain controller (shapes, bounds,
 rollout, model file); the mode changes its controls; a forced mode overrides the classifier
 it holds; its training leaves the classifier as it was; it steps through the export's packed
-state, a simulate-select over its modes, and the imitation loss."""
+state and ONNX, a simulate-select over its modes, and the imitation loss."""
 
 from __future__ import annotations
 
@@ -196,6 +196,24 @@ def test_the_exported_step_carries_the_mode_in_its_packed_state():
         for k in range(SCENARIO.horizon):
             u, state = step(X[:, k], params, state)
             torch.testing.assert_close(u, U[:, k])
+
+
+def test_an_exported_conditioned_controller_gives_torchs_controls_in_every_mode(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    from stlsynth.export import read_metadata, to_onnx
+
+    x0, params = _instances(64, 8)
+    model = _conditioned(_classifier(3, x0, params), x0, params).eval()
+    assert set(model.mode(x0, params).tolist()) == {0, 1, 2}
+    path = to_onnx(SinglePolicy(model), tmp_path / "conditioned.onnx", n_x=5, n_param=3)
+    with torch.no_grad():
+        X, U = rollout(model, SCENARIO.system, x0, params, SCENARIO.horizon)
+    session = ort.InferenceSession(str(path))
+    state = np.zeros((64, int(read_metadata(path)["state_size"])), np.float32)
+    for k in range(SCENARIO.horizon):
+        feed = {"x": X[:, k].numpy(), "environment": params.numpy(), "state": state}
+        u, state = session.run(None, feed)
+        np.testing.assert_allclose(u, U[:, k].numpy(), rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize(
