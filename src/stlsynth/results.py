@@ -305,8 +305,8 @@ class TrainResult(StageResult):
     Attributes
     ----------
     controllers
-        Controller name (``"single"``, ``"cluster-<c>"``) to its training, in the order
-        they finished.
+        Controller name (``"single"``, ``"cluster-<c>"``, ``"conditioned"`` with
+        ``train.conditioned``) to its training, in the order they finished.
     cluster_sizes
         Training instances the classifier sends to each cluster (Algorithm 3), (n_clusters,).
     """
