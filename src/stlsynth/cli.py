@@ -1,6 +1,7 @@
 """The ``stlsynth`` command line.
 
-Its sub-commands: ``check-spec``; ``configs``, the built-in configurations; one per stage
+Its sub-commands: ``check-spec``; ``check-scenario``, the contract checks of
+:func:`stlsynth.checks.check_scenario`; ``configs``, the built-in configurations; one per stage
 of :data:`stlsynth.stages.PIPELINE`, built from the stage's declaration
 (:class:`~stlsynth.stages.Stage`); and ``run``, every stage.
 
@@ -25,6 +26,7 @@ from stlsynth.stages import PIPELINE, Stage
 
 if TYPE_CHECKING:
     from stlsynth.config import ExperimentConfig
+    from stlsynth.scenarios import Scenario
 
 __all__ = ["main"]
 
@@ -204,6 +206,83 @@ def _add_check_spec(sub: argparse._SubParsersAction) -> None:
     check.set_defaults(handler=_check_spec)
 
 
+def _scenario_class(target: str) -> Scenario:
+    """The scenario of ``package.module:Class``, built with its defaults."""
+    from stlsynth.plugins import concrete_class
+    from stlsynth.scenarios import Scenario
+
+    try:
+        cls = concrete_class(target, Scenario)
+    except ValueError as exc:
+        text = str(exc)
+        raise StlsynthError(text if repr(target) in text else f"{target}: {text}") from None
+    except Exception as exc:  # the user's module fails as it is imported
+        module = target.partition(":")[0]
+        raise StlsynthError(
+            f"{target}: importing module {module!r} raised {type(exc).__name__}: {exc}"
+        ) from None
+    try:
+        return cls()
+    except StlsynthError:
+        raise
+    except Exception as exc:
+        raise StlsynthError(
+            f"{target}: building it with its defaults raised {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def _named_scenario(target: str) -> Scenario:
+    """The scenario that ``check-scenario``'s argument names: a TOML file's or a built-in
+    configuration's (its ``[scenario]``), or a class ``package.module:Class``."""
+    from pathlib import Path
+
+    from stlsynth.builtin_configs import resolve_config
+    from stlsynth.config import load_config
+
+    if ":" in target and not Path(target).is_file():
+        return _scenario_class(target)
+    return load_config(resolve_config(target)).scenario.build()
+
+
+def _check_scenario(args: argparse.Namespace) -> int:
+    """``stlsynth check-scenario``: the contract checks of a scenario and its system."""
+    from stlsynth.checks import check_scenario
+
+    scenario = _named_scenario(args.target)
+    try:
+        lines = check_scenario(scenario, samples=args.samples, seed=args.seed)
+    except StlsynthError:
+        raise
+    except Exception as exc:  # a failure the checks did not foresee: still one line
+        raise StlsynthError(f"check_scenario: {type(exc).__name__}: {exc}") from None
+    print(f"{args.target}: {type(scenario).__name__} on {type(scenario.system).__name__}")
+    for line in lines:
+        print(f"  {line}")
+    print("every check passed")
+    return 0
+
+
+def _add_check_scenario(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "check-scenario",
+        help="check that a scenario and its system keep their contracts",
+        description="Run stlsynth.checks.check_scenario: the system's torch and CasADi steps "
+        "agree, controls keep their bounds, the sampler's instances have the right shapes "
+        "and are reproducible, the environment describes them, CasADi's robustness and "
+        "control cost agree with torch's. Prints what was checked; a failure is one line "
+        "naming what fails, exit status 2.",
+    )
+    p.add_argument(
+        "target",
+        metavar="NAME|FILE|MODULE:CLASS",
+        help="a built-in configuration's name or a TOML configuration (their [scenario] is "
+        "built), or a Scenario class 'package.module:Class' (built with its defaults)",
+    )
+    p.add_argument("--samples", type=_positive, default=4, help="instances to try (default: 4)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the instances (default: 0)")
+    p.set_defaults(handler=_check_scenario)
+
+
 _CONFIG_HELP = "TOML file or built-in configuration name (default: quick)"
 
 
@@ -317,14 +396,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``stlsynth`` command: ``check-spec``, one sub-command
-    per stage of :data:`stlsynth.stages.PIPELINE`, and ``run``."""
+    """The argument parser of the ``stlsynth`` command: ``check-spec``, ``check-scenario``,
+    one sub-command per stage of :data:`stlsynth.stages.PIPELINE`, and ``run``."""
     from stlsynth import __version__
 
     parser = _Parser(prog="stlsynth", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"stlsynth {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_check_spec(sub)
+    _add_check_scenario(sub)
     _add_configs(sub)
     for stage in PIPELINE:
         _add_stage(sub, stage)

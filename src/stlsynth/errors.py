@@ -6,7 +6,7 @@ tell a user's mistake from a bug by catching :class:`StlsynthError`.
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "SignalError", "SpecError", "StlsynthError"]
+__all__ = ["CheckError", "ConfigError", "SignalError", "SpecError", "StlsynthError"]
 
 
 class StlsynthError(Exception):
@@ -38,3 +38,11 @@ class SignalError(StlsynthError, ValueError):
 
 class ConfigError(StlsynthError, ValueError):
     """An option or configuration value that is out of range or of the wrong type."""
+
+
+class CheckError(StlsynthError, AssertionError):
+    """A system, scenario or controller that breaks its contract (:mod:`stlsynth.checks`).
+
+    The message is one line naming the contract and the part that fails, e.g.
+    ``"Bicycle.step_casadi disagrees with step in state component 2 (theta) by 0.37 ..."``.
+    """
