@@ -273,6 +273,13 @@ def test_a_broken_scenario_is_caught_in_one_line(flaw, message):
     _caught(check_scenario, LineGoal(flaw=flaw), message)
 
 
+def test_a_class_where_an_instance_is_due_is_named():
+    _caught(check_system, Bicycle, "Bicycle is a class (a subclass of System); pass an instance")
+    _caught(check_scenario, Bicycle(), "Bicycle is not a stlsynth Scenario")
+    with pytest.raises(ValueError, match="samples must be an integer >= 1"):
+        check_scenario(LineGoal(), samples=0)
+
+
 def test_a_scenario_checks_its_system_first():
     with pytest.raises(CheckError, match=r"^Bicycle\.step_casadi disagrees .* 2 \(theta\)"):
         check_scenario(LineGoal(system=Bicycle(flipped=True)))  # type: ignore[arg-type]

@@ -32,6 +32,20 @@ def calling(what: str) -> Iterator[None]:
         fail(f"{what} raised {type(exc).__name__}: {text}")
 
 
+def named(piece: Any, base: type, samples: int) -> str:
+    """The class name of ``piece``, an instance of ``base`` (else a CheckError), to be
+    tried on ``samples >= 1`` samples (else a ValueError)."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+    if isinstance(piece, type):
+        what = "a subclass" if issubclass(piece, base) else "not a subclass"
+        fail(f"{piece.__name__} is a class ({what} of {base.__name__}); pass an instance")
+    name = type(piece).__name__
+    if not isinstance(piece, base):
+        fail(f"{name} is not a {base.__module__.split('.')[0]} {base.__name__}")
+    return name
+
+
 def call(what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """``fn(*args, **kwargs)``, its exceptions named as :func:`calling` does."""
     with calling(what):

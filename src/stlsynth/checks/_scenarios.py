@@ -9,7 +9,7 @@ import casadi
 import numpy as np
 import torch
 
-from stlsynth.checks._common import call, calling, differs, fail, shape_of, show, worst
+from stlsynth.checks._common import call, calling, differs, fail, named, shape_of, show, worst
 from stlsynth.checks._systems import check_system
 from stlsynth.data import Instances
 from stlsynth.scenarios import Environment, Scenario
@@ -68,9 +68,7 @@ def check_scenario(
         whose CasADi robustness differs (naming the first predicate that differs), the
         control cost, or an initial guess.
     """
-    name = type(scenario).__name__
-    if not isinstance(scenario, Scenario):
-        fail(f"{name} is not a stlsynth.scenarios.Scenario")
+    name = named(scenario, Scenario, samples)
     lines = check_system(scenario.system, seed=seed)
     _check_constants(scenario, name)
     inst = _check_sampler(scenario, name, samples, seed)

@@ -8,7 +8,7 @@ import casadi
 import numpy as np
 import torch
 
-from stlsynth.checks._common import call, calling, differs, fail, shape_of, show, worst
+from stlsynth.checks._common import call, calling, differs, fail, named, shape_of, show, worst
 from stlsynth.systems import System
 
 __all__ = ["check_system"]
@@ -45,9 +45,7 @@ def check_system(
         or non-differentiable step, :meth:`~stlsynth.systems.System.clip` leaving the
         bounds, or the state component in which ``step_casadi`` disagrees with ``step``.
     """
-    name = type(system).__name__
-    if not isinstance(system, System):
-        fail(f"{name} is not a stlsynth.systems.System")
+    name = named(system, System, samples)
     n_x, n_u, lo, hi = _sizes(system, name)
     rng = np.random.default_rng(seed)
     x = 3.0 * rng.standard_normal((samples, n_x))
