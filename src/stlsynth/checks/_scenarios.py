@@ -159,14 +159,15 @@ def _check_spec(
 ) -> None:
     """The batched, single and CasADi specifications agree on the trajectories ``X``."""
     batched = _formula(name, scenario.spec, torch.tensor(params), "batched params (B, N, w)")
+    one = [_formula(name, scenario.spec, p, "one instance's params (N, w)") for p in params]
     Xt = torch.tensor(X)
     for sem in semantics:
         where = f"robustness ({_label(sem)})"
         ours = call(f"{name}.spec {where}", robustness, batched, Xt, sem).detach().numpy()
-        singles = []
-        for i in range(len(X)):
-            phi = _formula(name, scenario.spec, params[i], "one instance's params (N, w)")
-            singles.append(float(call(f"{name}.spec {where}", robustness, phi, Xt[i : i + 1], sem)))
+        singles = [
+            float(call(f"{name}.spec {where}", robustness, phi, Xt[i : i + 1], sem))
+            for i, phi in enumerate(one)
+        ]
         at = differs(ours, singles, rtol)
         if at is not None:
             i = at[0]
