@@ -4,6 +4,7 @@ stlpy family against stlpy's own robustness, and every bad input one line naming
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -469,3 +470,50 @@ def test_a_variable_count_repeats_the_first_object_which_changes_no_robustness()
         torch.testing.assert_close(robustness(task.spec(r), X), robustness(alone, X))
     with pytest.raises(ConfigError, match=r"rocks\.count must be a number 0\.\.1000 or \[min"):
         Task(specification="F[0,5] x[0] > 1", objects={"rocks": {"count": [0, 3]}})
+
+
+def _stones(**extra):
+    """13 random 1.2-1.6 boxes in an 8 x 8 area, with few draws: some instances cannot be
+    placed, a third of them or so."""
+    stones = {"kind": "box", "count": 13, "center": [[0, 0], [8, 8]], **extra}
+    stones["size"] = [[1.2, 1.2], [1.6, 1.6]]
+    return Task(
+        specification="F[0,15] goal & G[0,15] !stones",
+        horizon=15,
+        regions={"goal": {"box": [[9, 9], [10, 10]]}},
+        objects={"stones": stones},
+        reject_infeasible=False,
+        max_tries=40,
+    )
+
+
+def test_a_sampler_that_fails_now_and_then_is_refused_with_its_failure_rate():
+    from stlsynth.scenarios import check_sampling
+
+    with pytest.raises(ConfigError) as err:
+        check_sampling(_stones(), 0, 100)
+    text = str(err.value)
+    failed = int(re.search(r"in (\d+) of 100 sampled instances", text).group(1))
+    assert 0 < failed < 100 and "\n" not in text
+    assert text.startswith("scenario.objects.stones: could not place 13 boxes")
+    assert "scenario.max_tries" in text and "overlap = true" in text
+    # The count is the draws that fail, one by one.
+    expected = 0
+    for i in range(100):
+        try:
+            _stones().instances(0, "sampling-check", [i])
+        except ConfigError:
+            expected += 1
+    assert failed == expected
+
+
+def test_objects_of_a_set_may_overlap_where_it_says_so():
+    from stlsynth.scenarios import check_sampling
+
+    scenario = _stones(overlap=True)
+    check_sampling(scenario, 0, 50)  # every draw places its 13 boxes at the first try
+    boxes = scenario.instances(0, "solve", range(20)).params  # rows: lower, upper corner
+    lo, hi = boxes[..., None, :2], boxes[..., None, 2:]
+    lo_t, hi_t = np.swapaxes(lo, 1, 2), np.swapaxes(hi, 1, 2)
+    overlapping = ((lo < hi_t) & (lo_t < hi)).all(-1) & ~np.eye(13, dtype=bool)
+    assert overlapping.any()  # some stones do overlap

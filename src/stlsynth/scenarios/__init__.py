@@ -22,7 +22,7 @@ from typing import Any
 
 from stlsynth.errors import ConfigError
 from stlsynth.plugins import concrete_class
-from stlsynth.scenarios.base import Scenario
+from stlsynth.scenarios.base import Scenario, check_sampling
 from stlsynth.scenarios.environment import KINDS, Environment, ObjectSet, object_inputs
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
 from stlsynth.scenarios.task import SYSTEMS, ObjectSampler, Task
@@ -37,6 +37,7 @@ __all__ = [
     "ReachViaTransit",
     "Scenario",
     "Task",
+    "check_sampling",
     "make_scenario",
     "object_inputs",
     "register_scenario",

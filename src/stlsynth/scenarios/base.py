@@ -11,11 +11,15 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances, instance_rng
+from stlsynth.errors import ConfigError
 from stlsynth.scenarios.environment import Environment
 from stlsynth.stl import Formula
 from stlsynth.systems import System
 
-__all__ = ["Scenario"]
+__all__ = ["SAMPLING_CHECK", "Scenario", "check_sampling"]
+
+SAMPLING_CHECK = 200
+"""How many instances :func:`check_sampling` draws by default."""
 
 
 class Scenario(ABC):
@@ -158,3 +162,28 @@ class Scenario(ABC):
     def objective(self, robustness: Any, control_cost: Any) -> Any:
         """``-robustness + gamma * control_cost`` (paper eq. (12))."""
         return -robustness + self.gamma * control_cost
+
+
+def check_sampling(scenario: Scenario, seed: int, n: int = SAMPLING_CHECK) -> None:
+    """Draw ``n`` instances of a stream of their own (stage ``"sampling-check"``) and refuse
+    a sampler that cannot always draw one, before a stage spends work on the instances
+    that it can draw.
+
+    Raises
+    ------
+    ConfigError
+        One line: how many of the ``n`` draws failed, the first failure's message (which
+        names the object set and ``scenario.max_tries`` for a task) and what to change.
+    """
+    failures, first = 0, None
+    for i in range(n):
+        try:
+            scenario.instances(seed, "sampling-check", [i])
+        except ConfigError as exc:
+            failures, first = failures + 1, first or exc
+    if first is not None:
+        raise ConfigError(
+            f"{first} (in {failures} of {n} sampled instances, {100 * failures / n:.1f}%): "
+            f"raise scenario.max_tries, loosen the object sets, or let a set's objects "
+            f"overlap (scenario.objects.<set>.overlap = true)"
+        )

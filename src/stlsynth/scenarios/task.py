@@ -100,9 +100,12 @@ class ObjectSampler:
         ``[min sides, max sides]`` of a box's sides, one entry per axis.
     clear_of
         Regions and earlier object sets these objects must not touch (objects of one set
-        never touch each other).
+        never touch each other, unless ``overlap``).
     gap
         The distance kept from what they must not touch (>= 0).
+    overlap
+        Whether the objects of this set may overlap each other (stepping stones, obstacle
+        fields); they still keep ``gap`` from what ``clear_of`` names.
     start_clearance
         The distance kept from the initial position (>= 0).
     obstacle
@@ -119,6 +122,7 @@ class ObjectSampler:
     gap: float = option(0.0, at_least(0), at_most(1e6))
     start_clearance: float = option(0.0, at_least(0), at_most(1e6))
     obstacle: bool = False
+    overlap: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self, None)
@@ -653,6 +657,8 @@ class Task(Scenario):
                 okind = self._samplers[other].kind
                 if any(_touches(kind, obj, okind, m, d, gap) for m in placed[other]):
                     return True
+        if sampler.overlap:
+            return False
         return any(_touches(kind, obj, kind, m, d, gap) for m in members)
 
     def _pack(self, placed: dict[str, list[np.ndarray]]) -> np.ndarray:
