@@ -25,7 +25,7 @@ from stlsynth.checkpoints import load_module
 from stlsynth.config import load_config
 from stlsynth.models import RNNController, rollout
 from stlsynth.stl import robustness
-from stlsynth.train import fit_controller
+from stlsynth.training import fit_controller
 
 
 def satisfied(scenario, controller, inst) -> float:

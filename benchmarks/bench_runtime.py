@@ -39,7 +39,7 @@ from stlsynth.models import ClassifierSwitch, DeepSetsClassifier, RNNController
 from stlsynth.runtime import Backup, OnnxRuntime, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import OnlineMonitor, robustness
-from stlsynth.train import ControllerOptions
+from stlsynth.training import ControllerOptions
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
 

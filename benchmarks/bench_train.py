@@ -62,7 +62,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from stlsynth.models import RNNController, rollout
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import Smooth, robustness
-from stlsynth.train import ControllerOptions, fit_controller
+from stlsynth.training import ControllerOptions, fit_controller
 
 
 def throughput(

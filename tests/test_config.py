@@ -33,7 +33,7 @@ from stlsynth.config import (
 )
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import SCENARIOS, ReachViaTransit
-from stlsynth.train import ClassifierOptions, ControllerOptions
+from stlsynth.training import ClassifierOptions, ControllerOptions
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
 from stlsynth.validation import (

@@ -19,7 +19,7 @@ from stlsynth.models import (
     rollout,
 )
 from stlsynth.scenarios import make_scenario
-from stlsynth.train import ControllerOptions
+from stlsynth.training import ControllerOptions
 
 ort = pytest.importorskip("onnxruntime")
 export = pytest.importorskip("stlsynth.export")

@@ -81,7 +81,7 @@ def test_no_function_in_the_library_is_longer_than_the_limit():
     "source, expected",
     [
         ("from stlsynth.models.policy import _rollout\n", ["imports _rollout"]),
-        ("from stlsynth import train\ntrain._resume()\n", ["uses train._resume"]),
+        ("from stlsynth.training import loop\nloop._resume()\n", ["uses loop._resume"]),
         ("from stlsynth.models import Policy\nPolicy.__init__\n", []),
         ("import os\nos._exit\n", []),
     ],

@@ -14,17 +14,18 @@ import torch
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import config_from_dict, load_config
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.imitation import (
+from stlsynth.models import Controller, RNNController, rollout
+from stlsynth.stl import Box, parse
+from stlsynth.systems import DoubleIntegrator
+from stlsynth.training import (
+    ControllerOptions,
     Demonstrations,
     ImitationOptions,
+    fit_controller,
     imitation_loss,
     imitation_weight,
     relabel,
 )
-from stlsynth.models import Controller, RNNController, rollout
-from stlsynth.stl import Box, parse
-from stlsynth.systems import DoubleIntegrator
-from stlsynth.train import ControllerOptions, fit_controller
 
 
 class Constant(Controller, kind="test_imitation.Constant"):

@@ -97,7 +97,7 @@ from stlsynth.models import RNNController
 from stlsynth.parallel import LocalExecutor
 from stlsynth.stl import Box, parse
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.train import ControllerOptions, fit_controller
+from stlsynth.training import ControllerOptions, fit_controller
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from stlsynth.models import (
 from stlsynth.runtime import SOLVER, Backup, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import robustness
-from stlsynth.train import ControllerOptions
+from stlsynth.training import ControllerOptions
 
 SCENARIO = make_scenario("reach_via_transit")
 N = 24

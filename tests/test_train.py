@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth import train
 from stlsynth.checkpoints import load_module, save_module
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
@@ -22,9 +21,10 @@ from stlsynth.models import (
     rollout,
 )
 from stlsynth.stages import load_policy
-from stlsynth.stl import Box, parse, robustness
+from stlsynth.stl import Box, Exact, parse, robustness
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.train import (
+from stlsynth.training import (
+    MAX_ROLLBACKS,
     ClassifierOptions,
     ControllerOptions,
     compiles_rollout,
@@ -35,6 +35,7 @@ from stlsynth.train import (
     rollout_kernel,
     split_by_cluster,
 )
+from stlsynth.training import controller as controller_module
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ def test_controller_training_raises_satisfaction_on_a_reach_task(tmp_path):
 
 
 def test_the_epoch_log_scores_the_first_instances_only(monkeypatch):
-    monkeypatch.setattr(train, "SCORED_INSTANCES", 100)
+    monkeypatch.setattr(controller_module, "SCORED_INSTANCES", 100)
     sc = ReachBox()
     x0, params = sc.sample(300, 0)
     x0[:100, :2] = 3.5  # the first hundred start in the goal: all satisfied, whatever the weights
@@ -256,11 +257,11 @@ def _scripted_scores(monkeypatch, rates):
     script = iter(rates)
 
     def scored(spec, X, semantics=None):
-        if isinstance(semantics, train.Exact):
+        if isinstance(semantics, Exact):
             return torch.where(torch.arange(len(X)) < next(script) * len(X), 0.5, -0.5)
         return robustness(spec, X, semantics)
 
-    monkeypatch.setattr(train, "robustness", scored)
+    monkeypatch.setattr(controller_module, "robustness", scored)
 
 
 def _weights_equal(a, b):
@@ -281,7 +282,7 @@ def test_an_epoch_whose_score_falls_is_undone_and_run_again_at_half_the_rate(mon
     assert [e.rollbacks for e in log.epochs] == [0, 1, 1, 1]
     assert [e.satisfied for e in log.epochs] == [1, 1, 1, 1]
 
-    monkeypatch.setattr(train, "robustness", robustness)
+    monkeypatch.setattr(controller_module, "robustness", robustness)
     ckpt, plain = tmp_path / "c.safetensors", replace(opts, rollback=0.0)
     _fit(task, x0, params, replace(plain, epochs=1), checkpoint=ckpt)
     halved = replace(plain, lr=opts.lr / 2)
@@ -307,7 +308,7 @@ def test_rollbacks_stop_at_their_cap_and_resume_from_the_log(monkeypatch, tmp_pa
     task = ReachBox()
     x0, params = task.sample(64, 2)
     opts = ControllerOptions(epochs=4, batch_size=32, hidden=4, lr=1e-2, rollback=0.25)
-    cap = train.MAX_ROLLBACKS
+    cap = MAX_ROLLBACKS
     rates = [1] + [0] * (cap + 1) + [1, 1]
     _scripted_scores(monkeypatch, rates)
     ref, ref_log = _fit(task, x0, params, opts)
@@ -553,7 +554,7 @@ def test_a_cuda_device_without_one_is_one_line_naming_the_key():
 
 
 def test_auto_trains_where_torch_sees_a_device_and_returns_the_model_on_the_cpu():
-    from stlsynth.train import training_device
+    from stlsynth.training import training_device
 
     sc = ReachBox()
     x0, params = sc.sample(32, 0)

@@ -3,7 +3,7 @@
 The STL toolkit lives in :mod:`stlsynth.stl`; the dynamics in :mod:`stlsynth.systems`; the
 :class:`~stlsynth.models.Controller` contract, the controllers, the policies and their
 closed-loop :func:`~stlsynth.models.rollout` in :mod:`stlsynth.models`; training in
-:mod:`stlsynth.train`; the experiment's stages and :func:`run`, which runs them all, in
+:mod:`stlsynth.training`; the experiment's stages and :func:`run`, which runs them all, in
 :mod:`stlsynth.stages`, their run folder in :mod:`stlsynth.rundir`; the errors bad input
 raises in :mod:`stlsynth.errors`.
 See ``docs/architecture.md`` for how the pieces fit.

@@ -8,7 +8,7 @@ naming the key, e.g. ``solve.ipopt.max_iter must be >= 1, got 0``. The ranges ar
 on the fields of the option classes (see :mod:`stlsynth.validation`).
 
 ``[train]`` holds the keys of :class:`TrainConfig` and, beside them, those of its
-``controller`` (:class:`~stlsynth.train.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
+``controller`` (:class:`~stlsynth.training.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
 ...): the options are nested in Python (``config.train.controller.epochs``) and flat in the
 file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, see
 :func:`~stlsynth.validation.nested`).
@@ -38,9 +38,8 @@ import tomli_w
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
-from stlsynth.imitation import ImitationOptions
 from stlsynth.scenarios import Scenario, make_scenario, scenario_class
-from stlsynth.train import ClassifierOptions, ControllerOptions, check_device
+from stlsynth.training import ClassifierOptions, ControllerOptions, ImitationOptions, check_device
 from stlsynth.trajopt import IpoptOptions
 from stlsynth.trajopt.gradient import BatchedOptions
 from stlsynth.validation import (

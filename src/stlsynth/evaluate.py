@@ -22,7 +22,7 @@ from stlsynth.data import Instances
 from stlsynth.models import Policy, rollout
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import robustness
-from stlsynth.train import training_device
+from stlsynth.training import training_device
 
 __all__ = [
     "Metrics",
@@ -133,7 +133,7 @@ def evaluate_policy(
         ``x0`` (N, n_x) and ``params`` (N, N_rows, width).
     device
         Where the rollouts run: ``"cpu"``, ``"cuda"`` or ``"auto"``
-        (:func:`~stlsynth.train.training_device`); the policy is back on the CPU after.
+        (:func:`~stlsynth.training.training_device`); the policy is back on the CPU after.
 
     Returns
     -------

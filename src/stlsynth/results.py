@@ -275,9 +275,9 @@ class ControllerTraining:
         Summed wall time of its epochs (undone attempts included), seconds.
     final_satisfied, final_robustness
         Fraction satisfied and mean exact robustness on its instances (the first
-        :data:`~stlsynth.train.SCORED_INSTANCES` of them at most) with the weights it kept:
+        :data:`~stlsynth.training.SCORED_INSTANCES` of them at most) with the weights it kept:
         the last epoch's, or the best one's (``keep_epoch``, :attr:`TrainLog.final
-        <stlsynth.train.TrainLog.final>`).
+        <stlsynth.training.TrainLog.final>`).
     fine_tuned_from_single
         Whether it started from the single controller's weights.
     device

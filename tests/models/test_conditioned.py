@@ -13,7 +13,6 @@ import torch
 
 from stlsynth.checkpoints import load_module, save_module
 from stlsynth.export import PolicyStep
-from stlsynth.imitation import imitation_loss
 from stlsynth.models import (
     ClassifierSwitch,
     Controller,
@@ -27,7 +26,7 @@ from stlsynth.models import (
 )
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import robustness
-from stlsynth.train import ControllerOptions, fit_controller
+from stlsynth.training import ControllerOptions, fit_controller, imitation_loss
 
 SCENARIO = make_scenario("reach_via_transit")
 OPTIONS = ControllerOptions(seed=3, hidden=8, epochs=1, batch_size=8, compile=False)

@@ -30,7 +30,7 @@ from stlsynth.models import (
 )
 from stlsynth.stl import Box, Smooth, parse, robustness
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.train import ControllerOptions, fit_controller
+from stlsynth.training import ControllerOptions, fit_controller
 
 
 class LastKStates(Controller):

@@ -7,7 +7,7 @@ import pytest
 from stlsynth.checkpoints import save_module
 from stlsynth.models import RNNController
 from stlsynth.stages.common import drop_stale
-from stlsynth.train import best_epoch_path
+from stlsynth.training import best_epoch_path
 
 
 @pytest.mark.parametrize(

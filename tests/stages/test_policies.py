@@ -14,7 +14,7 @@ from stlsynth.models import ClassifierSwitch, RNNController, SimulateSelect, Sin
 from stlsynth.rundir import RunDir
 from stlsynth.stages import POLICIES, evaluate, load_policy, train
 from stlsynth.stages.policies import round_controllers
-from stlsynth.train import ClassifierOptions, fit_classifier
+from stlsynth.training import ClassifierOptions, fit_classifier
 
 from .tiny import TINY
 

@@ -16,7 +16,6 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from stlsynth import train as train_module
 from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict, stage_key
 from stlsynth.data import atomic_write_bytes
@@ -26,8 +25,9 @@ from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train, training
 from stlsynth.stages.common import cluster_demonstrations
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
-from stlsynth.stl import robustness
-from stlsynth.train import best_epoch_path
+from stlsynth.stl import Exact, robustness
+from stlsynth.training import best_epoch_path
+from stlsynth.training import controller as controller_module
 
 from .tiny import STLSYNTH, TINY, copy_folder
 
@@ -244,11 +244,11 @@ def test_a_shipped_controller_resumes_its_best_epoch_from_the_shipped_file(
     rates = iter([1.0, 0.5, 1.0, 0.5, 0.5, 0.5])  # the scores of here, away, then each resumed
 
     def scored(spec, X, semantics=None):
-        if isinstance(semantics, train_module.Exact):
+        if isinstance(semantics, Exact):
             return torch.where(torch.arange(len(X)) < next(rates) * len(X), 0.5, -0.5)
         return robustness(spec, X, semantics)
 
-    monkeypatch.setattr(train_module, "robustness", scored)
+    monkeypatch.setattr(controller_module, "robustness", scored)
     jobs = [_job(run, tmp_path, name) for name in ("here", "away")]
     options = dataclasses.replace(jobs[0].options, epochs=3, keep_epoch="best")
     jobs = [dataclasses.replace(job, options=options) for job in jobs]

@@ -4,7 +4,7 @@ policies built from controllers and their selection rules, and :func:`rollout`, 
 a controller or a policy in closed loop on a system.
 
 A new controller is a subclass of :class:`Controller` (registered by its class statement,
-see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.train` and
+see :mod:`stlsynth.models.base`); every function here and in :mod:`stlsynth.training` and
 :mod:`stlsynth.checkpoints` accepts it.
 """
 

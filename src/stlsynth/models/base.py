@@ -34,7 +34,7 @@ from stlsynth.plugins import concrete_class
 
 if TYPE_CHECKING:
     from stlsynth.systems import System
-    from stlsynth.train import ControllerOptions
+    from stlsynth.training import ControllerOptions
 
 __all__ = ["KINDS", "Controller", "Model", "controller_class"]
 
@@ -104,7 +104,7 @@ class Controller(Model, abstract=True):
 
     Shapes: states ``x`` (B, n_x), the instance's parameters ``params`` (B, N_rows,
     width), controls ``u`` (B, n_u). A controller is rolled out on a system by
-    :func:`stlsynth.models.rollout`, trained by :func:`stlsynth.train.fit_controller`,
+    :func:`stlsynth.models.rollout`, trained by :func:`stlsynth.training.fit_controller`,
     saved and rebuilt by :mod:`stlsynth.checkpoints`, and used by any policy.
     """
 

@@ -27,7 +27,7 @@ from stlsynth.models.deepsets import DeepSetsClassifier
 if TYPE_CHECKING:
     from stlsynth.scenarios.environment import Environment
     from stlsynth.systems import System
-    from stlsynth.train import ControllerOptions
+    from stlsynth.training import ControllerOptions
 
 __all__ = ["ModeConditionedController"]
 

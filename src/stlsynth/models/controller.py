@@ -15,7 +15,7 @@ from stlsynth.scenarios.environment import Environment, object_inputs
 
 if TYPE_CHECKING:
     from stlsynth.systems import System
-    from stlsynth.train import ControllerOptions
+    from stlsynth.training import ControllerOptions
 
 __all__ = ["EnvironmentRNN", "RNNController", "rnn_arguments"]
 

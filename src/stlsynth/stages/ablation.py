@@ -17,7 +17,6 @@ import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet, instance_rng
-from stlsynth.imitation import Demonstrations, ImitationOptions, require_demonstrations
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
@@ -26,7 +25,13 @@ from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
 from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
-from stlsynth.train import fit_classifier, split_by_cluster
+from stlsynth.training import (
+    Demonstrations,
+    ImitationOptions,
+    fit_classifier,
+    require_demonstrations,
+    split_by_cluster,
+)
 
 __all__ = ["STAGE", "describe", "random_labels", "run"]
 

@@ -12,7 +12,7 @@ from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
-from stlsynth.train import fit_classifier
+from stlsynth.training import fit_classifier
 
 __all__ = ["STAGE", "describe", "labelled_optimal", "run"]
 

@@ -15,11 +15,10 @@ from stlsynth.checkpoints import load_module
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
-from stlsynth.imitation import Demonstrations
 from stlsynth.models import Model
 from stlsynth.results import StageResult
 from stlsynth.rundir import RunDir
-from stlsynth.train import best_epoch_path
+from stlsynth.training import Demonstrations, best_epoch_path
 
 __all__ = [
     "cluster_demonstrations",

@@ -30,7 +30,7 @@ from stlsynth.stages.common import current_result, drop_stale, load_trained, req
 from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
 from stlsynth.stages.robustness import robustness_matrix
 from stlsynth.stages.training import ControllerJob, local_workers, train_controllers
-from stlsynth.train import TrainLog, fit_classifier
+from stlsynth.training import TrainLog, fit_classifier
 
 __all__ = ["STAGE", "describe", "run"]
 

@@ -17,7 +17,6 @@ import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import Instances
-from stlsynth.imitation import require_demonstrations
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
 from stlsynth.rundir import RunDir, locked
@@ -31,7 +30,7 @@ from stlsynth.stages.common import (
     require,
 )
 from stlsynth.stages.training import ControllerJob, train_controllers
-from stlsynth.train import split_by_cluster
+from stlsynth.training import require_demonstrations, split_by_cluster
 
 __all__ = ["CONTROLLERS", "STAGE", "describe", "run"]
 

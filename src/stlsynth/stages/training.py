@@ -29,7 +29,6 @@ import numpy as np
 from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import ScenarioConfig, TrainConfig
 from stlsynth.data import atomic_write_bytes
-from stlsynth.imitation import Demonstrations
 from stlsynth.models import (
     Controller,
     DeepSetsClassifier,
@@ -41,8 +40,9 @@ from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
-from stlsynth.train import (
+from stlsynth.training import (
     ControllerOptions,
+    Demonstrations,
     best_epoch_path,
     check_compiler,
     compiles_rollout,
@@ -187,7 +187,7 @@ def train_controllers(
         When ``train.executor`` is ``"ray"`` and the cluster cannot be reached.
     FieldError
         When a job compiles its rollout for the CPU and no C++ compiler is installed
-        (:func:`~stlsynth.train.check_compiler`), before any training; a Ray task raises
+        (:func:`~stlsynth.training.check_compiler`), before any training; a Ray task raises
         it on its own machine.
     """
     if not jobs:
@@ -284,7 +284,7 @@ class ShippedJob:
     checkpoint
         Its checkpoint's bytes (None: there is none yet).
     best
-        The bytes of its best epoch's file (:func:`~stlsynth.train.best_epoch_path`; None:
+        The bytes of its best epoch's file (:func:`~stlsynth.training.best_epoch_path`; None:
         there is none).
     init
         The bytes of ``job.init`` (None where ``job.init`` is None).
