@@ -156,19 +156,19 @@ SHIPPED_CONTROLLERS = {
         keep_epoch="best",
     ),
 } | {
-    f"stlpy_{name}": ControllerOptions(
-        epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64
-    )
+    name: ControllerOptions(epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64)
     for name in (
-        "reach_avoid",
-        "either_or",
-        "narrow_passage",
-        "random_multitarget",
-        "nonlinear_reach_avoid",
+        "stlpy_reach_avoid",
+        "stlpy_either_or",
+        "stlpy_narrow_passage",
+        "stlpy_random_multitarget",
+        "stlpy_nonlinear_reach_avoid",
+        "hard_reach_avoid",
+        "hard_either_or",
     )
 }
 SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fast": 48000} | {
-    name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith("stlpy_")
+    name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith(("stlpy_", "hard_"))
 }
 
 

@@ -106,7 +106,6 @@ def _with_system(scenario: Scenario | None) -> tuple[Scenario, System]:
 
 def _build(cls: type[Controller], name: str, scenario: Scenario, hidden: int, seed: int) -> Any:
     """``cls.for_system`` with small options; an instance of ``cls``."""
-    # Renamed to stlsynth.training at the merge of the training package.
     from stlsynth.training import ControllerOptions
 
     options = ControllerOptions(hidden=hidden, seed=seed)
