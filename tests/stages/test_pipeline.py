@@ -56,7 +56,8 @@ def test_every_stage_has_a_sub_command_with_its_options(capsys):
     parser = build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(["nope"])
-    choices = ", ".join(repr(n) for n in ["check-spec", "configs", *ORDER, "run", "export"])
+    commands = ["check-spec", "check-scenario", "configs", *ORDER, "run", "export"]
+    choices = ", ".join(repr(n) for n in commands)
     assert f"(choose from {choices})" in capsys.readouterr().err
     args = parser.parse_args(["train", "--run", "r", "--controllers", "single", "--force"])
     assert (args.run, args.config, args.controllers, args.force) == ("r", None, "single", True)
