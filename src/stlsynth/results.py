@@ -14,17 +14,14 @@ policy named ``"clustered"`` in these results.
 
 from __future__ import annotations
 
-import dataclasses
-import types
-import typing
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 
-from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
+from stlsynth.records import JsonRecord, decode, encode, refuse
+from stlsynth.validation import show
 
 __all__ = [
     "AblationResult",
@@ -45,116 +42,9 @@ __all__ = [
     "TrainResult",
 ]
 
-R = TypeVar("R", bound="_JsonRecord")
-
-_SCALARS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
-
-
-def _refuse(source: str, where: str, problem: str) -> StlsynthError:
-    return StlsynthError(f"{source}: field {where!r} {problem}")
-
-
-def _shown(value: Any) -> str:
-    """``repr(value)``, cut short for a message of one line."""
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _scalar(value: Any, hint: type, source: str, where: str) -> Any:
-    """``value`` as the scalar type ``hint``; an int is accepted as a float."""
-    wanted = (int, float) if hint is float else hint
-    if isinstance(value, bool) is not (hint is bool) or not isinstance(value, wanted):
-        raise _refuse(source, where, f"must be {_SCALARS[hint]}, got {_shown(value)}")
-    return float(value) if hint is float else value
-
-
-def _decode(value: Any, hint: Any, source: str, where: str) -> Any:
-    """``value`` (parsed JSON) as the type ``hint``, checked all the way down."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _decode(value, inner, source, where)
-    if isinstance(hint, type) and issubclass(hint, _JsonRecord):
-        return hint.decode(value, source, where)
-    if dataclasses.is_dataclass(hint):
-        return _decode_fields(hint, value, source, where)
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise _refuse(source, where, f"must be a list, got {_shown(value)}")
-        return tuple(_decode(v, args[0], source, f"{where}[{i}]") for i, v in enumerate(value))
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise _refuse(source, where, f"must be an object, got {_shown(value)}")
-        return {k: _decode(v, args[1], source, f"{where}.{k}") for k, v in value.items()}
-    return _scalar(value, hint, source, where)
-
-
-def _decode_fields(cls: type, data: Any, source: str, where: str) -> Any:
-    """An instance of the dataclass ``cls`` from the JSON object ``data``."""
-    if not isinstance(data, dict):
-        raise _refuse(source, where or "(top level)", f"must be an object, got {_shown(data)}")
-    prefix = f"{where}." if where else ""
-    hints = typing.get_type_hints(cls)
-    fields = dataclasses.fields(cls)
-    names = [f.name for f in fields]
-    # A field added later, with a default, may be absent from files written before it.
-    missing = [f.name for f in fields if f.name not in data and _no_default(f)]
-    if missing:
-        raise _refuse(source, prefix + missing[0], "is missing")
-    unknown = [k for k in data if k not in names]
-    if unknown:
-        raise _refuse(source, prefix + str(unknown[0]), "is not one of this result's fields")
-    return cls(**{n: _decode(data[n], hints[n], source, prefix + n) for n in names if n in data})
-
-
-def _no_default(f: dataclasses.Field) -> bool:
-    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-
-
-def _encode(value: Any) -> Any:
-    """The JSON form of a result, a row, a tuple, a dict or a scalar."""
-    if isinstance(value, _JsonRecord):
-        return value.to_json()
-    if dataclasses.is_dataclass(value):
-        return {f.name: _encode(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [_encode(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _encode(v) for k, v in value.items()}
-    return value
-
-
-class _JsonRecord:
-    """``to_json``/``from_json`` for a frozen dataclass of scalars, tuples, dicts and rows."""
-
-    artifact: ClassVar[str] = "result"
-    """The file of the run folder the record mirrors, named in messages."""
-
-    def to_json(self) -> dict:
-        """The record as the JSON object its stage writes."""
-        return {f.name: _encode(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_json(cls: type[R], data: Mapping[str, Any]) -> R:
-        """Read a record from its JSON object.
-
-        Raises
-        ------
-        StlsynthError
-            Naming the first field that is missing, unknown or of the wrong type.
-        """
-        return cls.decode(data, cls.artifact, "")
-
-    @classmethod
-    def decode(cls: type[R], data: Any, source: str, where: str) -> R:
-        """Read a record found at ``where`` in the file ``source`` (see :meth:`from_json`)."""
-        return _decode_fields(cls, data, source, where)
-
 
 @dataclass(frozen=True)
-class StageResult(_JsonRecord):
+class StageResult(JsonRecord):
     """What every stage's JSON summary holds first.
 
     Attributes
@@ -167,7 +57,7 @@ class StageResult(_JsonRecord):
 
 
 @dataclass(frozen=True)
-class SolveSummary(_JsonRecord):
+class SolveSummary(JsonRecord):
     """What the report says of the solve stage's optimal set.
 
     Attributes
@@ -343,7 +233,7 @@ class AblationResult(StageResult):
 
 
 @dataclass(frozen=True)
-class SeedsResult(_JsonRecord):
+class SeedsResult(JsonRecord):
     """The experiment over several training seeds (:func:`stlsynth.stages.run_seeds`):
     ``seeds.json`` in the first seed's run folder.
 
@@ -501,7 +391,7 @@ _CASE_KEYS = ("case", "cluster")
 
 
 @dataclass(frozen=True)
-class Case(_JsonRecord):
+class Case(JsonRecord):
     """One row of the paper's Table VI.
 
     In JSON the policies are keys of the row itself, next to ``case`` and ``cluster``.
@@ -527,19 +417,19 @@ class Case(_JsonRecord):
 
     def to_json(self) -> dict:
         """The row as ``evaluate.json`` writes it."""
-        return {"case": self.case, "cluster": self.cluster, **_encode(self.policies)}
+        return {"case": self.case, "cluster": self.cluster, **encode(self.policies)}
 
     @classmethod
     def decode(cls, data: Any, source: str, where: str) -> Case:
         """Read a row found at ``where`` in the file ``source``."""
         if not isinstance(data, dict):
-            raise _refuse(source, where, f"must be an object, got {_shown(data)}")
+            raise refuse(source, where, f"must be an object, got {show(data)}")
         for key in _CASE_KEYS:
             if key not in data:
-                raise _refuse(source, f"{where}.{key}", "is missing")
-        case, cluster = (_decode(data[k], int, source, f"{where}.{k}") for k in _CASE_KEYS)
+                raise refuse(source, f"{where}.{key}", "is missing")
+        case, cluster = (decode(data[k], int, source, f"{where}.{k}") for k in _CASE_KEYS)
         rest = {k: v for k, v in data.items() if k not in _CASE_KEYS}
-        return cls(case, cluster, _decode(rest, dict[str, CaseCosts], source, where))
+        return cls(case, cluster, decode(rest, dict[str, CaseCosts], source, where))
 
 
 @dataclass(frozen=True)
