@@ -3,7 +3,6 @@
 same way (:class:`OnnxRuntime`); and episodes flown step by step in a world of process
 noise, actuator noise and moving obstacles (:func:`fly`, :func:`fly_open_loop`)."""
 
-
 from stlsynth.runtime.flights import Flights, fly, fly_open_loop
 from stlsynth.runtime.loop import SOLVER, Backup, Runtime, Switch
 from stlsynth.runtime.onnx import OnnxRuntime
