@@ -31,8 +31,9 @@ import numpy as np
 import torch
 
 from stlsynth.config import ExperimentConfig, dump_config, load_config, stage_key
-from stlsynth.data import OptimalSet, atomic_write_text
+from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
+from stlsynth.io import atomic_write_text
 from stlsynth.models import Controller
 from stlsynth.resolve import Resolved, ResolveOptions, resolve_unsatisfied
 from stlsynth.rundir import RunDir

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from stlsynth.cluster import PyclusteringBIC, XMeans, landmark_mds
-from stlsynth.data import instance_rng
 from stlsynth.report import plot_clusters
 from stlsynth.scenarios import ReachViaTransit
+from stlsynth.seeding import instance_rng
 from stlsynth.trajopt import to_optimal_set
 from stlsynth.trajopt.gradient import BatchedOptions, BatchedSolver
 

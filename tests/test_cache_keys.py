@@ -29,8 +29,8 @@ from stlsynth.config import (
     load_config,
     stage_key,
 )
-from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
+from stlsynth.hashing import stable_hash
 from stlsynth.scenarios import SCENARIOS
 from stlsynth.validation import Interval, KeyRole, field_key_role, field_rules, is_inline
 

@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import StlsynthError
+from stlsynth.io import atomic_write_bytes
 from stlsynth.rundir import (
     LEDGER,
     LOCK,
@@ -271,7 +271,7 @@ def test_a_refused_command_in_a_new_folder_leaves_no_folder_behind(tmp_path):
 
 
 def test_a_file_in_place_of_the_shard_folder_is_one_line_naming_it(tmp_path):
-    from stlsynth.data import ShardStore
+    from stlsynth.shards import ShardStore
 
     (tmp_path / "solve").write_text("")
     with pytest.raises(StlsynthError, match=r"solve is not a folder but must be one"):

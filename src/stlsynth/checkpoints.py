@@ -31,8 +31,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
-from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import StlsynthError
+from stlsynth.io import atomic_write_bytes
 from stlsynth.models import KINDS, Model
 
 __all__ = [

@@ -129,7 +129,7 @@ def _record_config(rundir: RunDir, config: ExperimentConfig) -> None:
     given by ``--config``, ``--set`` or a stage option), so that the next command without
     them uses it too."""
     from stlsynth.config import dump_config
-    from stlsynth.data import atomic_write_text
+    from stlsynth.io import atomic_write_text
 
     text = dump_config(config)
     if not rundir.config.is_file() or rundir.config.read_text(encoding="utf-8") != text:

@@ -36,8 +36,8 @@ from typing import Any, Literal
 
 import tomli_w
 
-from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
+from stlsynth.hashing import stable_hash
 from stlsynth.scenarios import Scenario, make_scenario, scenario_class
 from stlsynth.training import ClassifierOptions, ControllerOptions, ImitationOptions, check_device
 from stlsynth.trajopt import IpoptOptions

@@ -185,7 +185,7 @@ def to_onnx(
     onnx = _onnx()
 
     from stlsynth import __version__
-    from stlsynth.data import atomic_write_bytes
+    from stlsynth.io import atomic_write_bytes
 
     step = PolicyStep(policy, n_x, n_param).eval()
     rows = 3 if n_rows is None else n_rows

@@ -20,9 +20,10 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from stlsynth.config import config_to_dict
-from stlsynth.data import OptimalSet, atomic_write_bytes, atomic_write_text
+from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
+from stlsynth.io import atomic_write_bytes, atomic_write_text
 from stlsynth.results import (
     Case,
     CaseCosts,

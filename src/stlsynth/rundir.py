@@ -62,8 +62,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from stlsynth.data import atomic_write_bytes, content_hash, load_npz_bytes, npz_bytes
 from stlsynth.errors import StlsynthError
+from stlsynth.hashing import content_hash
+from stlsynth.io import atomic_write_bytes, load_npz_bytes, npz_bytes
 
 __all__ = [
     "ARRAYS",

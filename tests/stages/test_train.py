@@ -18,8 +18,8 @@ from safetensors.torch import load_file
 
 from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict, stage_key
-from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.io import atomic_write_bytes
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import classify, cluster, load_policy, train, training

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.data import instance_rng
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import ReachViaTransit
+from stlsynth.seeding import instance_rng
 from stlsynth.stl import robustness
 from stlsynth.systems import trajectory
 from stlsynth.trajopt import IpoptOptions, IpoptSolver

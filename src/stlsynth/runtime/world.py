@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from stlsynth.data import instance_rng
 from stlsynth.errors import SignalError
 from stlsynth.scenarios import Scenario
+from stlsynth.seeding import instance_rng
 from stlsynth.validation import at_least, at_most, check_fields, each, option, seed_option
 
 __all__ = ["ControlNoise", "MovingObstacles", "ProcessNoise"]

@@ -10,9 +10,10 @@ import casadi
 import numpy as np
 import torch
 
-from stlsynth.data import Instances, instance_rng
+from stlsynth.data import Instances
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios.environment import Environment
+from stlsynth.seeding import instance_rng
 from stlsynth.stl import Formula
 from stlsynth.systems import System
 

@@ -16,10 +16,11 @@ from collections.abc import Callable
 import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
-from stlsynth.data import OptimalSet, instance_rng
+from stlsynth.data import OptimalSet
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
+from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require

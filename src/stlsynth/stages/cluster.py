@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from stlsynth.config import ClusterConfig, ExperimentConfig, stage_key
-from stlsynth.data import instance_rng
 from stlsynth.errors import StlsynthError
 from stlsynth.report import plot_clusters
 from stlsynth.results import ClusterResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario
+from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result, read_optimal
 from stlsynth.stl import Formula

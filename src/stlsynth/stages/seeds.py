@@ -20,10 +20,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from stlsynth.config import ExperimentConfig, dump_config
-from stlsynth.data import SHARD_MANIFEST, atomic_write_text
+from stlsynth.io import atomic_write_text
 from stlsynth.report import table_seeds
 from stlsynth.results import EvaluateResult, SeedsResult
 from stlsynth.rundir import ARRAYS, SUMMARIES, RunDir, locked
+from stlsynth.shards import SHARD_MANIFEST
 from stlsynth.stages.base import Bars, Folder
 
 __all__ = ["SEED_STRIDE", "SHARED", "run_seeds", "seeded"]

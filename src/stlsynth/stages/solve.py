@@ -15,12 +15,14 @@ import shutil
 import numpy as np
 
 from stlsynth.config import ExperimentConfig, dump_config, stage_key
-from stlsynth.data import OptimalSet, ShardStore, atomic_write_text
+from stlsynth.data import OptimalSet
 from stlsynth.errors import ConfigError
+from stlsynth.io import atomic_write_text
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import check_sampling
+from stlsynth.shards import ShardStore
 from stlsynth.stages.base import Argument, Bars, Folder, Stage, progress_bar
 from stlsynth.trajopt.run import solve_shard
 

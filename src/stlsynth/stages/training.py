@@ -28,7 +28,7 @@ import numpy as np
 
 from stlsynth.checkpoints import checkpoint_meta, load_module
 from stlsynth.config import ScenarioConfig, TrainConfig
-from stlsynth.data import atomic_write_bytes
+from stlsynth.io import atomic_write_bytes
 from stlsynth.models import (
     Controller,
     DeepSetsClassifier,

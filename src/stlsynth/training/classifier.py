@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stlsynth.data import instance_rng
 from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.scenarios.environment import Environment
+from stlsynth.seeding import instance_rng
 from stlsynth.training.checkpointing import Checkpointing
 from stlsynth.training.device import torch_threads
 from stlsynth.training.loop import BestEpoch, check_loss, train_epochs

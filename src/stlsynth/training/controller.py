@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from stlsynth.data import instance_rng, load_npz, save_npz
 from stlsynth.errors import StlsynthError
+from stlsynth.io import load_npz, save_npz
 from stlsynth.models import Controller, rollout
+from stlsynth.seeding import instance_rng
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.training.checkpointing import Checkpointing, demonstrations_path
 from stlsynth.training.device import check_compiler, torch_threads, training_device

@@ -20,9 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from stlsynth.data import Instances, instance_rng
+from stlsynth.data import Instances
 from stlsynth.errors import SignalError
 from stlsynth.scenarios import Scenario
+from stlsynth.seeding import instance_rng
 from stlsynth.stl import Formula, robustness
 from stlsynth.systems import trajectory
 from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver

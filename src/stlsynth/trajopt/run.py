@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from stlsynth.data import Instances, OptimalSet, instance_rng
+from stlsynth.data import Instances, OptimalSet
 from stlsynth.errors import ConfigError
 from stlsynth.scenarios import Scenario
+from stlsynth.seeding import instance_rng
 from stlsynth.trajopt.common import Solver
 from stlsynth.trajopt.gradient import BatchedSolver, HybridOptions, HybridSolver
 from stlsynth.trajopt.ipopt import IpoptSolver
