@@ -152,7 +152,7 @@ def test_an_interrupted_write_leaves_the_old_or_the_new_content(tmp_path, monkey
             raise KeyboardInterrupt
         real(path, data)
 
-    monkeypatch.setattr("stlsynth.rundir.atomic_write_bytes", interrupted)
+    monkeypatch.setattr("stlsynth.rundir.ledger.atomic_write_bytes", interrupted)
     with pytest.raises(KeyboardInterrupt):
         write_json_artifact(tmp_path, "evaluate.json", {"config_hash": "new"})
     monkeypatch.undo()
