@@ -21,15 +21,14 @@ from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
 from stlsynth.seeding import instance_rng
-from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
-from stlsynth.stages.classify import labelled_optimal
+from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.classify import fit_labels, labelled_optimal
 from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
 from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import (
     Demonstrations,
     ImitationOptions,
-    fit_classifier,
     require_demonstrations,
     split_by_cluster,
 )
@@ -139,18 +138,10 @@ def _random_classifier(
     path = rundir.classifier("random")
     drop_stale(path, key, force=force)
     keep = labels >= 0
-    with progress_bar(progress, "random classifier", "epoch") as bar:
-        model, log = fit_classifier(
-            x0[keep],
-            params[keep],
-            labels[keep],
-            config.classify,
-            checkpoint=path,
-            config_hash=key,
-            progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
-        )
-    rundir.write(rundir.log("random-classifier"), log.to_json_lines().encode())
+    data = (x0[keep], params[keep], labels[keep])
+    model, log = fit_labels(
+        config, rundir, data, path, key, name="random-classifier", progress=progress
+    )
     return model, float(log.final.val_accuracy)
 
 

@@ -3,18 +3,21 @@ the cluster of its optimal trajectory."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
+from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
-from stlsynth.training import fit_classifier
+from stlsynth.training import TrainingLog, fit_classifier
 
-__all__ = ["STAGE", "describe", "labelled_optimal", "run"]
+__all__ = ["STAGE", "describe", "fit_labels", "labelled_optimal", "run"]
 
 
 @locked()
@@ -37,18 +40,15 @@ def run(
     optimal, labels = labelled_optimal(config, rundir)  # refused before anything changes
     drop_stale(path, key, force=force)
     keep = labels >= 0
-    with progress_bar(progress, "classifier", "epoch") as bar:
-        model, log = fit_classifier(
-            optimal.x0[keep],
-            optimal.params[keep],
-            labels[keep],
-            config.classify,
-            checkpoint=path,
-            config_hash=key,
-            progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
-        )
-    rundir.write(rundir.log("classifier"), log.to_json_lines().encode())
+    model, log = fit_labels(
+        config,
+        rundir,
+        (optimal.x0[keep], optimal.params[keep], labels[keep]),
+        path,
+        key,
+        name="classifier",
+        progress=progress,
+    )
     last = log.final
     result = ClassifyResult(
         config_hash=key,
@@ -63,6 +63,36 @@ def run(
     )
     rundir.write_json(rundir.summary("classify"), result.to_json())
     return result
+
+
+def fit_labels(
+    config: ExperimentConfig,
+    rundir: RunDir,
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+    path: Path,
+    key: str,
+    *,
+    name: str,
+    progress: Bars | None,
+) -> tuple[DeepSetsClassifier, TrainingLog]:
+    """A classifier of ``data = (x0 (N, n_x), params (N, N_rows, width), labels (N,))``
+    with the ``[classify]`` options, trained (or resumed) at the checkpoint ``path`` for
+    the cache key ``key``; its epoch log is written to ``rundir.log(name)``, its progress
+    bar is ``name`` with spaces."""
+    x0, params, labels = data
+    with progress_bar(progress, name.replace("-", " "), "epoch") as bar:
+        model, log = fit_classifier(
+            x0,
+            params,
+            labels,
+            config.classify,
+            checkpoint=path,
+            config_hash=key,
+            progress=epoch_callback(bar),
+            environment=config.scenario.build().environment(),
+        )
+    rundir.write(rundir.log(name), log.to_json_lines().encode())
+    return model, log
 
 
 def labelled_optimal(config: ExperimentConfig, rundir: RunDir) -> tuple[OptimalSet, np.ndarray]:
