@@ -1,9 +1,9 @@
 """The report of a run: figures (:mod:`~stlsynth.report.figures`), tables
 (:mod:`~stlsynth.report.tables`), the sections of ``report.md``
 (:mod:`~stlsynth.report.sections`), the animation of flown episodes
-(:mod:`~stlsynth.report.animation`), what is read from the run folder
-(:mod:`~stlsynth.report.reading`) and :func:`write_report`, which puts them together
-(:mod:`~stlsynth.report.compose`).
+(:mod:`~stlsynth.report.animation`), what is read from the run folder, every file verified
+against the SHA-256 recorded when it was written (:mod:`~stlsynth.report.reading`), and
+:func:`write_report`, which puts them together (:mod:`~stlsynth.report.compose`).
 
 Nothing here prints or shows a window; every plotting function writes a file and returns
 its path.
@@ -22,7 +22,14 @@ from stlsynth.report.figures import (
     plot_trajectories,
     save_figure,
 )
-from stlsynth.report.reading import RunResults, read_results
+from stlsynth.report.reading import (
+    FigureInputs,
+    RunResults,
+    read_figure_inputs,
+    read_log,
+    read_optimal,
+    read_results,
+)
 from stlsynth.report.sections import (
     render_cases,
     render_classifier,
@@ -55,6 +62,7 @@ __all__ = [
     "ANIMATION",
     "FIGURES",
     "LABELS",
+    "FigureInputs",
     "RunResults",
     "animate_flights",
     "draw_figures",
@@ -64,6 +72,9 @@ __all__ = [
     "plot_training",
     "plot_trajectories",
     "policy_label",
+    "read_figure_inputs",
+    "read_log",
+    "read_optimal",
     "read_results",
     "render_cases",
     "render_classifier",

@@ -3,6 +3,7 @@ writer)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,7 +21,7 @@ ANIMATION = "fig_episodes.gif"
 """The report's animation of flown episodes (when the evaluation flies any)."""
 
 
-def _flight_to_show(arrays: dict[str, np.ndarray]) -> str:
+def _flight_to_show(arrays: Mapping[str, np.ndarray]) -> str:
     """The flown policy the animation shows: the refined one with the backup if flown,
     else the best-placed of the others."""
     names = [k.removesuffix(".X") for k in arrays if k.endswith(".X")]
@@ -30,7 +31,9 @@ def _flight_to_show(arrays: dict[str, np.ndarray]) -> str:
     return names[0]
 
 
-def animate_flights(scenario: Scenario, path: Path, out: Path, episodes: int = 3) -> Path:
+def animate_flights(
+    scenario: Scenario, flights: Mapping[str, np.ndarray], out: Path, episodes: int = 3
+) -> Path:
     """A GIF of a few flown episodes, one row each: the robot in its environment (a star
     where the backup switched controller) beside the monitor's robustness interval so far
     (an infinite bound drawn at the edge of the axes).
@@ -39,8 +42,10 @@ def animate_flights(scenario: Scenario, path: Path, out: Path, episodes: int = 3
     ----------
     scenario
         Draws the environment (:meth:`~stlsynth.scenarios.Scenario.plot`).
-    path
-        The evaluation's ``flown.npz``.
+    flights
+        The evaluation's ``flown.npz`` (:func:`~stlsynth.report.reading.read_figure_inputs`):
+        ``params`` (E, N_rows, width) and, for each flown policy, ``<name>.X``
+        (E, T+1, n_x), ``<name>.intervals`` (E, T+1, 2) and ``<name>.switched`` (E, T).
     out
         The GIF to write (replaced whole).
     episodes
@@ -49,8 +54,7 @@ def animate_flights(scenario: Scenario, path: Path, out: Path, episodes: int = 3
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    with np.load(path) as data:
-        arrays = {k: data[k] for k in data.files}
+    arrays = flights
     name = _flight_to_show(arrays)
     X, bounds = arrays[f"{name}.X"], arrays[f"{name}.intervals"]
     switched = arrays[f"{name}.switched"]

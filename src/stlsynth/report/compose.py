@@ -3,16 +3,13 @@ joined."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from stlsynth.data import OptimalSet, atomic_write_text
+from stlsynth.data import atomic_write_text
 from stlsynth.report.animation import ANIMATION, animate_flights
 from stlsynth.report.figures import plot_environment, plot_training, plot_trajectories
-from stlsynth.report.reading import read_results
+from stlsynth.report.reading import read_figure_inputs, read_results
 from stlsynth.report.sections import render_report
 from stlsynth.rundir import RunDir
 
@@ -23,34 +20,46 @@ if TYPE_CHECKING:
 __all__ = ["draw_figures", "write_report"]
 
 
-def _read_jsonl(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 def draw_figures(
     config: ExperimentConfig, scenario: Scenario, run_dir: str | Path | RunDir
 ) -> None:
     """Draw the report's figures that the cluster stage has not: the environment, the test
-    trajectories and the training curves, into ``run_dir``."""
+    trajectories, the training curves and, when episodes were flown, their animation, into
+    ``run_dir``.
+
+    Every file they are drawn from is read and verified (:func:`read_figure_inputs`)
+    before any figure is written.
+
+    Raises
+    ------
+    StlsynthError
+        One line naming the first of those files that is missing or not as recorded.
+    """
     rundir = RunDir(run_dir)
-    optimal = OptimalSet.load(rundir.optimal)
-    plot_environment(scenario, optimal.params[0], rundir.figure("environment"))
-    with np.load(rundir.rollouts) as data:
-        arrays = {k: data[k] for k in data.files}
-    plot_trajectories(scenario, arrays, rundir.figure("trajectories"), config.evaluate.cases)
-    logs = {p.stem: _read_jsonl(p) for p in rundir.logs() if not p.stem.startswith("refine")}
-    plot_training(logs, rundir.figure("training"))
-    if rundir.flights.is_file():
-        animate_flights(scenario, rundir.flights, rundir.path / ANIMATION)
+    inputs = read_figure_inputs(rundir)
+    plot_environment(scenario, inputs.environment, rundir.figure("environment"))
+    cases = config.evaluate.cases
+    plot_trajectories(scenario, inputs.rollouts, rundir.figure("trajectories"), cases)
+    plot_training(inputs.logs, rundir.figure("training"))
+    if inputs.flights is not None:
+        animate_flights(scenario, inputs.flights, rundir.path / ANIMATION)
 
 
 def write_report(config: ExperimentConfig, run_dir: str | Path | RunDir) -> Path:
     """``report.md`` and its figures, from the results of every stage of ``run_dir``.
 
+    Every artifact read is verified against the SHA-256 recorded when it was written
+    (:mod:`~stlsynth.report.reading`), all of them before any figure is drawn.
+
     Returns
     -------
     Path
         The report.
+
+    Raises
+    ------
+    StlsynthError
+        One line naming a result that is missing, malformed or not the one recorded.
     """
     rundir = RunDir(run_dir)
     results = read_results(rundir, refine=config.refine.enabled)

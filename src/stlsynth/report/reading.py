@@ -1,11 +1,16 @@
-"""What the report reads from a run folder: every stage's result, verified against the
-SHA-256 recorded when it was written (:class:`~stlsynth.rundir.RunDir`)."""
+"""What the report reads from a run folder: every stage's result and the arrays of its
+figures, each verified against the SHA-256 recorded when it was written
+(:class:`~stlsynth.rundir.RunDir`), so a changed or damaged artifact is refused in one line
+rather than reported."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
+
+import numpy as np
 
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
@@ -19,7 +24,14 @@ from stlsynth.results import (
 )
 from stlsynth.rundir import RunDir
 
-__all__ = ["RunResults", "read_results"]
+__all__ = [
+    "FigureInputs",
+    "RunResults",
+    "read_figure_inputs",
+    "read_log",
+    "read_optimal",
+    "read_results",
+]
 
 R = TypeVar("R", ClusterResult, ClassifyResult, TrainResult, RefineResult, EvaluateResult)
 
@@ -74,10 +86,71 @@ def read_results(run_dir: str | Path | RunDir, *, refine: bool) -> RunResults:
 
     has_refine = refine and rundir.summary("refine").is_file()
     return RunResults(
-        solve=SolveSummary.from_optimal(OptimalSet.load(rundir.optimal)),
+        solve=SolveSummary.from_optimal(read_optimal(rundir)),
         clusters=read(ClusterResult, "cluster"),
         classify=read(ClassifyResult, "classify"),
         train=read(TrainResult, "train"),
         evaluation=read(EvaluateResult, "evaluate"),
         refine=read(RefineResult, "refine") if has_refine else None,
+    )
+
+
+@dataclass(frozen=True)
+class FigureInputs:
+    """The arrays the report's figures are drawn from (:func:`read_figure_inputs`).
+
+    Attributes
+    ----------
+    environment
+        The parameters of the first optimal instance, (N_rows, width).
+    rollouts
+        The evaluate stage's test rollouts (``evaluate.npz``): ``params``
+        (N, N_rows, width), ``<policy>.X`` (N, T+1, n_x), ``clustered.cluster`` (N,).
+    logs
+        Each network's epoch log by name (one dict per epoch), the refine stage's left out.
+    flights
+        The episodes flown step by step (``flown.npz``, see
+        :func:`~stlsynth.report.animation.animate_flights`), None when none were flown.
+    """
+
+    environment: np.ndarray
+    rollouts: dict[str, np.ndarray]
+    logs: dict[str, list[dict]]
+    flights: dict[str, np.ndarray] | None = None
+
+
+def read_optimal(run_dir: str | Path | RunDir) -> OptimalSet:
+    """The verified optimal set of ``run_dir`` (``optimal.npz``).
+
+    Raises
+    ------
+    StlsynthError
+        When the file is missing, is not the one recorded, or lacks a field.
+    """
+    rundir = RunDir(run_dir)
+    return OptimalSet.from_arrays(rundir.read_npz(rundir.optimal))
+
+
+def read_log(run_dir: str | Path | RunDir, path: str | Path) -> list[dict]:
+    """The verified epoch log ``path`` of ``run_dir`` (one JSON object a line), one dict
+    per epoch."""
+    text = RunDir(run_dir).read(path).decode()
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def read_figure_inputs(run_dir: str | Path | RunDir) -> FigureInputs:
+    """Everything the report's figures are drawn from, each file verified.
+
+    Raises
+    ------
+    StlsynthError
+        One line naming the first file that is missing or is not the one recorded.
+    """
+    rundir = RunDir(run_dir)
+    logs = rundir.logs()
+    return FigureInputs(
+        environment=read_optimal(rundir).params[0],
+        rollouts=rundir.read_npz(rundir.rollouts),
+        logs={p.stem: read_log(rundir, p) for p in logs if not p.stem.startswith("refine")},
+        flights=rundir.read_npz(rundir.flights) if rundir.flights.is_file() else None,
     )

@@ -20,9 +20,9 @@ def run(
 ) -> Path:
     """Write ``rundir.report`` and its figures from the run's artifacts.
 
-    Every artifact the report reads is verified first; the evaluation must be the one of
-    ``config``. The report is written anew on every call (``force`` and ``progress`` are
-    not used).
+    Every artifact the report reads is verified before anything is drawn
+    (:func:`~stlsynth.report.write_report`); the evaluation must be the one of ``config``.
+    The report is written anew on every call (``force`` and ``progress`` are not used).
 
     Returns
     -------
@@ -30,19 +30,13 @@ def run(
         The report.
     """
     rundir = RunDir(rundir)
-    _verify_inputs(config, rundir)
+    _check_evaluation(config, rundir)
     return write_report(config, rundir)
 
 
-def _verify_inputs(config: ExperimentConfig, rundir: RunDir) -> None:
-    """Refuse any artifact the report reads that is not as recorded (missing ones are left
-    to the report to name), and an evaluation of another configuration."""
-    stages = ["cluster", "classify", "train", *(["refine"] if config.refine.enabled else [])]
-    paths = [rundir.optimal, *(rundir.summary(s) for s in stages), rundir.rollouts]
-    paths += [p for p in rundir.logs() if rundir.stage_of(p) != "refine"]
-    for path in paths:
-        if path.is_file():
-            rundir.verify(path)
+def _check_evaluation(config: ExperimentConfig, rundir: RunDir) -> None:
+    """Refuse an evaluation of another configuration (the report verifies every file it
+    reads against the ledger, and names the missing ones)."""
     evaluation = rundir.summary("evaluate")
     if evaluation.is_file():
         if rundir.read_json(evaluation).get("config_hash") != stage_key(config, "evaluate"):

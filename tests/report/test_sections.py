@@ -1,19 +1,8 @@
-"""The report in sections: each renderer shows the numbers of the result it is given, and a
-whole report says what the report said before it was split (tests/data/report_run: the
-summaries of a tiny run and the report the single-template version wrote from them)."""
+"""The report in sections: each renderer shows the numbers of the result it is given."""
 
 from __future__ import annotations
 
-import json
-import re
-from pathlib import Path
-
-import numpy as np
-import pytest
-
 from stlsynth.config import config_from_dict
-from stlsynth.data import OptimalSet
-from stlsynth.errors import StlsynthError
 from stlsynth.evaluate import Metrics
 from stlsynth.report import (
     render_cases,
@@ -29,7 +18,6 @@ from stlsynth.report import (
     render_vs_single,
     rounds_pool,
     table_metrics,
-    write_report,
 )
 from stlsynth.results import (
     Case,
@@ -45,121 +33,8 @@ from stlsynth.results import (
     SolveSummary,
     TrainResult,
 )
-from stlsynth.rundir import write_json_artifact, write_npz_artifact
 
-DATA = Path(__file__).parent / "data" / "report_run"
-
-# The configuration of the run in DATA.
-RUN = {
-    "solve": {"n": 48, "solver": "batched", "workers": 1, "batched": {"iterations": 80}},
-    "cluster": {"n_landmarks": 10, "mds_dims": 4, "kmax": 4, "criterion": "mic"},
-    "classify": {"epochs": 5},
-    "train": {"n_train": 64, "epochs": 15, "workers": 1, "batch_size": 16, "hidden": 8},
-    "refine": {"enabled": True, "rounds": 2, "epochs": 2, "classifier_epochs": 2},
-    "evaluate": {"n_test": 40, "cases": 4, "simulate_pool": "rounds"},
-}
-SUMMARIES = ("clusters.json", "classify.json", "train.json", "refine.json", "evaluate.json")
-
-
-def _optimal(n: int, satisfied: np.ndarray, params: np.ndarray, horizon: int) -> OptimalSet:
-    """An optimal set of ``n`` placeholder solutions, ``satisfied`` of them satisfied."""
-    return OptimalSet(
-        index=np.arange(n),
-        x0=np.zeros((n, 4)),
-        params=params,
-        X=np.zeros((n, horizon + 1, 4)),
-        U=np.zeros((n, horizon, 2)),
-        robustness=np.where(satisfied, 1.0, -1.0),
-        control_cost=np.zeros(n),
-        objective=np.zeros(n),
-        status=np.array(["Solve_Succeeded"] * n),
-        failed=np.zeros(n, dtype=bool),
-        iterations=np.zeros(n, dtype=np.int64),
-        solve_time=np.zeros(n),
-        method=np.array(["batched"] * n),
-        start=np.array(["zero"] * n),
-    )
-
-
-def _run_folder(path: Path) -> Path:
-    """A run folder with the summaries of DATA and placeholder trajectories.
-
-    The report reads only the number of optimal solutions and the fraction satisfied from
-    ``optimal.npz`` (48, all satisfied in that run); the trajectories are for the figures.
-    """
-    config = config_from_dict(RUN)
-    scenario = config.scenario.build()
-    for name in SUMMARIES:
-        write_json_artifact(path, name, json.loads((DATA / name).read_text()))
-    n, T = config.solve.n, scenario.horizon
-    solved = scenario.instances(config.solve.seed, "solve", range(n))
-    optimal = _optimal(n, np.ones(n, dtype=bool), solved.params, T)
-    write_npz_artifact(path, "optimal.npz", optimal.to_arrays())
-    test = scenario.instances(config.evaluate.seed, "test", range(config.evaluate.n_test))
-    cases = json.loads((DATA / "evaluate.json").read_text())["cases"]
-    cluster = np.full(len(test.x0), -1)
-    cluster[: len(cases)] = [c["cluster"] - 1 for c in cases]
-    X = np.zeros((len(test.x0), T + 1, 4))
-    arrays = {"params": test.params, "single.X": X, "clustered.X": X, "clustered.cluster": cluster}
-    write_npz_artifact(path, "evaluate.npz", arrays)
-    return path
-
-
-def _facts(text: str) -> list[str]:
-    """The headings and the numbers of a markdown text, in order (whitespace ignored)."""
-    facts = []
-    for line in text.splitlines():
-        if line.startswith("#"):
-            facts.append(" ".join(line.split()))
-        facts += re.findall(r"-?\d+(?:\.\d+)?|\bnan\b|\binf\b", line)
-    return facts
-
-
-def _without_section(text: str, heading: str) -> str:
-    """``text`` without the section that starts with the line ``heading``."""
-    head, found, rest = text.partition(heading + "\n")
-    assert found, heading
-    return head + rest[rest.index("\n## ") + 1 :]
-
-
-def test_the_report_says_what_the_single_template_report_said(tmp_path):
-    run = _run_folder(tmp_path / "report_run")
-    text = write_report(config_from_dict(RUN), run).read_text()
-    before = (DATA / "report_before.md").read_text()
-    # The per-cluster table is new; every other heading and number is as before.
-    assert _facts(_without_section(text, "## Per cluster")) == _facts(before)
-    assert "| 3 | 32 | 0.031 / -3.637 | 0.031 / -2.683 |" in text
-    for figure in ("fig_environment.png", "fig_trajectories.png", "fig_training.png"):
-        assert (run / figure).stat().st_size > 1000, figure
-
-
-def test_the_facts_of_a_report_are_its_headings_and_numbers():
-    assert _facts("## Table V\n| 0.25 [0.1, 0.5] | nan |\nround 2: -3 s") == [
-        "## Table V",
-        "0.25",
-        "0.1",
-        "0.5",
-        "nan",
-        "2",
-        "-3",
-    ]
-
-
-def test_write_report_names_the_missing_results(tmp_path):
-    run = _run_folder(tmp_path)
-    (run / "train.json").unlink()
-    (run / "evaluate.npz").unlink()
-    with pytest.raises(StlsynthError, match=r"lacks train\.json, evaluate\.npz: run the earlier"):
-        write_report(config_from_dict(RUN), run)
-
-
-def test_write_report_refuses_a_malformed_result_naming_the_field(tmp_path):
-    run = _run_folder(tmp_path)
-    data = json.loads((run / "classify.json").read_text())
-    del data["val_accuracy"]
-    write_json_artifact(run, "classify.json", data)
-    with pytest.raises(StlsynthError, match=r"classify\.json: field 'val_accuracy' is missing"):
-        write_report(config_from_dict(RUN), run)
+from .run_folder import RUN
 
 
 def _table_rows(markdown: str) -> list[list[str]]:
