@@ -41,7 +41,8 @@ def test_own_scenario_runs_every_stage_reports_and_exports(tmp_path, monkeypatch
     report = (tmp_path / "run" / "report.md").read_text()
     assert "F[0,15] goal & G[0,15] !obs" in report
     pytest.importorskip("onnxruntime")
-    from stlsynth.export import export_run, read_metadata
+    from stlsynth.export import read_metadata
+    from stlsynth.stages.export import export_run
 
     path = export_run(tmp_path / "run", "clustered")
     assert read_metadata(path)["scenario"] == "own_scenario:ReachAvoid"  # as the config names it
@@ -85,7 +86,8 @@ def test_custom_scenario_defines_a_system_and_a_scenario_and_runs_every_stage(
     policy = load_policy(tmp_path / "run", "clustered")
     assert [s.kind for s in policy.classifier.environment.sets] == ["box", "point"]
     pytest.importorskip("onnxruntime")
-    from stlsynth.export import export_run, read_metadata
+    from stlsynth.export import read_metadata
+    from stlsynth.stages.export import export_run
 
     path = export_run(tmp_path / "run", "clustered")
     assert read_metadata(path)["scenario"] == "hovercraft_walls"

@@ -315,7 +315,7 @@ def _configs(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     """``stlsynth export``: a trained policy of a run folder as one ONNX file."""
-    from stlsynth.export import export_run
+    from stlsynth.stages.export import export_run
 
     _check_folder(args.run, "--run")
     print(export_run(args.run, args.policy, args.out))

@@ -42,17 +42,13 @@ if TYPE_CHECKING:
     from stlsynth.scenarios import Scenario
 
 __all__ = [
-    "EXPORTABLE",
     "PolicyStep",
     "check_scenario",
-    "export_run",
+    "export_policy",
     "read_metadata",
     "scenario_fingerprint",
     "to_onnx",
 ]
-
-#: The policies of a run folder that export (see :func:`export_run`).
-EXPORTABLE = ("single", "clustered", "refined")
 
 INPUTS = ("x", "environment", "state")
 OUTPUTS = ("u", "new_state")
@@ -211,57 +207,55 @@ def to_onnx(
     return path
 
 
-def export_run(run: str | Path, policy: str = "clustered", path: str | Path | None = None) -> Path:
-    """Export a trained policy of a run folder as ONNX, with the run's metadata.
+def export_policy(
+    policy: Policy,
+    scenario: Scenario,
+    path: str | Path,
+    *,
+    name: str,
+    scenario_name: str,
+    config_hash: str,
+) -> Path:
+    """Write a trained policy of ``scenario`` as ONNX (:func:`to_onnx`), with what a
+    deployment needs to know of the scenario in its metadata.
 
     Parameters
     ----------
-    run
-        The run folder (its ``config.toml`` and verified checkpoints are read).
     policy
-        One of :data:`EXPORTABLE`: the single RNN, the classifier's clustered policy, or
-        the refined one.
+        A :class:`~stlsynth.models.SinglePolicy` or :class:`~stlsynth.models.ClassifierSwitch`
+        trained for ``scenario``.
+    scenario
+        The scenario the policy controls: its state size, parameter width and, where the
+        environment has several object sets, its fixed number of rows.
     path
-        The file to write; default ``<run>/<policy>.onnx``.
+        The ``.onnx`` file to write (replaced whole, or not at all).
+    name, scenario_name, config_hash
+        Stored as ``policy``, ``scenario`` (as the configuration names it) and
+        ``config_hash`` (the cache key of the stage that trained the policy).
 
     Returns
     -------
     Path
-        The file written. Its metadata: ``policy``, ``spec``, ``horizon``, ``u_min``,
-        ``u_max``, ``system``, ``scenario`` and ``config_hash`` (the cache key of the stage
-        that trained the policy), beside :func:`to_onnx`'s.
+        ``path``. Its metadata: ``policy``, ``scenario``, ``spec``, ``horizon``, ``system``,
+        ``u_min``, ``u_max``, ``config_hash``, ``environment`` and ``scenario_fingerprint``,
+        beside :func:`to_onnx`'s.
     """
-    from stlsynth.config import load_config, stage_key
-    from stlsynth.rundir import RunDir
-    from stlsynth.stages.policies import load_policy, policy_keys
-
-    if policy not in EXPORTABLE:
-        raise StlsynthError(f"policy must be one of {', '.join(EXPORTABLE)}, got {policy!r}")
-    rundir = RunDir(run)
-    first = rundir.classifier(policy) if policy != "single" else rundir.controller("single")
-    if not first.is_file():
-        stage = {"single": "train", "clustered": "classify", "refined": "refine"}[policy]
-        raise StlsynthError(f"{first} does not exist: run the {stage} stage first")
-    config = load_config(rundir.config)
-    scenario = config.scenario.build()
-    loaded = load_policy(rundir, policy, keys=policy_keys(config))
     n_rows, n_param = scenario.params_shape()
     fixed = n_rows if len(scenario.environment().sets) > 1 else None
     system = scenario.system
     meta = {
-        "policy": policy,
-        "scenario": config.scenario.name,
+        "policy": name,
+        "scenario": scenario_name,
         "spec": scenario.spec_text(),
         "horizon": scenario.horizon,
         "system": type(system).__name__,
         "u_min": [float(v) for v in system.u_min],
         "u_max": [float(v) for v in system.u_max],
-        "config_hash": stage_key(config, "refine" if policy == "refined" else "train"),
+        "config_hash": config_hash,
         "environment": json.dumps(scenario.environment().describe()),
         "scenario_fingerprint": scenario_fingerprint(scenario),
     }
-    target = Path(path) if path is not None else rundir.path / f"{policy}.onnx"
-    return to_onnx(loaded, target, n_x=system.n_x, n_param=n_param, n_rows=fixed, metadata=meta)
+    return to_onnx(policy, path, n_x=system.n_x, n_param=n_param, n_rows=fixed, metadata=meta)
 
 
 def _onnx() -> Any:

@@ -1,4 +1,4 @@
-"""Exporting the policies of a run folder (stlsynth.export.export_run and the CLI)."""
+"""Exporting the policies of a run folder (stlsynth.stages.export.export_run and the CLI)."""
 
 from __future__ import annotations
 
@@ -63,3 +63,26 @@ def test_cli_export_of_a_policy_the_run_lacks_is_one_line_with_status_2(trained,
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "Traceback" not in proc.stderr and not out.exists()
     assert "does not exist: run the refine stage first" in proc.stderr
+
+
+def test_export_run_refuses_a_checkpoint_changed_after_it_was_written(trained, tmp_path):
+    from stlsynth.errors import StlsynthError
+    from stlsynth.stages.export import export_run
+
+    copy = copy_folder(trained, tmp_path, without=("*.onnx",))
+    checkpoint = copy / "models" / "classifier.safetensors"
+    data = bytearray(checkpoint.read_bytes())
+    data[-8] ^= 0xFF  # a weight, well past the header
+    checkpoint.write_bytes(bytes(data))
+    with pytest.raises(StlsynthError, match=r"classifier\.safetensors") as info:
+        export_run(copy, "clustered")
+    assert "\n" not in str(info.value)
+    assert not (copy / "clustered.onnx").exists()
+
+
+def test_export_run_names_an_unknown_policy(trained):
+    from stlsynth.errors import StlsynthError
+    from stlsynth.stages.export import export_run
+
+    with pytest.raises(StlsynthError, match=r"^policy must be one of single, clustered, refined"):
+        export_run(trained, "ensemble")
