@@ -15,7 +15,7 @@ from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
-from stlsynth.training import TrainingLog, fit_classifier
+from stlsynth.training import TrainLog, fit_classifier
 
 __all__ = ["STAGE", "describe", "fit_labels", "labelled_optimal", "run"]
 
@@ -74,7 +74,7 @@ def fit_labels(
     *,
     name: str,
     progress: Bars | None,
-) -> tuple[DeepSetsClassifier, TrainingLog]:
+) -> tuple[DeepSetsClassifier, TrainLog]:
     """A classifier of ``data = (x0 (N, n_x), params (N, N_rows, width), labels (N,))``
     with the ``[classify]`` options, trained (or resumed) at the checkpoint ``path`` for
     the cache key ``key``; its epoch log is written to ``rundir.log(name)``, its progress
