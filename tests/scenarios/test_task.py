@@ -187,7 +187,7 @@ def test_the_sampler_keeps_every_gap_it_promises(name):
     inst = scenario.sample(200, np.random.default_rng(1))
     pos = inst.x0[:, :2]
     env = scenario.environment()
-    for n, sampler in scenario._samplers.items():
+    for n, sampler in scenario.layout.samplers.items():
         rows = inst.params[:, env.rows(n)]
         if sampler.kind == "box":
             lo, hi = rows[..., :2], rows[..., 2:4]

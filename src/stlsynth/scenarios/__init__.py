@@ -24,8 +24,10 @@ from stlsynth.errors import ConfigError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import SAMPLING_CHECK, Scenario, check_sampling
 from stlsynth.scenarios.environment import KINDS, Environment, ObjectSet, object_inputs
+from stlsynth.scenarios.object_sampler import ObjectSampler
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
-from stlsynth.scenarios.task import SYSTEMS, ObjectSampler, Task
+from stlsynth.scenarios.task import Task
+from stlsynth.scenarios.task_schema import SYSTEMS
 
 __all__ = [
     "KINDS",
