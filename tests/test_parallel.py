@@ -1,7 +1,8 @@
 """Executors: pool workers die with their parent, however it ends (SIGKILL included).
 
-Each test runs a parent script in a subprocess, SIGKILLs it while its workers are busy, and
-checks through ``/proc`` that no child of it (workers, resource tracker) lives on.
+Each test runs a parent script (or ``stlsynth solve``) in a subprocess, SIGKILLs it while its
+workers are busy or still starting, and checks through ``/proc`` that no child of it
+(workers, resource tracker) lives on.
 """
 
 from __future__ import annotations
@@ -237,6 +238,102 @@ def test_training_workers_stop_writing_checkpoints_when_the_parent_is_sigkilled(
         before = [p.read_bytes() for p in ckpts]
         time.sleep(1.5)
         assert [p.read_bytes() for p in ckpts] == before
+
+
+_MARK = "STLSYNTH_TEST_KILLED_RUN"  # in the environment of a run's every process
+
+
+def _marked(mark: str) -> set[int]:
+    """The living processes whose environment holds ``_MARK=mark`` (every process a run
+    starts inherits it: pool workers and the resource tracker)."""
+    needle = f"{_MARK}={mark}\0".encode()
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if needle in (entry / "environ").read_bytes() and _alive(int(entry.name)):
+                found.add(int(entry.name))
+        except OSError:  # ended, or not ours to read
+            pass
+    return found
+
+
+@contextlib.contextmanager
+def _solving(tmp_path: Path, mark: str) -> Iterator[subprocess.Popen]:
+    """``stlsynth solve`` of a few instances on two workers, in a session of its own; on the
+    way out its process group and every process of the run are killed (so that a failing
+    test leaves no orphan behind)."""
+    env = {**os.environ, "OMP_WAIT_POLICY": "passive", "OMP_NUM_THREADS": "1", _MARK: mark}
+    command = [sys.executable, "-m", "stlsynth", "solve", "--config", "quick"]
+    command += ["--out", str(tmp_path / mark), "--set", "solve.n=6", "--workers", "2"]
+    solve = subprocess.Popen(
+        command,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield solve
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(solve.pid, signal.SIGKILL)
+        solve.wait()
+        for pid in _marked(mark):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _described(pid: int) -> str:
+    """``pid: command line`` (its first 80 characters)."""
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+    except OSError:
+        return f"{pid}: (ended)"
+    return f"{pid}: {cmdline.decode(errors='replace')[:80]}"
+
+
+def _kill_solve(tmp_path: Path, delay: float, after_first_child: bool) -> list[str]:
+    """SIGKILL a solve (itself alone, not its group) ``delay`` seconds after it started, or
+    after its first child appeared; the processes of the run that live on 15 s later."""
+    mark = f"{'child' if after_first_child else 'start'}-{delay}-{time.monotonic_ns()}"
+    with _solving(tmp_path, mark) as solve:
+
+        def started() -> bool:
+            return bool(_marked(mark) - {solve.pid}) or solve.poll() is not None
+
+        if after_first_child:
+            _wait_for(started, 120, "the solve's first child")
+        time.sleep(delay)
+        solve.send_signal(signal.SIGKILL)
+        solve.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while _marked(mark) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return [_described(pid) for pid in sorted(_marked(mark))]
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.7])
+def test_a_solve_killed_while_its_workers_start_leaves_no_process_behind(tmp_path, delay):
+    """Killed as its pool's first processes start (the resource tracker, a worker still
+    importing), before any worker could arm its parent check: the workers compare the
+    parent that the pool recorded, notice it gone, and exit; the tracker then ends."""
+    assert _kill_solve(tmp_path, delay, after_first_child=True) == []
+
+
+@pytest.mark.slow
+def test_a_solve_killed_at_any_instant_of_its_first_seconds_leaves_no_process_behind(tmp_path):
+    left = {t / 2: _kill_solve(tmp_path, t / 2, after_first_child=False) for t in range(1, 21)}
+    assert {t: pids for t, pids in left.items() if pids} == {}
+
+
+def test_a_process_whose_recorded_parent_is_gone_exits_at_once():
+    """``die_with_parent(parent)`` given another pid than its parent's (as when the parent
+    recorded before starting it ended while it started): it exits at once."""
+    code = f"from stlsynth.parallel import die_with_parent; die_with_parent({os.getppid()})"
+    done = subprocess.run([sys.executable, "-c", code + "; print('alive')"], capture_output=True)
+    assert (done.returncode, done.stdout) == (1, b"")
 
 
 @pytest.mark.parametrize(

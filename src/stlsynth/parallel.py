@@ -70,7 +70,7 @@ def _watch_parent(ppid: int) -> None:
     os._exit(1)
 
 
-def die_with_parent() -> None:
+def die_with_parent(parent: int | None = None) -> None:
     """Make this process end when its parent process ends, however the parent ends.
 
     Two mechanisms, so that a parent killed with SIGKILL (which runs no clean-up) leaves
@@ -80,16 +80,31 @@ def die_with_parent() -> None:
       parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGKILL)``), which also stops a
       worker busy in C code that holds the GIL;
     - a daemon thread that exits the process (``os._exit``, no clean-up) as soon as
-      ``os.getppid()`` changes, i.e. the process was handed to another parent (as POSIX
-      systems do with orphans; Windows does not, and there this mechanism never fires).
+      ``os.getppid()`` is no longer the parent, i.e. the process was handed to another
+      parent (as POSIX systems do with orphans; Windows does not, and there this mechanism
+      never fires).
+
+    A process whose parent already ended exits at once (``os._exit``): the parent may die
+    while this process starts, before either mechanism is armed, and both would then watch
+    the process that adopted it.
 
     Idempotent: later calls in the same process do nothing.
+
+    Parameters
+    ----------
+    parent
+        The parent's pid as the parent recorded it before starting this process
+        (``os.getpid()`` there), so that a parent that ended during this process's start-up
+        is noticed; ``None``: ``os.getppid()`` now, which is already the adopting process
+        when the parent ended before this call.
     """
     global _watching
     if _watching:
         return
     _watching = True
-    ppid = os.getppid()
+    ppid = os.getppid() if parent is None else parent
+    if os.getppid() != ppid:  # the parent ended while this process started
+        os._exit(1)
     if _spawned_by_main_thread(ppid):
         _set_parent_death_signal()
     threading.Thread(
@@ -99,14 +114,21 @@ def die_with_parent() -> None:
         os._exit(1)
 
 
-def init_worker() -> None:
+def init_worker(parent: int | None = None) -> None:
     """Set up a worker process (the initializer of a pool's processes).
 
     The worker dies with its parent (:func:`die_with_parent`), OpenMP does not spin while
     it waits, and torch uses one thread per process (the workers share the cores, and the
     small per-step tensors of training gain nothing from more).
+
+    Parameters
+    ----------
+    parent
+        The parent's pid, recorded by the parent before it started the worker (a pool's
+        ``initargs``), so that a worker whose parent ended while it started exits; ``None``:
+        the worker's parent now.
     """
-    die_with_parent()
+    die_with_parent(parent)
     os.environ.setdefault("OMP_WAIT_POLICY", "passive")
     import torch
 
@@ -195,7 +217,9 @@ class LocalExecutor(Executor):
     """A pool of ``workers`` processes (``spawn``); with one worker, tasks run in-process,
     one at a time.
 
-    The workers end with this process, even when it is killed (:func:`die_with_parent`).
+    The workers end with this process, even when it is killed, and even while they start:
+    each compares its parent with the pid this process recorded before starting it
+    (:func:`die_with_parent`).
     At most 2 tasks per worker are started at once, so that an interrupt loses little work.
 
     Parameters
@@ -223,7 +247,10 @@ class LocalExecutor(Executor):
             return functools.partial(_run_here, fn)
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=get_context("spawn"), initializer=init_worker
+                self.workers,
+                mp_context=get_context("spawn"),
+                initializer=init_worker,
+                initargs=(os.getpid(),),  # this process, as the workers must find it
             )
         pool = self._pool
         return lambda args: pool.submit(fn, *args)
