@@ -242,7 +242,7 @@ class LineGoal(Scenario):
         return scale * casadi.sqrt(casadi.sumsqr(u) + eps)
 
     def environment(self) -> Any:
-        from stlsynth.scenarios import Environment
+        from stlsynth.environment import Environment
 
         return Environment.of_width(3, 2, 2 if self.flaw == "environment" else 1)
 

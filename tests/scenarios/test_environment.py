@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from stlsynth.environment import Environment, ObjectSet, object_inputs
 from stlsynth.models import DeepSetsClassifier, RNNController
-from stlsynth.scenarios.environment import Environment, ObjectSet, object_inputs
 
 SETS = Environment(
     (ObjectSet("walls", "box", 2), ObjectSet("targets", "point", 3), ObjectSet("rocks", "disc", 1))

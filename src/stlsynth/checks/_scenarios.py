@@ -12,7 +12,8 @@ import torch
 from stlsynth.checks._common import call, calling, differs, fail, named, shape_of, show, worst
 from stlsynth.checks._systems import check_system
 from stlsynth.data import Instances
-from stlsynth.scenarios import Environment, Scenario
+from stlsynth.environment import Environment
+from stlsynth.scenarios import Scenario
 from stlsynth.stl import (
     Exact,
     Formula,

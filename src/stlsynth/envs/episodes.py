@@ -14,9 +14,10 @@ import torch
 from stlsynth.builtin_configs import resolve_config
 from stlsynth.config import ExperimentConfig, ScenarioConfig, load_config
 from stlsynth.data import Instances
+from stlsynth.environment import Environment
 from stlsynth.errors import ConfigError, SignalError
 from stlsynth.evaluate import score
-from stlsynth.scenarios import Environment, Scenario
+from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Formula, robustness
 from stlsynth.validation import check_fields
 

@@ -25,7 +25,7 @@ from stlsynth.models.controller import EnvironmentRNN, rnn_arguments
 from stlsynth.models.deepsets import DeepSetsClassifier
 
 if TYPE_CHECKING:
-    from stlsynth.scenarios.environment import Environment
+    from stlsynth.environment import Environment
     from stlsynth.systems import System
     from stlsynth.training import ControllerOptions
 

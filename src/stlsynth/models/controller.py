@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING, Any, final
 import torch
 from torch import nn
 
+from stlsynth.environment import Environment, object_inputs
 from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
-from stlsynth.scenarios.environment import Environment, object_inputs
 
 if TYPE_CHECKING:
     from stlsynth.systems import System
@@ -38,7 +38,7 @@ def rnn_arguments(
         ``hidden`` and ``cell`` are read.
     environment
         The scenario's environment schema, or the width of one set of obstacles
-        (:meth:`~stlsynth.scenarios.environment.Environment.of_width`).
+        (:meth:`~stlsynth.environment.Environment.of_width`).
 
     Returns
     -------
@@ -149,7 +149,7 @@ class EnvironmentRNN:
         -------
         list of torch.Tensor
             One (B, count, size) per set of the environment
-            (:func:`~stlsynth.scenarios.environment.object_inputs`): for discs the offset
+            (:func:`~stlsynth.environment.object_inputs`): for discs the offset
             of each centre from the position, the radius, the clearance, then with a
             ``heading_dim`` the offset in the body frame (ahead, left).
         """
@@ -222,7 +222,7 @@ class RNNController(EnvironmentRNN, Controller):
 
     ``e_k = [sum_{j in S} phi_S(z_j)]_S`` encodes the environment relative to the current
     position: for each object set ``S`` of the scenario's environment schema
-    (:class:`~stlsynth.scenarios.environment.Environment`) a sum over its objects (so the
+    (:class:`~stlsynth.environment.Environment`) a sum over its objects (so the
     controller is invariant to their order within a set), the sums side by side. Without it
     the controller could not avoid obstacles it was never told about. Per disc,
     ``z_j = [c_j - p_k, r_j, ||c_j - p_k|| - r_j]`` (offset, radius, clearance), and with a
@@ -255,7 +255,7 @@ class RNNController(EnvironmentRNN, Controller):
         ``None``.
     environment
         The environment schema as
-        :meth:`~stlsynth.scenarios.environment.Environment.describe` gives it (overrides
+        :meth:`~stlsynth.environment.Environment.describe` gives it (overrides
         ``n_param``).
     """
 
@@ -296,7 +296,7 @@ class RNNController(EnvironmentRNN, Controller):
             ``hidden``, ``cell`` and ``seed`` are read.
         environment
             The scenario's environment schema, or the width of one set of obstacles
-            (:meth:`~stlsynth.scenarios.environment.Environment.of_width`).
+            (:meth:`~stlsynth.environment.Environment.of_width`).
 
         Returns
         -------

@@ -8,8 +8,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from stlsynth.environment import Environment
 from stlsynth.models.base import Model
-from stlsynth.scenarios.environment import Environment
 
 __all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "mlp"]
 
@@ -94,7 +94,7 @@ class DeepSetsClassifier(Model):
         Hidden layer sizes of NN_A (paper: 2 x 128) and NN_B (2 x 64).
     environment
         The environment schema as
-        :meth:`~stlsynth.scenarios.environment.Environment.describe` gives it (overrides
+        :meth:`~stlsynth.environment.Environment.describe` gives it (overrides
         ``n_param``).
     """
 

@@ -23,24 +23,19 @@ from typing import Any
 from stlsynth.errors import ConfigError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import SAMPLING_CHECK, Scenario, check_sampling
-from stlsynth.scenarios.environment import KINDS, Environment, ObjectSet, object_inputs
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
 from stlsynth.scenarios.task import SYSTEMS, ObjectSampler, Task
 
 __all__ = [
-    "KINDS",
     "SAMPLING_CHECK",
     "SCENARIOS",
     "SYSTEMS",
-    "Environment",
     "ObjectSampler",
-    "ObjectSet",
     "ReachViaTransit",
     "Scenario",
     "Task",
     "check_sampling",
     "make_scenario",
-    "object_inputs",
     "register_scenario",
     "scenario_class",
 ]

@@ -11,8 +11,8 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances, instance_rng
+from stlsynth.environment import Environment
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios.environment import Environment
 from stlsynth.stl import Formula
 from stlsynth.systems import System
 

@@ -22,7 +22,7 @@ sampler and a specification over their names (``[scenario] name = "task"``).
 A predicate name in ``spec`` is a region, one object (``obstacles1``: the set's name and
 the object's number) or a whole set (``obstacles``: inside any of its objects). Each object
 set is one set of the environment schema
-(:class:`~stlsynth.scenarios.environment.Environment`).
+(:class:`~stlsynth.environment.Environment`).
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances
+from stlsynth.environment import Environment, ObjectSet
 from stlsynth.errors import ConfigError, SpecError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import Scenario
-from stlsynth.scenarios.environment import Environment, ObjectSet
 from stlsynth.stl import Always, And, AnyOf, Box, Circle, Formula, Not, Or, Predicate, parse
 from stlsynth.stl.formula import RESERVED_NAMES
 from stlsynth.systems import DoubleIntegrator, System, Unicycle, Vehicle

@@ -12,9 +12,9 @@ import numpy as np
 import torch
 
 from stlsynth.data import instance_rng
+from stlsynth.environment import Environment
 from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
-from stlsynth.scenarios.environment import Environment
 from stlsynth.training.checkpointing import Checkpointing
 from stlsynth.training.device import torch_threads
 from stlsynth.training.loop import BestEpoch, check_loss, train_epochs
