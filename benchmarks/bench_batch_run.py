@@ -24,6 +24,7 @@ import torch
 from stlsynth.checkpoints import load_module
 from stlsynth.config import load_config
 from stlsynth.models import RNNController, rollout
+from stlsynth.scenarios import build_scenario
 from stlsynth.stl import robustness
 from stlsynth.training import fit_controller
 
@@ -60,7 +61,7 @@ def main() -> None:
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     options = config.train.controller
     epochs = args.epochs or options.epochs
     n = len(args.batch)

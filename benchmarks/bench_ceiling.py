@@ -24,6 +24,7 @@ import numpy as np
 
 from stlsynth.config import load_config
 from stlsynth.data import Instances
+from stlsynth.scenarios import build_scenario
 from stlsynth.trajopt.run import make_solver, solve_instances
 
 
@@ -34,7 +35,7 @@ def main() -> None:
     args = parser.parse_args()
     run = Path(args.run)
     config = load_config(run / "config.toml")
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     rollouts = np.load(run / "evaluate.npz")
     policies = sorted(k[: -len(".robustness")] for k in rollouts.files if k.endswith(".robustness"))
     rho = np.stack([rollouts[f"{p}.robustness"] for p in policies], 1)

@@ -43,6 +43,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from stlsynth.scenarios import build_scenario
+
 ROOT = Path(__file__).resolve().parents[1]
 RL_ALGORITHMS = ("ppo", "sac")
 
@@ -147,7 +149,7 @@ def stlsynth_rows(name: str, folder: Path, test: Any, n_timed: int) -> list[dict
 
     rundir = RunDir(folder)
     config = load_config(rundir.config)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     metrics = EvaluateResult.from_json(rundir.read_json(rundir.summary("evaluate"))).metrics
     best = max(metrics, key=lambda k: (metrics[k].accuracy, metrics[k].mean_robustness))
     chosen = policies(config, rundir, scenario)
@@ -311,7 +313,7 @@ def scenario_rows(name: str, args: argparse.Namespace) -> list[dict]:
 
     folder = args.run.get(name)
     config = load_config(RunDir(folder).config if folder else resolve_config(name))
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     n_test = args.n_test if args.n_test is not None else config.evaluate.n_test
     test = scenario.instances(config.evaluate.seed, "test", range(n_test))
     rows = stlsynth_rows(name, folder, test, args.n_timed) if folder else []

@@ -34,13 +34,14 @@ from stlsynth.config import ExperimentConfig, dump_config, load_config, stage_ke
 from stlsynth.data import OptimalSet, atomic_write_text
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Controller
+from stlsynth.options import IpoptOptions
 from stlsynth.resolve import Resolved, ResolveOptions, resolve_unsatisfied
 from stlsynth.rundir import RunDir
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages import PIPELINE, load_policy
 from stlsynth.stages.common import read_optimal
 from stlsynth.stages.policies import policy_keys
-from stlsynth.trajopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt import IpoptSolver
 
 
 def policy_controllers(
@@ -116,7 +117,7 @@ def main() -> None:
     optimal = read_optimal(config, rundir)
     controllers, skipped = policy_controllers(rundir, config, args.policies.split(","))
     options = ResolveOptions(ipopt=config.solve.ipopt, limit=args.limit)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     resolved = resolve_unsatisfied(scenario, optimal, controllers, options)
     line = {"bench": "resolve", "run": str(args.run), "controllers": list(controllers)}
     line |= {k: round(v, 4) if isinstance(v, float) else v for k, v in resolved.summary().items()}

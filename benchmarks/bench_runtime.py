@@ -36,10 +36,10 @@ import numpy as np
 import torch
 
 from stlsynth.models import ClassifierSwitch, DeepSetsClassifier, RNNController
+from stlsynth.options import ControllerOptions
 from stlsynth.runtime import Backup, OnnxRuntime, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import OnlineMonitor, robustness
-from stlsynth.training import ControllerOptions
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
 

@@ -28,6 +28,7 @@ import torch
 
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import load_config
+from stlsynth.scenarios import build_scenario
 from stlsynth.stl import robustness
 from stlsynth.systems import trajectory
 from stlsynth.trajopt.gradient import BatchedSolver
@@ -109,7 +110,7 @@ def _row(name, solver, scenario, x0, params, U, seconds, note=""):
 def bench(name: str) -> list[dict]:
     """Every solver on stlpy's instance of ``name``."""
     config = load_config(config_path(name))
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     x0, params = stlpy_instances()[name]
     rows = []
     result = IpoptSolver(scenario, config.solve.ipopt).solve(x0, params)

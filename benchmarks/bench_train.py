@@ -60,9 +60,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from stlsynth.models import RNNController, rollout
+from stlsynth.options import ControllerOptions
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import Smooth, robustness
-from stlsynth.training import ControllerOptions, fit_controller
+from stlsynth.training import fit_controller
 
 
 def throughput(

@@ -12,10 +12,11 @@ import numpy as np
 
 from stlsynth.cluster import PyclusteringBIC, XMeans, landmark_mds
 from stlsynth.data import instance_rng
+from stlsynth.options import BatchedOptions
 from stlsynth.report import plot_clusters
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.trajopt import to_optimal_set
-from stlsynth.trajopt.gradient import BatchedOptions, BatchedSolver
+from stlsynth.trajopt.gradient import BatchedSolver
 
 
 def main(n: int = 64, iterations: int = 300, out: str = "runs/example") -> dict:

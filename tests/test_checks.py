@@ -25,7 +25,7 @@ from stlsynth.config import load_config
 from stlsynth.data import Instances
 from stlsynth.errors import CheckError, StlsynthError
 from stlsynth.models import KINDS, Controller
-from stlsynth.scenarios import SYSTEMS, Scenario
+from stlsynth.scenarios import SYSTEMS, Scenario, build_scenario
 from stlsynth.stl import Circle, FunctionPredicate, parse
 from stlsynth.systems import DoubleIntegrator, System
 
@@ -58,7 +58,7 @@ def test_every_built_in_system_passes(kind):
 
 @pytest.mark.parametrize("name", config_names())
 def test_every_built_in_configuration_scenario_passes(name):
-    scenario = load_config(config_path(name)).scenario.build()
+    scenario = build_scenario(load_config(config_path(name)).scenario)
     lines = check_scenario(scenario, samples=2)
     assert any("to_casadi agrees" in line for line in lines)
 

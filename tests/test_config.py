@@ -32,10 +32,8 @@ from stlsynth.config import (
     with_overrides,
 )
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import SCENARIOS, ReachViaTransit
-from stlsynth.training import ClassifierOptions, ControllerOptions
-from stlsynth.trajopt import IpoptOptions
-from stlsynth.trajopt.gradient import BatchedOptions
+from stlsynth.options import BatchedOptions, ClassifierOptions, ControllerOptions, IpoptOptions
+from stlsynth.scenarios import SCENARIOS, ReachViaTransit, build_scenario
 from stlsynth.validation import (
     MAX_SEED,
     Box,
@@ -62,7 +60,7 @@ def test_defaults_round_trip_through_toml(tmp_path):
     path.write_text(dump_config(cfg))
     assert load_config(path) == cfg
     assert config_from_dict({}) == ExperimentConfig()
-    assert cfg.scenario.build().horizon == 20
+    assert build_scenario(cfg.scenario).horizon == 20
 
 
 @pytest.mark.parametrize(
@@ -122,7 +120,7 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
     configs = {p.stem: load_config(p) for p in sorted(root.glob("*.toml"))}
     assert {"quick", "paper", "paper_b64"} <= set(configs)
     for name, cfg in configs.items():
-        cfg.scenario.build()
+        build_scenario(cfg.scenario)
         # The shipped experiments state the sampler they use rather than rely on its default.
         assert isinstance(dict(cfg.scenario.options).get("reject_infeasible"), bool), name
         if name.endswith("_unfiltered"):

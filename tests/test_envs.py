@@ -20,6 +20,7 @@ import stlsynth.envs as envs  # noqa: E402
 from stlsynth.builtin_configs import config_names, config_path  # noqa: E402
 from stlsynth.config import load_config  # noqa: E402
 from stlsynth.errors import ConfigError, SignalError  # noqa: E402
+from stlsynth.scenarios import build_scenario  # noqa: E402
 from stlsynth.stl import Exact, robustness  # noqa: E402
 
 NAMES = config_names()
@@ -217,13 +218,13 @@ def test_gymnasium_makes_the_registered_ids_and_their_vector_environments():
 def test_every_source_makes_the_same_environment():
     path = config_path("stlpy_reach_avoid")
     config = load_config(path)
-    sources = [path, str(path), config, config.scenario, config.scenario.build()]
+    sources = [path, str(path), config, config.scenario, build_scenario(config.scenario)]
     first = envs.make("stlpy_reach_avoid").reset(seed=2)[0]
     for source in sources:
         np.testing.assert_array_equal(envs.make(source).reset(seed=2)[0], first)
     env = envs.make(config)
     assert env.n_x == 4 and (env.rows, env.width) == (1, 4)
-    assert env.environment == config.scenario.build().environment()
+    assert env.environment == build_scenario(config.scenario).environment()
 
 
 def test_an_unknown_name_is_one_config_error_naming_it():

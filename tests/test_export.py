@@ -18,8 +18,8 @@ from stlsynth.models import (
     SinglePolicy,
     rollout,
 )
-from stlsynth.scenarios import make_scenario
-from stlsynth.training import ControllerOptions
+from stlsynth.options import ControllerOptions
+from stlsynth.scenarios import build_scenario, make_scenario
 
 ort = pytest.importorskip("onnxruntime")
 export = pytest.importorskip("stlsynth.export")
@@ -171,7 +171,7 @@ def test_a_policy_over_several_object_sets_exports_with_torchs_controls(tmp_path
     from stlsynth.builtin_configs import config_path
     from stlsynth.config import load_config
 
-    scenario = load_config(config_path("stlpy_random_multitarget")).scenario.build()
+    scenario = build_scenario(load_config(config_path("stlpy_random_multitarget")).scenario)
     env = scenario.environment()
     inst = scenario.sample(300, np.random.default_rng(2))
     x0 = torch.as_tensor(inst.x0, dtype=torch.float32)

@@ -15,12 +15,12 @@ from stlsynth.builtin_configs import config_path
 from stlsynth.config import config_from_dict, load_config
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import Controller, RNNController, rollout
+from stlsynth.options import ControllerOptions, ImitationOptions
+from stlsynth.scenarios import build_scenario
 from stlsynth.stl import Box, parse
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.training import (
-    ControllerOptions,
     Demonstrations,
-    ImitationOptions,
     fit_controller,
     imitation_loss,
     imitation_weight,
@@ -145,7 +145,7 @@ def test_a_dagger_budget_of_zero_or_less_is_refused_naming_the_key(budget):
 
 
 def test_dagger_relabels_only_visited_states_within_its_budget():
-    scenario = load_config(config_path("stlpy_reach_avoid")).scenario.build()
+    scenario = build_scenario(load_config(config_path("stlpy_reach_avoid")).scenario)
     options = ControllerOptions(hidden=8)
     model = RNNController.for_system(scenario.system, options, scenario.environment())
     inst = scenario.instances(0, "test", range(6))

@@ -46,6 +46,7 @@ from stlsynth.results import (
     TrainResult,
 )
 from stlsynth.rundir import write_json_artifact, write_npz_artifact
+from stlsynth.scenarios import build_scenario
 
 DATA = Path(__file__).parent / "data" / "report_run"
 
@@ -88,7 +89,7 @@ def _run_folder(path: Path) -> Path:
     ``optimal.npz`` (48, all satisfied in that run); the trajectories are for the figures.
     """
     config = config_from_dict(RUN)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     for name in SUMMARIES:
         write_json_artifact(path, name, json.loads((DATA / name).read_text()))
     n, T = config.solve.n, scenario.horizon
@@ -374,9 +375,8 @@ def test_clusters_classifier_and_split_show_their_numbers():
 
 def test_configuration_shows_the_scenario_the_solutions_and_the_options():
     config = config_from_dict(RUN)
-    text = " ".join(
-        render_configuration(config, config.scenario.build(), SolveSummary(40, 30, 2)).split()
-    )
+    scenario = build_scenario(config.scenario)
+    text = " ".join(render_configuration(config, scenario, SolveSummary(40, 30, 2)).split())
     assert "scenario `reach_via_transit`, horizon T = 25, gamma = 0.01" in text
     assert "40 instances solved with `batched`, 75.0% satisfied" in text
     assert "clustering: `mic` on `landmark_mds` features" in text

@@ -15,10 +15,11 @@ from hypothesis import strategies as st
 from stlsynth.data import OptimalSet
 from stlsynth.errors import ConfigError
 from stlsynth.models import Controller, RNNController
+from stlsynth.options import IpoptOptions
 from stlsynth.resolve import ResolveOptions, resolve_unsatisfied
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.trajopt import IpoptOptions, evaluate_controls
+from stlsynth.trajopt import evaluate_controls
 
 ROLLOUTS_ONLY = ResolveOptions(ipopt=None)
 
@@ -44,7 +45,7 @@ class Replay(Controller, kind="test_resolve.Replay"):
         return {"kind": self.kind}
 
     @classmethod
-    def for_system(cls, system, options, n_param):
+    def for_system(cls, system, options, environment):
         raise NotImplementedError
 
 

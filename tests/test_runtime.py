@@ -18,10 +18,10 @@ from stlsynth.models import (
     SinglePolicy,
     rollout,
 )
+from stlsynth.options import ControllerOptions
 from stlsynth.runtime import SOLVER, Backup, Runtime
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import robustness
-from stlsynth.training import ControllerOptions
 
 SCENARIO = make_scenario("reach_via_transit")
 N = 24

@@ -20,13 +20,12 @@ from stlsynth.models import (
     SimulateSelect,
     rollout,
 )
+from stlsynth.options import ClassifierOptions, ControllerOptions
 from stlsynth.stages import load_policy
 from stlsynth.stl import Box, Exact, parse, robustness
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.training import (
     MAX_ROLLBACKS,
-    ClassifierOptions,
-    ControllerOptions,
     compiles_rollout,
     cpp_compiler,
     fit_classifier,
@@ -485,7 +484,7 @@ def test_fit_controller_refuses_a_controller_without_parameters():
             return {"kind": "Zero"}
 
         @classmethod
-        def for_system(cls, system, options, n_param):
+        def for_system(cls, system, options, environment):
             return cls()
 
     sc = ReachBox()

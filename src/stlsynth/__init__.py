@@ -7,11 +7,14 @@ closed-loop :func:`~stlsynth.models.rollout` in :mod:`stlsynth.models`; training
 :mod:`stlsynth.stages`, their run folder in :mod:`stlsynth.rundir`; the errors bad input
 raises in :mod:`stlsynth.errors`.
 See ``docs/architecture.md`` for how the pieces fit.
+
+Importing the package imports neither torch nor CasADi: :mod:`stlsynth.stl` and
+:func:`run` are imported when first used, so that ``import stlsynth.config`` stays light.
 """
 
+import importlib
 from typing import Any
 
-from stlsynth import stl
 from stlsynth.errors import ConfigError, SignalError, SpecError, StlsynthError
 
 __version__ = "0.1.0"
@@ -28,7 +31,10 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    """:func:`stlsynth.run` is :func:`stlsynth.stages.run`, imported when first used."""
+    """:mod:`stlsynth.stl` and :func:`stlsynth.run` (:func:`stlsynth.stages.run`), imported
+    when first used."""
+    if name == "stl":
+        return importlib.import_module("stlsynth.stl")
     if name == "run":
         from stlsynth.stages import run
 

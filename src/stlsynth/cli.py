@@ -21,7 +21,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from stlsynth.errors import StlsynthError
+from stlsynth.experiment import check_config
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import PIPELINE, Stage
 
 if TYPE_CHECKING:
@@ -96,7 +98,7 @@ def _stage_config(stage: Stage, args: argparse.Namespace) -> ExperimentConfig:
         if argument.overrides and value is not None:
             section, key = argument.overrides.split(".")
             data[section] = {**data.get(section, {}), key: value}
-    return config_from_dict(data)
+    return check_config(config_from_dict(data))
 
 
 def _check_folder(value: str, flag: str) -> None:
@@ -147,7 +149,7 @@ def _run(args: argparse.Namespace) -> int:
 
     _check_folder(args.out, "--out")
     data = with_overrides(read_config_dict(resolve_config(args.config)), args.set)
-    config = config_from_dict(data)
+    config = check_config(config_from_dict(data))
     if args.seeds > 1:
         seeds = stages.run_seeds(
             config, args.out, args.seeds, force=args.force, progress=TqdmProgress
@@ -241,7 +243,7 @@ def _named_scenario(target: str) -> Scenario:
 
     if ":" in target and not Path(target).is_file():
         return _scenario_class(target)
-    return load_config(resolve_config(target)).scenario.build()
+    return build_scenario(load_config(resolve_config(target)).scenario)
 
 
 def _check_scenario(args: argparse.Namespace) -> int:

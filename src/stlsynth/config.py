@@ -38,10 +38,13 @@ import tomli_w
 
 from stlsynth.data import stable_hash
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import Scenario, make_scenario, scenario_class
-from stlsynth.training import ClassifierOptions, ControllerOptions, ImitationOptions, check_device
-from stlsynth.trajopt import IpoptOptions
-from stlsynth.trajopt.gradient import BatchedOptions
+from stlsynth.options import (
+    BatchedOptions,
+    ClassifierOptions,
+    ControllerOptions,
+    ImitationOptions,
+    IpoptOptions,
+)
 from stlsynth.validation import (
     FieldError,
     Interval,
@@ -90,7 +93,9 @@ class ScenarioConfig:
     """Which scenario, and its options (any field of the scenario class).
 
     ``options`` is a sorted tuple of ``(key, value)`` pairs so the config stays hashable.
-    The scenario is built (so its options are checked) when the config is made.
+    The scenario class defines which options there are: the section is checked against it,
+    and the scenario built, by :func:`stlsynth.scenarios.build_scenario` (which
+    :func:`stlsynth.experiment.check_config` calls where an experiment is loaded).
     """
 
     name: str = "reach_via_transit"
@@ -98,27 +103,6 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, "scenario")
-        self.build()
-
-    def build(self) -> Scenario:
-        """The scenario object; raises ConfigError naming a bad option."""
-        cls = scenario_class(self.name)
-        known = sorted(f.name for f in dataclasses.fields(cls))
-        unknown = sorted(k for k, _ in self.options if k not in known)
-        if unknown:
-            raise ConfigError(
-                f"scenario.{_key(unknown[0])}: unknown key (known: {', '.join(known)})"
-            )
-        try:
-            return make_scenario(self.name, **dict(self.options))
-        except FieldError as exc:
-            raise exc.readdressed("scenario") from None
-        except ConfigError as exc:
-            raise ConfigError(
-                str(exc) if str(exc).startswith("scenario") else f"scenario: {exc}"
-            ) from None
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"scenario: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -242,20 +226,6 @@ class ClusterConfig:
             raise FieldError(
                 "k_init", f"must be <= kmax ({self.kmax}), got {self.k_init}", "cluster"
             )
-
-    def check_scenario(self, scenario: Scenario) -> None:
-        """Refuse a specification that makes no choice for ``features = "signature"`` (on
-        one sampled instance): a :class:`FieldError` naming ``cluster.features``."""
-        from stlsynth.cluster import choice_points  # scikit-learn: slow import
-
-        params = scenario.instances(0, "solve", [0]).params[0]
-        if not choice_points(scenario.spec(params), scenario.horizon + 1):
-            problem = (
-                f'is "signature", but the specification {scenario.spec_text()!r} makes no '
-                "choice: it has no disjunction (|) and no set of two or more objects that it "
-                "requires outside a negation"
-            )
-            raise FieldError("features", problem, "cluster")
 
 
 @dataclass(frozen=True)
@@ -427,7 +397,6 @@ class EvaluateConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, "evaluate")
-        check_device(self.device, "evaluate")
         if self.flown > self.n_test:
             problem = f"must be <= n_test ({self.n_test}), got {self.flown}"
             raise FieldError("flown", problem, "evaluate")
@@ -491,24 +460,6 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, None)
-        n_x = self.scenario.build().system.n_x
-        if len(self.evaluate.noise_std) not in (0, n_x):
-            raise FieldError(
-                "noise_std",
-                f"must have 0 or {n_x} entries (one per state component of the scenario), "
-                f"got {len(self.evaluate.noise_std)}",
-                "evaluate",
-            )
-        weights = self.cluster.weights
-        if len(weights) not in (0, n_x):
-            raise FieldError(
-                "weights",
-                f"must have 0 or {n_x} entries (one per state component of the scenario), "
-                f"got {len(weights)}",
-                "cluster",
-            )
-        if self.cluster.features == "signature":
-            self.cluster.check_scenario(self.scenario.build())
 
 
 # ------------------------------------------------------------------------------ parsing

@@ -37,6 +37,7 @@ from torch import Tensor, nn
 
 from stlsynth.errors import StlsynthError
 from stlsynth.models import ClassifierSwitch, Controller, Policy, SinglePolicy
+from stlsynth.scenarios import build_scenario
 
 if TYPE_CHECKING:
     from stlsynth.scenarios import Scenario
@@ -243,7 +244,7 @@ def export_run(run: str | Path, policy: str = "clustered", path: str | Path | No
         stage = {"single": "train", "clustered": "classify", "refined": "refine"}[policy]
         raise StlsynthError(f"{first} does not exist: run the {stage} stage first")
     config = load_config(rundir.config)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     loaded = load_policy(rundir, policy, keys=policy_keys(config))
     n_rows, n_param = scenario.params_shape()
     fixed = n_rows if len(scenario.environment().sets) > 1 else None

@@ -37,6 +37,7 @@ from stlsynth.results import (
     TrainResult,
 )
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 
 if TYPE_CHECKING:
     from stlsynth.config import ExperimentConfig, RefineConfig
@@ -881,7 +882,7 @@ def write_report(config: ExperimentConfig, run_dir: str | Path | RunDir) -> Path
     """
     rundir = RunDir(run_dir)
     results = read_results(rundir, refine=config.refine.enabled)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     draw_figures(config, scenario, rundir)
     animation = ANIMATION if (rundir.path / ANIMATION).is_file() else None
     text = render_report(config, scenario, results, rundir.path.name, animation)

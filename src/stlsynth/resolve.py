@@ -27,8 +27,9 @@ import torch
 from stlsynth.data import OptimalSet
 from stlsynth.errors import ConfigError
 from stlsynth.models import Controller, rollout
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
-from stlsynth.trajopt import IpoptOptions, IpoptSolver, SolveResult, evaluate_controls
+from stlsynth.trajopt import IpoptSolver, SolveResult, evaluate_controls
 from stlsynth.validation import at_least, check_fields, option
 
 __all__ = [

@@ -24,9 +24,10 @@ from stlsynth.models import (
     SinglePolicy,
     rollout,
 )
+from stlsynth.options import ControllerOptions
 from stlsynth.scenarios import make_scenario
 from stlsynth.stl import robustness
-from stlsynth.training import ControllerOptions, fit_controller, imitation_loss
+from stlsynth.training import fit_controller, imitation_loss
 
 SCENARIO = make_scenario("reach_via_transit")
 OPTIONS = ControllerOptions(seed=3, hidden=8, epochs=1, batch_size=8, compile=False)

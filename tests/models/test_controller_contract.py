@@ -28,9 +28,10 @@ from stlsynth.models import (
     SinglePolicy,
     rollout,
 )
+from stlsynth.options import ControllerOptions
 from stlsynth.stl import Box, Smooth, parse, robustness
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.training import ControllerOptions, fit_controller
+from stlsynth.training import fit_controller
 
 
 class LastKStates(Controller):
@@ -46,7 +47,7 @@ class LastKStates(Controller):
         self.net = nn.Sequential(nn.Linear(k * n_x, hidden), nn.Tanh(), nn.Linear(hidden, n_u))
 
     @classmethod
-    def for_system(cls, system, options, n_param):
+    def for_system(cls, system, options, environment):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.seed)
             return cls(system.n_x, system.n_u, system.u_min, system.u_max, hidden=options.hidden)

@@ -12,7 +12,7 @@ import torch
 
 from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import ReachViaTransit, make_scenario
+from stlsynth.scenarios import ReachViaTransit, build_scenario, make_scenario
 from stlsynth.stl import Smooth, parse, robustness, to_casadi
 from stlsynth.systems import trajectory
 
@@ -127,7 +127,7 @@ def test_unsatisfiable_sampler_gives_a_clear_error_in_bounded_time():
 
 
 def test_a_configuration_with_more_obstacles_than_fit_is_refused_naming_the_key():
-    scenario = config_from_dict({"scenario": {"n_obstacles": 500}}).scenario.build()
+    scenario = build_scenario(config_from_dict({"scenario": {"n_obstacles": 500}}).scenario)
     with pytest.raises(ConfigError) as info:
         scenario.sample(1, np.random.default_rng(0))
     message = str(info.value)

@@ -10,7 +10,7 @@ import pytest
 
 from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import SCENARIOS, Task, register_scenario, scenario_class
+from stlsynth.scenarios import SCENARIOS, Task, build_scenario, register_scenario, scenario_class
 
 SPEC = "F[0,10] x[0] > 1.0"
 
@@ -25,7 +25,7 @@ def test_a_registered_scenario_is_found_by_its_name_and_a_taken_name_is_refused(
     register_scenario("test_corridor")(_Corridor)
     assert scenario_class("test_corridor") is _Corridor
     config = config_from_dict({"scenario": {"name": "test_corridor", "horizon": 12}})
-    assert config.scenario.build().horizon == 12
+    assert build_scenario(config.scenario).horizon == 12
     with pytest.raises(ValueError, match="taken by Task"):
         register_scenario("task")(_Corridor)
     with pytest.raises(ValueError, match="not a Scenario class"):

@@ -14,7 +14,7 @@ import torch
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import load_config
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import ReachViaTransit, Task
+from stlsynth.scenarios import ReachViaTransit, Task, build_scenario
 from stlsynth.stl import robustness
 from stlsynth.systems import DoubleIntegrator
 
@@ -29,7 +29,7 @@ STLPY = [
 
 
 def _task(path) -> Task:
-    return load_config(path).scenario.build()
+    return build_scenario(load_config(path).scenario)
 
 
 def _signals(scenario, n, seed):

@@ -14,6 +14,7 @@ from stlsynth.config import config_from_dict, dump_config
 from stlsynth.errors import StlsynthError
 from stlsynth.results import ClusterResult
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import cluster
 from stlsynth.stages.common import read_optimal
 
@@ -95,7 +96,7 @@ def test_signature_clusters_are_the_distinct_signatures_of_the_optimal_trajector
     optimal = read_optimal(cfg, rundir)
     usable = ~optimal.failed
     X = optimal.X[usable]
-    sig = signature(cfg.scenario.build().spec(optimal.params[usable]), X)
+    sig = signature(build_scenario(cfg.scenario).spec(optimal.params[usable]), X)
     with np.load(rundir.clusters) as data:
         labels, features = data["labels"], data["features"]
     # The paper's specification chooses one of two transit regions: one choice point.

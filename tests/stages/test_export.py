@@ -11,6 +11,7 @@ import torch
 
 from stlsynth.config import config_from_dict, stage_key
 from stlsynth.models import rollout
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import classify, cluster, load_policy, train
 
 from .tiny import STLSYNTH, TINY, copy_folder
@@ -37,7 +38,7 @@ def test_cli_export_writes_the_clustered_policy_that_onnxruntime_runs_as_torch_d
     path = trained / "clustered.onnx"
     assert proc.stdout.strip() == str(path)
     cfg = config_from_dict(TINY)
-    scenario = cfg.scenario.build()
+    scenario = build_scenario(cfg.scenario)
     meta = export.read_metadata(path)
     assert meta["config_hash"] == stage_key(cfg, "train") and meta["policy"] == "clustered"
     assert meta["spec"] == scenario.spec_text() and json.loads(meta["horizon"]) == 25

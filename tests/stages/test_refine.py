@@ -16,6 +16,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.models import SinglePolicy, best_controllers, rollout
 from stlsynth.results import RefineResult
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import classify, cluster, evaluate, load_policy, refine, train
 from stlsynth.stl import robustness
 
@@ -53,7 +54,7 @@ def test_refine_stage_relabels_by_the_best_controller(run, tmp_path):
     policy = load_policy(copy, "refined")
     # The last labels are the argmax of the refined controllers' exact robustness,
     # recomputed here one controller at a time.
-    sc = cfg.scenario.build()
+    sc = build_scenario(cfg.scenario)
     inst = sc.instances(cfg.train.seed, "train", range(cfg.train.n_train))
     p = torch.as_tensor(inst.params, dtype=torch.float32)
     with torch.no_grad():

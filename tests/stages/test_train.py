@@ -22,6 +22,7 @@ from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import classify, cluster, load_policy, train, training
 from stlsynth.stages.common import cluster_demonstrations
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
@@ -188,7 +189,7 @@ def test_no_controller_to_train_contacts_no_ray_cluster(tmp_path):
 
 def _job(run, tmp_path, name):
     cfg = config_from_dict(TINY)
-    inst = cfg.scenario.build().instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    inst = build_scenario(cfg.scenario).instances(cfg.train.seed, "train", range(cfg.train.n_train))
     checkpoint = tmp_path / name / "single.safetensors"
     checkpoint.parent.mkdir()
     options = cfg.train.controller
@@ -344,7 +345,7 @@ class LinearFeedback(Controller):
         self.gain = nn.Linear(n_x, n_u)
 
     @classmethod
-    def for_system(cls, system, options, n_param):
+    def for_system(cls, system, options, environment):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.seed)
             return cls(system.n_x, system.n_u, system.u_min, system.u_max)
@@ -502,7 +503,7 @@ def test_the_conditioned_controller_imitates_every_satisfied_optimal_trajectory(
     train.run(cfg, copy)
     staged = load_module(rundir.controller("conditioned"))[0].state_dict()
     # The same training by hand, shown every satisfied optimal trajectory, or none.
-    inst = cfg.scenario.build().instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    inst = build_scenario(cfg.scenario).instances(cfg.train.seed, "train", range(cfg.train.n_train))
     classifier = load_module(rundir.classifier("clustered"))[0]
     every = cluster_demonstrations(optimal, labels)(None)
     assert len(every) == optimal.satisfied.sum()

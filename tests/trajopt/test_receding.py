@@ -10,15 +10,10 @@ import torch
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import load_config
 from stlsynth.errors import SignalError
-from stlsynth.scenarios import Task
+from stlsynth.options import IpoptOptions
+from stlsynth.scenarios import Task, build_scenario
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.trajopt import (
-    IpoptOptions,
-    RecedingOptions,
-    ShrinkingHorizon,
-    plan_open_loop,
-    receding_horizon,
-)
+from stlsynth.trajopt import RecedingOptions, ShrinkingHorizon, plan_open_loop, receding_horizon
 from stlsynth.validation import FieldError
 
 TIGHT = IpoptOptions(tol=1e-10, acceptable_tol=1e-10, max_iter=1000, random_starts=0)
@@ -74,7 +69,7 @@ def test_the_closed_loop_of_a_convex_problem_is_the_open_loop_optimum(convex, co
 
 @pytest.fixture(scope="module")
 def reach_avoid():
-    return load_config(config_path("stlpy_reach_avoid")).scenario.build()
+    return build_scenario(load_config(config_path("stlpy_reach_avoid")).scenario)
 
 
 def test_an_undisturbed_plant_is_never_flown_worse_than_the_plan(reach_avoid):

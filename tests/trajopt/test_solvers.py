@@ -11,11 +11,12 @@ import torch
 
 from stlsynth.data import instance_rng
 from stlsynth.errors import ConfigError
+from stlsynth.options import BatchedOptions, IpoptOptions
 from stlsynth.scenarios import ReachViaTransit
 from stlsynth.stl import robustness
 from stlsynth.systems import trajectory
-from stlsynth.trajopt import IpoptOptions, IpoptSolver
-from stlsynth.trajopt.gradient import BatchedOptions, BatchedSolver, HybridOptions, HybridSolver
+from stlsynth.trajopt import IpoptSolver
+from stlsynth.trajopt.gradient import BatchedSolver, HybridOptions, HybridSolver
 from stlsynth.trajopt.result import StartResult, best_result, evaluate_controls
 from stlsynth.trajopt.run import solve_instances
 

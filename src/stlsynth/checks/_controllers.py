@@ -13,7 +13,7 @@ import torch
 from stlsynth.checkpoints import load_module, save_module
 from stlsynth.checks._common import call, calling, fail, shape_of, show, worst
 from stlsynth.models import KINDS, Controller, rollout
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.systems import System
 
 __all__ = ["DEFAULT_TASK", "check_controller"]
@@ -100,13 +100,13 @@ def _with_system(scenario: Scenario | None) -> tuple[Scenario, System]:
     from stlsynth.config import load_config
 
     if scenario is None:
-        scenario = load_config(config_path(DEFAULT_TASK)).scenario.build()
+        scenario = build_scenario(load_config(config_path(DEFAULT_TASK)).scenario)
     return scenario, scenario.system
 
 
 def _build(cls: type[Controller], name: str, scenario: Scenario, hidden: int, seed: int) -> Any:
     """``cls.for_system`` with small options; an instance of ``cls``."""
-    from stlsynth.training import ControllerOptions
+    from stlsynth.options import ControllerOptions
 
     options = ControllerOptions(hidden=hidden, seed=seed)
     what = f"{name}.for_system"

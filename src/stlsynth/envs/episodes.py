@@ -17,7 +17,7 @@ from stlsynth.data import Instances
 from stlsynth.environment import Environment
 from stlsynth.errors import ConfigError, SignalError
 from stlsynth.evaluate import score
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stl import Exact, Formula, robustness
 from stlsynth.validation import check_fields
 
@@ -123,11 +123,11 @@ def load_scenario(source: Any) -> Scenario:
     if isinstance(source, Scenario):
         return source
     if isinstance(source, ExperimentConfig):
-        return source.scenario.build()
+        return build_scenario(source.scenario)
     if isinstance(source, ScenarioConfig):
-        return source.build()
+        return build_scenario(source)
     if isinstance(source, str | Path):
-        return load_config(resolve_config(source)).scenario.build()
+        return build_scenario(load_config(resolve_config(source)).scenario)
     raise ConfigError(
         "an environment needs a configuration name or file, an ExperimentConfig or a "
         f"Scenario, got {type(source).__name__}"

@@ -14,7 +14,7 @@ Adding a controller is one class::
         def step(self, x, params, state): ...
         def architecture(self): return {"kind": self.kind, ...}
         @classmethod
-        def for_system(cls, system, options, n_param): ...
+        def for_system(cls, system, options, environment): ...
 
 and a configuration trains it by naming it (:func:`controller_class`): its kind, once the
 module defining it is imported, or ``"package.module:MyController"``.
@@ -33,8 +33,9 @@ from torch import nn
 from stlsynth.plugins import concrete_class
 
 if TYPE_CHECKING:
+    from stlsynth.environment import Environment
+    from stlsynth.options import ControllerOptions
     from stlsynth.systems import System
-    from stlsynth.training import ControllerOptions
 
 __all__ = ["KINDS", "Controller", "Model", "controller_class"]
 
@@ -146,7 +147,9 @@ class Controller(Model, abstract=True):
 
     @classmethod
     @abstractmethod
-    def for_system(cls, system: System, options: ControllerOptions, n_param: int) -> Controller:
+    def for_system(
+        cls, system: System, options: ControllerOptions, environment: Environment | int
+    ) -> Controller:
         """A fresh controller of this kind for ``system``, sized and seeded by ``options``.
 
         Parameters
@@ -155,8 +158,10 @@ class Controller(Model, abstract=True):
             Gives ``n_x``, ``n_u`` and the control bounds (and whatever else the kind reads).
         options
             Training options; ``seed`` fixes the initial weights.
-        n_param
-            Parameters per obstacle of the instances it will see.
+        environment
+            The schema of the instances' parameters it will see (a scenario's
+            ``environment()``, as the train stage passes it), or the width of one set of
+            obstacles (:meth:`~stlsynth.environment.Environment.of_width`).
         """
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:

@@ -26,8 +26,8 @@ from stlsynth.models.deepsets import DeepSetsClassifier
 
 if TYPE_CHECKING:
     from stlsynth.environment import Environment
+    from stlsynth.options import ControllerOptions
     from stlsynth.systems import System
-    from stlsynth.training import ControllerOptions
 
 __all__ = ["ModeConditionedController"]
 

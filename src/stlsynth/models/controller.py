@@ -14,8 +14,8 @@ from stlsynth.models.base import Controller
 from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
 
 if TYPE_CHECKING:
+    from stlsynth.options import ControllerOptions
     from stlsynth.systems import System
-    from stlsynth.training import ControllerOptions
 
 __all__ = ["EnvironmentRNN", "RNNController", "rnn_arguments"]
 

@@ -18,13 +18,17 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from importlib import metadata
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stlsynth.errors import ConfigError
 from stlsynth.plugins import concrete_class
 from stlsynth.scenarios.base import SAMPLING_CHECK, Scenario, check_sampling
 from stlsynth.scenarios.reach_via_transit import ReachViaTransit
 from stlsynth.scenarios.task import SYSTEMS, ObjectSampler, Task
+from stlsynth.validation import FieldError, show
+
+if TYPE_CHECKING:
+    from stlsynth.config import ScenarioConfig
 
 __all__ = [
     "SAMPLING_CHECK",
@@ -34,6 +38,7 @@ __all__ = [
     "ReachViaTransit",
     "Scenario",
     "Task",
+    "build_scenario",
     "check_sampling",
     "make_scenario",
     "register_scenario",
@@ -157,3 +162,34 @@ def make_scenario(name: str, **options: Any) -> Scenario:
             f"(known: {', '.join(sorted(known))})"
         )
     return cls(**options)
+
+
+def build_scenario(section: ScenarioConfig) -> Scenario:
+    """The scenario that a configuration's ``[scenario]`` table names, with its options.
+
+    Parameters
+    ----------
+    section
+        The table read (:class:`stlsynth.config.ScenarioConfig`): the scenario's name (see
+        :func:`scenario_class`) and its options, fields of the scenario class.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``scenario.name``, the unknown key or the bad option.
+    """
+    cls = scenario_class(section.name)
+    known = sorted(f.name for f in dataclasses.fields(cls))
+    unknown = sorted(k for k, _ in section.options if k not in known)
+    if unknown:
+        key = show(unknown[0])[1:-1] if isinstance(unknown[0], str) else show(unknown[0])
+        raise ConfigError(f"scenario.{key}: unknown key (known: {', '.join(known)})")
+    try:
+        return cls(**dict(section.options))
+    except FieldError as exc:
+        raise exc.readdressed("scenario") from None
+    except ConfigError as exc:
+        text = str(exc)
+        raise ConfigError(text if text.startswith("scenario") else f"scenario: {text}") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"scenario: {exc}") from None

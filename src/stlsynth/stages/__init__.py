@@ -25,6 +25,7 @@ from types import MappingProxyType
 from typing import Any
 
 from stlsynth.config import ExperimentConfig
+from stlsynth.experiment import check_config
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Argument, Bars, Folder, Stage
 from stlsynth.stages.policies import POLICIES, load_policy
@@ -75,7 +76,7 @@ def run(
     Parameters
     ----------
     config
-        The experiment.
+        The experiment, checked first (:func:`stlsynth.experiment.check_config`).
     out
         The run folder, created if it does not exist.
     force
@@ -88,6 +89,7 @@ def run(
     Mapping
         Stage name to its result, in order (``"report"``: the report's path).
     """
+    check_config(config)
     rundir = RunDir(out)
     results = {s.name: s.run(config, rundir, force=force, progress=progress) for s in PIPELINE}
     return MappingProxyType(results)

@@ -18,8 +18,10 @@ import numpy as np
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet, instance_rng
 from stlsynth.models import DeepSetsClassifier
+from stlsynth.options import ImitationOptions
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
@@ -27,7 +29,6 @@ from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import (
     Demonstrations,
-    ImitationOptions,
     fit_classifier,
     require_demonstrations,
     split_by_cluster,
@@ -68,7 +69,7 @@ def _ablate(
         config, rundir, (optimal.x0, optimal.params, labels), key, force, progress
     )
     cfg = config.train
-    inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
+    inst = build_scenario(config.scenario).instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
     demos = _demonstrations(cfg.controller.imitation, optimal, labels)
     jobs = [
@@ -147,7 +148,7 @@ def _random_classifier(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
+            environment=build_scenario(config.scenario).environment(),
         )
     rundir.write(rundir.log("random-classifier"), log.to_json_lines().encode())
     return model, float(log.final.val_accuracy)

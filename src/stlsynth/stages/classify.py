@@ -10,6 +10,7 @@ from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
 from stlsynth.training import fit_classifier
@@ -46,7 +47,7 @@ def run(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
+            environment=build_scenario(config.scenario).environment(),
         )
     rundir.write(rundir.log("classifier"), log.to_json_lines().encode())
     last = log.final

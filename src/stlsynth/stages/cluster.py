@@ -11,7 +11,7 @@ from stlsynth.errors import StlsynthError
 from stlsynth.report import plot_clusters
 from stlsynth.results import ClusterResult
 from stlsynth.rundir import RunDir, locked
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result, read_optimal
 from stlsynth.stl import Formula
@@ -46,7 +46,7 @@ def run(
     ):
         return done
     optimal = read_optimal(config, rundir)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     usable = ~optimal.failed
     if usable.sum() < 2:
         raise StlsynthError(f"only {int(usable.sum())} usable optimal trajectories: cannot cluster")

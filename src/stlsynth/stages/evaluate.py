@@ -30,7 +30,7 @@ from stlsynth.runtime import (
     fly,
     fly_open_loop,
 )
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, progress_bar
 from stlsynth.stages.common import current_result
 from stlsynth.stages.policies import load_policy, policy_keys
@@ -55,7 +55,7 @@ def run(
         done := current_result(rundir, "evaluate", EvaluateResult, key, rundir.rollouts)
     ):
         return done
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     cfg = config.evaluate
     test = scenario.instances(cfg.seed, "test", range(cfg.n_test))
     chosen = policies(config, rundir, scenario)

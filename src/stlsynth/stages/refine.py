@@ -24,7 +24,7 @@ from stlsynth.errors import StlsynthError
 from stlsynth.models import Controller, DeepSetsClassifier, best_controllers
 from stlsynth.results import RefineResult, RefineRound
 from stlsynth.rundir import RunDir, locked
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, load_trained, require
 from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
@@ -66,7 +66,7 @@ def _refine(
         if done := current_result(rundir, "refine", RefineResult, key):
             return done
     paths = _train_stage_controllers(config, rundir)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
     t0 = time.perf_counter()
     rounds, snapshots, trained = _rounds(config, rundir, scenario, inst, paths, force, progress)
@@ -215,7 +215,7 @@ def _fit_classifier(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
+            environment=build_scenario(config.scenario).environment(),
         )
     rundir.write(rundir.log("refined-classifier"), log.to_json_lines().encode())
     return classifier, log

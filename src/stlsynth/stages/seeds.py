@@ -21,6 +21,7 @@ from pathlib import Path
 
 from stlsynth.config import ExperimentConfig, dump_config
 from stlsynth.data import SHARD_MANIFEST, atomic_write_text
+from stlsynth.experiment import check_config
 from stlsynth.report import table_seeds
 from stlsynth.results import EvaluateResult, SeedsResult
 from stlsynth.rundir import ARRAYS, SUMMARIES, RunDir, locked
@@ -86,6 +87,7 @@ def run_seeds(
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    check_config(config)
     return _run_seeds(config, out, seeds, force, progress)
 
 

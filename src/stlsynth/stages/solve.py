@@ -20,7 +20,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.parallel import Executor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.rundir import RunDir, locked
-from stlsynth.scenarios import check_sampling
+from stlsynth.scenarios import build_scenario, check_sampling
 from stlsynth.stages.base import Argument, Bars, Folder, Stage, progress_bar
 from stlsynth.trajopt.run import solve_shard
 
@@ -69,7 +69,7 @@ def run(
     rundir = RunDir(rundir)
     cfg = config.solve
     # A sampler that cannot always draw an instance is refused before anything is written.
-    check_sampling(config.scenario.build(), cfg.seed)
+    check_sampling(build_scenario(config.scenario), cfg.seed)
     if force and rundir.shards.exists():
         shutil.rmtree(rundir.shards)
     store = ShardStore(

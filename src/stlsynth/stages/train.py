@@ -20,6 +20,7 @@ from stlsynth.data import Instances
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
 from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Argument, Bars, Folder, Stage
 from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import (
@@ -87,7 +88,7 @@ def run(
     path = rundir.classifier("clustered")
     classifier = load_trained(path, DeepSetsClassifier, stage_key(config, "classify"), "classify")
     cfg = config.train
-    inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
+    inst = build_scenario(config.scenario).instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
     key = stage_key(config, "train")
     previous = previous_result(rundir, "train", TrainResult, force=force)

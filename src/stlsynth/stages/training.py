@@ -35,13 +35,14 @@ from stlsynth.models import (
     ModeConditionedController,
     controller_class,
 )
+from stlsynth.options import ControllerOptions
 from stlsynth.parallel import Executor, LocalExecutor, make_executor
 from stlsynth.progress import Progress
 from stlsynth.results import ControllerTraining
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Bars, epoch_callback, progress_bar
 from stlsynth.training import (
-    ControllerOptions,
     Demonstrations,
     best_epoch_path,
     check_compiler,
@@ -117,7 +118,7 @@ def train_controller(
     tuple
         Its row of ``train.json``, and its epoch log as JSON lines.
     """
-    scenario = job.scenario.build()
+    scenario = build_scenario(job.scenario)
     if job.init is not None:
         model = load_module(job.init, kind=Controller)[0]
     elif job.conditioned_on is not None:

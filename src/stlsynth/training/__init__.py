@@ -1,7 +1,8 @@
 """Training: the classifier (Algorithm 2), the per-cluster split (Algorithm 3) and the RNN
 controllers by backpropagation through time (Algorithm 4), with resumable checkpoints.
 
-One concern a module: :mod:`~stlsynth.training.options` (the options and the log),
+One concern a module: :mod:`~stlsynth.training.log` (the log; the options are in
+:mod:`stlsynth.options`),
 :mod:`~stlsynth.training.device` (the device, the C++ compiler, the torch threads),
 :mod:`~stlsynth.training.kernel` (the compiled rollout), :mod:`~stlsynth.training.loop`
 (the epoch loop: resume, rollback, the best epoch, the learning-rate schedule),
@@ -28,31 +29,25 @@ from stlsynth.training.device import (
 )
 from stlsynth.training.imitation import (
     Demonstrations,
-    ImitationOptions,
     imitation_loss,
     imitation_weight,
     relabel,
     require_demonstrations,
 )
 from stlsynth.training.kernel import rollout_kernel
-from stlsynth.training.loop import lr_scale
-from stlsynth.training.options import (
+from stlsynth.training.log import (
     MAX_ROLLBACKS,
     SCORED_INSTANCES,
-    ClassifierOptions,
-    ControllerOptions,
     EpochLog,
     TrainLog,
 )
+from stlsynth.training.loop import lr_scale
 
 __all__ = [
     "MAX_ROLLBACKS",
     "SCORED_INSTANCES",
-    "ClassifierOptions",
-    "ControllerOptions",
     "Demonstrations",
     "EpochLog",
-    "ImitationOptions",
     "TrainLog",
     "best_epoch_path",
     "check_compiler",

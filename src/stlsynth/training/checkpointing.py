@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from stlsynth.checkpoints import save_module
-from stlsynth.training.options import EpochLog
+from stlsynth.training.log import EpochLog
 
 __all__ = [
     "best_epoch_path",

@@ -15,10 +15,11 @@ from stlsynth.data import instance_rng
 from stlsynth.environment import Environment
 from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
+from stlsynth.options import ClassifierOptions
 from stlsynth.training.checkpointing import Checkpointing
 from stlsynth.training.device import torch_threads
+from stlsynth.training.log import EpochLog, TrainLog
 from stlsynth.training.loop import BestEpoch, check_loss, train_epochs
-from stlsynth.training.options import ClassifierOptions, EpochLog, TrainLog
 
 __all__ = [
     "fit_classifier",

@@ -19,9 +19,15 @@ import torch
 from stlsynth.data import instance_rng, load_npz, save_npz
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Controller, rollout
+from stlsynth.options import ControllerOptions
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.training.checkpointing import Checkpointing, demonstrations_path
-from stlsynth.training.device import check_compiler, torch_threads, training_device
+from stlsynth.training.device import (
+    check_compiler,
+    check_device,
+    torch_threads,
+    training_device,
+)
 from stlsynth.training.imitation import (
     Demonstrations,
     imitation_loss,
@@ -30,6 +36,7 @@ from stlsynth.training.imitation import (
     require_demonstrations,
 )
 from stlsynth.training.kernel import training_kernel
+from stlsynth.training.log import SCORED_INSTANCES, EpochLog, TrainLog
 from stlsynth.training.loop import (
     BestEpoch,
     check_loss,
@@ -37,7 +44,6 @@ from stlsynth.training.loop import (
     lr_scale,
     train_epochs,
 )
-from stlsynth.training.options import SCORED_INSTANCES, ControllerOptions, EpochLog, TrainLog
 
 __all__ = [
     "fit_controller",
@@ -221,7 +227,9 @@ def _training_data(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``x0`` and ``params`` as tensors of the model's dtype and device, the model moved to
     the training device first; both checked, and the compiler too
-    (:func:`~stlsynth.training.check_compiler`)."""
+    (:func:`~stlsynth.training.check_compiler`) and the device
+    (:func:`~stlsynth.training.check_device`)."""
+    check_device(options.device, "train")
     check_compiler(options)
     like = next(model.to(training_device(options.device)).parameters(), None)
     if like is None:

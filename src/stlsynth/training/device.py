@@ -16,7 +16,7 @@ import torch
 from stlsynth.validation import FieldError
 
 if TYPE_CHECKING:
-    from stlsynth.training.options import ControllerOptions
+    from stlsynth.options import ControllerOptions
 
 __all__ = [
     "check_compiler",

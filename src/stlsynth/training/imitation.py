@@ -19,59 +19,16 @@ import torch
 
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Controller, rollout
+from stlsynth.options import ImitationOptions
 from stlsynth.stl import Exact, robustness
-from stlsynth.validation import at_least, at_most, check_fields, option, positive
 
 __all__ = [
     "Demonstrations",
-    "ImitationOptions",
     "imitation_loss",
     "imitation_weight",
     "relabel",
     "require_demonstrations",
 ]
-
-
-@dataclass(frozen=True)
-class ImitationOptions:
-    """Imitation of the optimal set (the ``[train.imitation]`` table; off by default, as in
-    the paper).
-
-    Parameters
-    ----------
-    weight
-        The imitation term's weight beside the STL loss at the first epoch (0: no term).
-    anneal_epochs
-        Epochs over which the weight falls linearly to zero (0: it stays at ``weight``).
-    pretrain_passes
-        Passes of behaviour cloning alone over the demonstrations before the first epoch
-        (0: none).
-    dagger_rounds
-        Rounds of relabelling (DAgger) between the passes of cloning, which they split
-        into ``dagger_rounds + 1`` equal parts: in each, the controller is rolled out on
-        demonstrated instances and a solver plans the rest of the horizon from a visited
-        state; the plans join the demonstrations, for the cloning after them and for the
-        imitation term of the epochs (0: none).
-    dagger_solves
-        The budget: solves per round, at most.
-    dagger_seconds
-        The solver's wall-time limit per solve.
-    """
-
-    weight: float = option(0.0, at_least(0), at_most(1e6), omit_default=True)
-    anneal_epochs: float = option(0.0, at_least(0), omit_default=True)
-    pretrain_passes: int = option(0, at_least(0), at_most(100_000), omit_default=True)
-    dagger_rounds: int = option(0, at_least(0), at_most(1000), omit_default=True)
-    dagger_solves: int = option(100, at_least(1), at_most(1_000_000), omit_default=True)
-    dagger_seconds: float = option(1.0, positive(), at_most(1e6), omit_default=True)
-
-    def __post_init__(self) -> None:
-        check_fields(self, "train.imitation")
-
-    @property
-    def enabled(self) -> bool:
-        """Whether the training imitates at all (a weight, passes of cloning, or DAgger)."""
-        return self.weight > 0 or self.pretrain_passes > 0 or self.dagger_rounds > 0
 
 
 def imitation_weight(options: ImitationOptions, epoch: float) -> float:

@@ -10,8 +10,8 @@ from typing import Any
 import torch
 
 from stlsynth.models import Controller, rollout
+from stlsynth.options import ControllerOptions
 from stlsynth.training.device import compiles_rollout
-from stlsynth.training.options import ControllerOptions
 
 __all__ = [
     "rollout_kernel",

@@ -21,8 +21,9 @@ import torch
 from stlsynth.checkpoints import checkpoint_meta, load_module, restore_optimizer, save_module
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import Controller
+from stlsynth.options import ControllerOptions
 from stlsynth.training.checkpointing import Checkpointing, best_epoch_path
-from stlsynth.training.options import MAX_ROLLBACKS, ControllerOptions, EpochLog, TrainLog
+from stlsynth.training.log import MAX_ROLLBACKS, EpochLog, TrainLog
 
 __all__ = [
     "lr_scale",

@@ -1,6 +1,6 @@
 """Solvers of the per-instance optimal-control problem (paper eq. (12))."""
 
-from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt.ipopt import IpoptSolver
 from stlsynth.trajopt.receding import (
     OpenLoopResult,
     RecedingOptions,
@@ -12,7 +12,6 @@ from stlsynth.trajopt.result import SolveResult, StartResult, evaluate_controls,
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
 __all__ = [
-    "IpoptOptions",
     "IpoptSolver",
     "OpenLoopResult",
     "RecedingOptions",

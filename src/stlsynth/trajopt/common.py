@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
 from stlsynth.scenarios import Scenario
 from stlsynth.systems import System
-from stlsynth.validation import FieldError, at_least, between, check_fields, option
 
-__all__ = ["Solver", "StartOptions", "random_controls"]
+__all__ = ["Solver", "random_controls"]
 
 
 class Solver:
@@ -35,51 +33,6 @@ class Solver:
     def __init__(self, scenario: Scenario, options: Any) -> None:
         self.scenario = scenario
         self.options = options
-
-
-@dataclass(frozen=True)
-class StartOptions:
-    """The initial guesses each instance is solved from; the base of the solvers' options.
-
-    Parameters
-    ----------
-    zero_start
-        Start from zero control.
-    heuristic_starts
-        Start from the scenario's homotopy-aware guesses (one per transit region and
-        obstacle side).
-    random_starts
-        Start from this many random controls.
-    random_scale
-        Random starts draw each control uniformly in ``random_scale`` times its range.
-
-    Attributes
-    ----------
-    section
-        Where the options belong, named in errors (``"ipopt"``).
-
-    Raises
-    ------
-    FieldError
-        For a field of the wrong type or out of range, or when no start is enabled.
-    """
-
-    section: ClassVar[str] = "starts"
-
-    zero_start: bool = True
-    heuristic_starts: bool = True
-    random_starts: int = option(1, at_least(0))
-    random_scale: float = option(0.3, between(0, 1, lo_open=True))
-
-    def __post_init__(self) -> None:
-        check_fields(self, self.section)
-        if not (self.zero_start or self.heuristic_starts or self.random_starts):
-            raise FieldError(
-                "",
-                "no starts enabled (zero, heuristic and random are all off)",
-                self.section,
-                colon=True,
-            )
 
 
 def random_controls(

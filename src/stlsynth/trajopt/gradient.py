@@ -13,58 +13,20 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
 
 import numpy as np
 import torch
 
+from stlsynth.options import BatchedOptions, IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Exact, Smooth, robustness
 from stlsynth.systems import trajectory
-from stlsynth.trajopt.common import Solver, StartOptions, random_controls
-from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt.common import Solver, random_controls
+from stlsynth.trajopt.ipopt import IpoptSolver
 from stlsynth.trajopt.result import SolveResult, StartResult, best_result, failed_result
-from stlsynth.validation import at_least, at_most, check_fields, option, positive
+from stlsynth.validation import at_least, check_fields, option
 
-__all__ = ["BatchedOptions", "BatchedSolver", "HybridOptions", "HybridSolver", "Screening"]
-
-
-@dataclass(frozen=True)
-class BatchedOptions(StartOptions):
-    """Options of :class:`BatchedSolver`.
-
-    The starts are those of :class:`~stlsynth.trajopt.common.StartOptions`, with two random
-    starts by default; every heuristic guess the scenario keeps is used.
-
-    Parameters
-    ----------
-    iterations
-        Adam steps.
-    lr
-        Adam's learning rate on controls normalised to ``[-1, 1]``; cosine-decayed to 0.
-    temperature_start, temperature_end
-        Geometric annealing of the smooth robustness' temperature.
-    control_eps
-        ``eps`` under the square root of the control cost.
-    check_every
-        Exact objective evaluated every this many steps to keep each row's best.
-    chunk
-        Instances optimised together (each with all its starts).
-    dtype
-        ``"float32"`` (fast) or ``"float64"``; results are always re-scored in float64.
-    """
-
-    iterations: int = option(1000, at_least(1))
-    lr: float = option(0.05, positive(), at_most(1e6))
-    temperature_start: float = option(3.0, positive(), at_most(1e6))
-    temperature_end: float = option(30.0, positive(), at_most(1e6))
-    control_eps: float = option(1e-4, positive(), at_most(1.0))
-    random_starts: int = option(2, at_least(0))
-    check_every: int = option(25, at_least(1))
-    chunk: int = option(256, at_least(1))
-    dtype: Literal["float32", "float64"] = "float32"
-
-    section: ClassVar[str] = "batched"
+__all__ = ["BatchedSolver", "HybridOptions", "HybridSolver", "Screening"]
 
 
 @dataclass(frozen=True)

@@ -17,56 +17,22 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any
 
 import casadi
 import numpy as np
 import torch
 
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
 from stlsynth.stl.casadi import robustness_tree
 from stlsynth.systems import System, trajectory
-from stlsynth.trajopt.common import Solver, StartOptions, random_controls
+from stlsynth.trajopt.common import Solver, random_controls
 from stlsynth.trajopt.epigraph import build_epigraph
 from stlsynth.trajopt.result import SolveResult, StartResult, best_result, error_status
-from stlsynth.validation import MAX_C_INT, at_least, at_most, option, positive
 
-__all__ = ["IpoptOptions", "IpoptSolver", "Nlp", "ipopt_settings"]
-
-
-@dataclass(frozen=True)
-class IpoptOptions(StartOptions):
-    """Options of :class:`IpoptSolver`.
-
-    The starts are those of :class:`~stlsynth.trajopt.common.StartOptions`, at most
-    ``max_starts`` of them.
-
-    Parameters
-    ----------
-    formulation
-        ``"smooth"`` (log-sum-exp robustness in the objective) or ``"epigraph"`` (maximise a
-        variable ``r`` under an exact, smooth encoding of ``r <= rho``; see
-        :mod:`stlsynth.trajopt.epigraph`).
-    temperature
-        Log-sum-exp temperature of the smooth robustness in the objective.
-    control_eps
-        ``eps`` under the square root of the control cost (its gradient at ``u = 0``).
-    max_iter, tol, acceptable_tol
-        IPOPT's iteration limit and tolerances.
-    max_starts
-        At most this many starts per instance (heuristic ones first, then zero, then random).
-    """
-
-    formulation: Literal["smooth", "epigraph"] = "smooth"
-    temperature: float = option(10.0, positive(), at_most(1e6))
-    control_eps: float = option(1e-4, positive(), at_most(1.0))
-    max_iter: int = option(500, at_least(1), at_most(MAX_C_INT))
-    tol: float = option(1e-6, positive(), at_most(1.0))
-    acceptable_tol: float = option(1e-4, positive(), at_most(1.0))
-    max_starts: int = option(12, at_least(1))
-
-    section: ClassVar[str] = "ipopt"
+__all__ = ["IpoptSolver", "Nlp", "ipopt_settings"]
 
 
 @dataclass(frozen=True)

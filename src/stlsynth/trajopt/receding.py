@@ -22,10 +22,11 @@ import torch
 
 from stlsynth.data import Instances, instance_rng
 from stlsynth.errors import SignalError
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Formula, robustness
 from stlsynth.systems import trajectory
-from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt.ipopt import IpoptSolver
 from stlsynth.trajopt.result import evaluate_controls
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 from stlsynth.validation import at_most, check_fields, option, positive

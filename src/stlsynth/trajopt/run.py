@@ -10,7 +10,7 @@ import numpy as np
 
 from stlsynth.data import Instances, OptimalSet, instance_rng
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios import Scenario
+from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.trajopt.common import Solver
 from stlsynth.trajopt.gradient import BatchedSolver, HybridOptions, HybridSolver
 from stlsynth.trajopt.ipopt import IpoptSolver
@@ -71,7 +71,7 @@ def solve_instances(
 def _cached(scenario_config: Any, solve_config: Any) -> tuple[Scenario, Any]:
     # One solver per process and configuration, so each process builds its CasADi NLP once
     # rather than once per shard.
-    scenario = scenario_config.build()
+    scenario = build_scenario(scenario_config)
     return scenario, make_solver(scenario, solve_config)
 
 

@@ -20,9 +20,10 @@ import casadi
 import numpy as np
 import torch
 
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
-from stlsynth.trajopt.ipopt import IpoptOptions, ipopt_settings
+from stlsynth.trajopt.ipopt import ipopt_settings
 
 __all__ = ["ShrinkingHorizon", "ShrinkingSolution"]
 
