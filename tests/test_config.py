@@ -27,11 +27,11 @@ from stlsynth.config import (
     ScenarioConfig,
     config_from_dict,
     dump_config,
-    load_config,
     table_keys,
     with_overrides,
 )
 from stlsynth.errors import ConfigError
+from stlsynth.experiment import check_config, load_experiment
 from stlsynth.options import BatchedOptions, ClassifierOptions, ControllerOptions, IpoptOptions
 from stlsynth.scenarios import SCENARIOS, ReachViaTransit, build_scenario
 from stlsynth.validation import (
@@ -52,14 +52,20 @@ from stlsynth.validation import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def checked_config(data: dict[str, Any]) -> ExperimentConfig:
+    """``data`` as the command line reads it: the schema (:func:`config_from_dict`), then
+    the experiment against its scenario and this machine (:func:`check_config`)."""
+    return check_config(config_from_dict(data))
+
+
 def test_defaults_round_trip_through_toml(tmp_path):
-    cfg = config_from_dict(
+    cfg = checked_config(
         {"scenario": {"horizon": 20, "goal": [[6, 14], [10, 16]]}, "refine": {"enabled": True}}
     )
     path = tmp_path / "c.toml"
     path.write_text(dump_config(cfg))
-    assert load_config(path) == cfg
-    assert config_from_dict({}) == ExperimentConfig()
+    assert load_experiment(path) == cfg
+    assert checked_config({}) == ExperimentConfig()
     assert build_scenario(cfg.scenario).horizon == 20
 
 
@@ -103,21 +109,21 @@ def test_defaults_round_trip_through_toml(tmp_path):
 )
 def test_bad_values_name_the_key(data, match):
     with pytest.raises(ConfigError, match=match):
-        config_from_dict(data)
+        checked_config(data)
 
 
 def test_missing_and_malformed_files(tmp_path):
     with pytest.raises(ConfigError, match="does not exist"):
-        load_config(tmp_path / "nope.toml")
+        load_experiment(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[solve\nn = 3")
     with pytest.raises(ConfigError, match=r"bad\.toml"):
-        load_config(bad)
+        load_experiment(bad)
 
 
 def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
     root = ROOT / "configs"
-    configs = {p.stem: load_config(p) for p in sorted(root.glob("*.toml"))}
+    configs = {p.stem: load_experiment(p) for p in sorted(root.glob("*.toml"))}
     assert {"quick", "paper", "paper_b64"} <= set(configs)
     for name, cfg in configs.items():
         build_scenario(cfg.scenario)
@@ -170,8 +176,10 @@ SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fas
 }
 
 
-def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_solver_classifier_training():
-    fast, b64 = (load_config(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64"))
+def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_the_solver_and_training():
+    fast, b64 = (
+        load_experiment(ROOT / "configs" / f"{n}.toml") for n in ("paper_fast", "paper_b64")
+    )
     assert fast.solve.solver == "hybrid" and fast.train.controller.compile
     assert (fast.solve.n, fast.solve.seed, fast.solve.ipopt) == (1000, 0, b64.solve.ipopt)
     assert (b64.solve.n, b64.solve.seed) == (1000, 0)
@@ -192,33 +200,33 @@ def test_shipped_configs_train_the_controllers_they_trained_before_the_nesting()
     assert {p.stem.removesuffix("_unfiltered") for p in paths} == set(SHIPPED_CONTROLLERS)
     for path in paths:
         name = path.stem.removesuffix("_unfiltered")
-        train = load_config(path).train
+        train = load_experiment(path).train
         assert train.controller == SHIPPED_CONTROLLERS[name], path.name
         assert train.n_train == SHIPPED_N_TRAIN[name] and not train.init_from_single
         assert train.controller.cell == "lstm" and train.controller.seed == 0
 
 
 def test_train_table_holds_the_controller_options_beside_its_own_keys(tmp_path):
-    cfg = config_from_dict({"train": {"n_train": 5, "epochs": 3, "hidden": 8, "workers": 2}})
+    cfg = checked_config({"train": {"n_train": 5, "epochs": 3, "hidden": 8, "workers": 2}})
     assert cfg.train.controller == ControllerOptions(epochs=3, hidden=8)
     assert (cfg.train.n_train, cfg.train.workers) == (5, 2)
     written = tomllib.loads(dump_config(cfg))["train"]
     assert written["epochs"] == 3 and written["hidden"] == 8 and "controller" not in written
     path = tmp_path / "c.toml"
     path.write_text(dump_config(cfg))
-    assert load_config(path) == cfg
+    assert load_experiment(path) == cfg
 
 
 def test_a_controller_table_under_train_is_an_unknown_key():
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"train": {"controller": {"epochs": 3}}})
+        checked_config({"train": {"controller": {"epochs": 3}}})
     assert str(info.value).startswith(
         "train.controller: unknown key (known: adam_beta2, batch_size, cell,"
     )
 
 
 def test_finetune_options_are_the_controller_options_with_the_finetuning_fields():
-    train = config_from_dict(
+    train = checked_config(
         {"train": {"lr_schedule": "cosine", "warmup_epochs": 2, "finetune_epochs": 4}}
     ).train
     assert train.finetune_options() == ControllerOptions(
@@ -227,7 +235,7 @@ def test_finetune_options_are_the_controller_options_with_the_finetuning_fields(
 
 
 def test_a_train_config_pickles_for_the_worker_processes():
-    train = config_from_dict({"train": {"epochs": 7, "seed": 3}}).train
+    train = checked_config({"train": {"epochs": 7, "seed": 3}}).train
     assert pickle.loads(pickle.dumps(train)) == train
     assert (train.controller.epochs, train.seed) == (7, 3)
     with pytest.raises(AttributeError, match="no attribute 'epochs'"):
@@ -268,7 +276,7 @@ def test_every_string_key_with_a_closed_set_of_values_is_a_literal_checked_at_lo
             "cluster.criterion"} <= {".".join(p) for p, _ in literals}  # fmt: skip
     for path, tp in literals:
         with pytest.raises(ConfigError) as info:
-            config_from_dict(_nest(path, "no-such-choice"))
+            checked_config(_nest(path, "no-such-choice"))
         choices = typing.get_args(tp)
         assert str(info.value).startswith(f"{'.'.join(path)} must be {choices[0]}")
         assert str(info.value).endswith("got 'no-such-choice'")
@@ -299,7 +307,7 @@ def _write(tmp_path: Path, text: str | bytes, name: str = "c.toml") -> Path:
 )
 def test_a_value_of_the_wrong_nesting_is_refused_naming_it(tmp_path, text, message):
     with pytest.raises(ConfigError) as info:
-        load_config(_write(tmp_path, text))
+        load_experiment(_write(tmp_path, text))
     assert str(info.value) == message
 
 
@@ -313,45 +321,45 @@ def test_a_value_of_the_wrong_nesting_is_refused_naming_it(tmp_path, text, messa
 )
 def test_unknown_keys_with_control_characters_are_named_on_one_line(data, message):
     with pytest.raises(ConfigError) as info:
-        config_from_dict(data)
+        checked_config(data)
     assert str(info.value).startswith(message) and "\n" not in str(info.value)
 
 
 def test_non_utf8_config_file_is_refused_in_one_line(tmp_path):
     path = _write(tmp_path, b"[solve]\nn = 3 # caf\xe9\n")
     with pytest.raises(ConfigError, match=r"c\.toml: not UTF-8 text \(invalid byte at offset 19\)"):
-        load_config(path)
+        load_experiment(path)
 
 
 def test_config_file_with_a_byte_order_mark_loads(tmp_path):
-    assert load_config(_write(tmp_path, b"\xef\xbb\xbf[solve]\nn = 3\n")).solve.n == 3
+    assert load_experiment(_write(tmp_path, b"\xef\xbb\xbf[solve]\nn = 3\n")).solve.n == 3
 
 
 def test_config_nested_deeper_than_the_limit_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
-        load_config(_write(tmp_path, "[scenario]\ngoal = " + "[" * 3000 + "]" * 3000 + "\n"))
+        load_experiment(_write(tmp_path, "[scenario]\ngoal = " + "[" * 3000 + "]" * 3000 + "\n"))
     with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
-        load_config(_write(tmp_path, "[scenario]\ngoal = " + "[" * 20 + "]" * 20 + "\n"))
+        load_experiment(_write(tmp_path, "[scenario]\ngoal = " + "[" * 20 + "]" * 20 + "\n"))
     with pytest.raises(ConfigError, match="nested deeper than 16 levels"):
-        config_from_dict({"solve": {"n": [[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]}})
+        checked_config({"solve": {"n": [[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]}})
 
 
 @pytest.mark.parametrize("section", ["solve", "cluster", "classify", "train", "evaluate"])
 def test_negative_and_too_large_seeds_are_refused_in_every_section(section):
     with pytest.raises(ConfigError) as info:
-        config_from_dict({section: {"seed": -1}})
+        checked_config({section: {"seed": -1}})
     assert str(info.value) == f"{section}.seed must be >= 0, got -1"
     with pytest.raises(ConfigError, match=rf"^{section}\.seed must be <= 4294967295"):
-        config_from_dict({section: {"seed": MAX_SEED + 1}})
-    assert getattr(config_from_dict({section: {"seed": MAX_SEED}}), section).seed == MAX_SEED
+        checked_config({section: {"seed": MAX_SEED + 1}})
+    assert getattr(checked_config({section: {"seed": MAX_SEED}}), section).seed == MAX_SEED
 
 
 def test_scenario_value_of_the_wrong_type_names_the_key_before_any_comparison():
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"scenario": {"clearance": "x"}})
+        checked_config({"scenario": {"clearance": "x"}})
     assert str(info.value) == "scenario.clearance must be a number, got 'x'"
     with pytest.raises(ConfigError, match=r"^scenario\.obstacle_radius\[1\] must be a number"):
-        config_from_dict({"scenario": {"obstacle_radius": [1.5, "2"]}})
+        checked_config({"scenario": {"obstacle_radius": [1.5, "2"]}})
 
 
 NAN, INF = math.nan, math.inf
@@ -382,7 +390,7 @@ NAN, INF = math.nan, math.inf
 )
 def test_non_finite_numbers_are_refused_naming_the_entry(data, message):
     with pytest.raises(ConfigError) as info:
-        config_from_dict(data)
+        checked_config(data)
     assert str(info.value).startswith(message)
 
 
@@ -426,7 +434,7 @@ def test_non_finite_numbers_are_refused_naming_the_entry(data, message):
 )
 def test_out_of_range_values_are_refused_naming_the_key(data, message):
     with pytest.raises(ConfigError) as info:
-        config_from_dict(data)
+        checked_config(data)
     assert str(info.value).startswith(message)
 
 
@@ -443,7 +451,7 @@ def test_options_built_from_python_raise_value_errors_naming_the_field():
         ),
         (lambda: ReachViaTransit(horizon=True), "horizon must be an integer, got True"),
         (
-            lambda: ScenarioConfig(options=(("gamma", -1),)),
+            lambda: build_scenario(ScenarioConfig(options=(("gamma", -1),))),
             "scenario.gamma must be >= 0, got -1.0",
         ),
     ]
@@ -530,7 +538,7 @@ def test_every_integer_key_declares_a_range_and_every_number_is_finite():
             assert bounds, ".".join(path)
         if _numeric(tp):
             with pytest.raises(ConfigError, match=re.escape(".".join(path))):
-                config_from_dict(_nest(path, _replace_first_number(f.default, math.nan)))
+                checked_config(_nest(path, _replace_first_number(f.default, math.nan)))
 
 
 def _intervals(rules: tuple) -> list[Interval]:
@@ -567,10 +575,10 @@ def test_every_scalar_bound_holds_as_its_message_states(path, tp, f):
             for value, ok in ((bound, not is_open), (beyond, False)):
                 data = _nest(path, value)
                 if ok:
-                    config_from_dict(data)
+                    checked_config(data)
                     continue
                 with pytest.raises(ConfigError) as info:
-                    config_from_dict(data)
+                    checked_config(data)
                 assert str(info.value).startswith(f"{'.'.join(path)} must be {rule.describe()}")
 
 
@@ -685,7 +693,7 @@ def _names_key(message: str, key: str) -> bool:
 def test_every_key_refuses_wrong_values_in_one_line_naming_it(case):
     key, data = case
     with pytest.raises(ConfigError) as info:
-        config_from_dict(data)
+        checked_config(data)
     message = str(info.value)
     assert _names_key(message, key), message
     assert "\n" not in message and len(message) < 400
@@ -769,7 +777,7 @@ def test_cli_solve_refuses_the_probes_config_files_in_one_line(tmp_path, capsys,
 )
 def test_extreme_finite_values_are_refused_at_load_naming_the_key(data, key):
     with pytest.raises(ConfigError, match="^" + re.escape(key) + " must be ") as info:
-        config_from_dict(data)
+        checked_config(data)
     assert "\n" not in str(info.value) and "--" not in str(info.value)
 
 
@@ -828,7 +836,7 @@ def test_cli_set_overrides_the_configuration_that_the_run_folder_records(tmp_pat
     argv = ["solve", "--out", str(out), "--set", "solve.n=2", "--set", "solve.solver=batched"]
     argv += ["--set", "solve.batched.iterations=5", "--set", "solve.workers=1"]
     assert main(argv) == 0
-    recorded = load_config(out / "config.toml")
+    recorded = load_experiment(out / "config.toml")
     assert (recorded.solve.n, recorded.solve.solver) == (2, "batched")
     assert recorded.solve.batched.iterations == 5
     capsys.readouterr()

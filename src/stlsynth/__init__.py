@@ -12,7 +12,6 @@ Importing the package imports neither torch nor CasADi: :mod:`stlsynth.stl` and
 :func:`run` are imported when first used, so that ``import stlsynth.config`` stays light.
 """
 
-import importlib
 from typing import Any
 
 from stlsynth.errors import ConfigError, SignalError, SpecError, StlsynthError
@@ -34,7 +33,9 @@ def __getattr__(name: str) -> Any:
     """:mod:`stlsynth.stl` and :func:`stlsynth.run` (:func:`stlsynth.stages.run`), imported
     when first used."""
     if name == "stl":
-        return importlib.import_module("stlsynth.stl")
+        import stlsynth.stl as stl
+
+        return stl
     if name == "run":
         from stlsynth.stages import run
 

@@ -5,10 +5,13 @@ A configuration file has one table per stage (``[scenario]``, ``[solve]`` with
 ``[refine]``, ``[evaluate]``). Every key is checked: an unknown key, a value of the wrong
 type, not finite or out of range raises :class:`~stlsynth.errors.ConfigError` of one line
 naming the key, e.g. ``solve.ipopt.max_iter must be >= 1, got 0``. The ranges are declared
-on the fields of the option classes (see :mod:`stlsynth.validation`).
+on the fields of the option classes (see :mod:`stlsynth.validation`), torch-free schemas of
+:mod:`stlsynth.options`: reading a configuration imports neither torch nor the scenarios.
+What depends on the scenario named, the plugins or the machine is checked by
+:func:`stlsynth.experiment.check_config` where an experiment is loaded.
 
 ``[train]`` holds the keys of :class:`TrainConfig` and, beside them, those of its
-``controller`` (:class:`~stlsynth.training.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
+``controller`` (:class:`~stlsynth.options.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
 ...): the options are nested in Python (``config.train.controller.epochs``) and flat in the
 file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, see
 :func:`~stlsynth.validation.nested`).

@@ -64,7 +64,7 @@ class RecedingOptions:
     ------
     FieldError
         For ``step_seconds <= 0`` (``receding.step_seconds must be > 0, ...``) or an
-        ``ipopt`` that is not :class:`~stlsynth.trajopt.IpoptOptions`.
+        ``ipopt`` that is not :class:`~stlsynth.options.IpoptOptions`.
     """
 
     step_seconds: float = option(0.05, positive(), at_most(1e6))
@@ -158,7 +158,7 @@ def plan_open_loop(
     instances
         ``x0`` (B, n_x), ``params`` (B, N_rows, width) and their numbers ``index`` (B,).
     options
-        The solver's options (default :class:`~stlsynth.trajopt.IpoptOptions`).
+        The solver's options (default :class:`~stlsynth.options.IpoptOptions`).
     seed
         Instance ``i``'s random starts come from ``instance_rng(seed, "solve-starts",
         index[i])``.

@@ -51,7 +51,7 @@ class ShrinkingHorizon:
         IPOPT's wall-time limit per solve; it returns its last iterate when the time is up.
     options
         The objective's temperature and control ``eps``, and IPOPT's iteration limit and
-        tolerances (default :class:`~stlsynth.trajopt.IpoptOptions`).
+        tolerances (default :class:`~stlsynth.options.IpoptOptions`).
     """
 
     def __init__(self, scenario: Scenario, seconds: float, options: IpoptOptions | None = None):
