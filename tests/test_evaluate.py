@@ -114,9 +114,10 @@ def test_simulate_select_scores_the_best_of_its_controllers():
 def test_an_evaluation_on_cuda_without_one_is_one_line_naming_the_key():
     from stlsynth.config import config_from_dict
     from stlsynth.errors import ConfigError
+    from stlsynth.experiment import check_config
 
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"evaluate": {"device": "cuda"}})
+        check_config(config_from_dict({"evaluate": {"device": "cuda"}}))
     assert str(info.value).startswith("evaluate.device: is 'cuda' but torch sees no CUDA")
 
 

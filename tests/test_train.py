@@ -545,9 +545,10 @@ def test_training_refuses_a_non_finite_loss_before_saving_it(tmp_path):
 def test_a_cuda_device_without_one_is_one_line_naming_the_key():
     from stlsynth.config import config_from_dict
     from stlsynth.errors import ConfigError
+    from stlsynth.experiment import check_config
 
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"train": {"device": "cuda"}})
+        check_config(config_from_dict({"train": {"device": "cuda"}}))
     assert str(info.value).startswith("train.device: is 'cuda' but torch sees no CUDA device")
     assert "\n" not in str(info.value)
 

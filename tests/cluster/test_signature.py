@@ -24,6 +24,7 @@ from stlsynth.cluster import (
 )
 from stlsynth.config import config_from_dict, read_config_dict, with_overrides
 from stlsynth.errors import ConfigError
+from stlsynth.experiment import check_config
 from stlsynth.stl import AnyOf, Box, parse
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -213,7 +214,7 @@ def test_the_signature_feature_needs_a_specification_with_a_choice(tmp_path):
     data = read_config_dict(ROOT / "configs" / "stlpy_reach_avoid.toml")
     bad = with_overrides(data, ["cluster.features=signature"])
     with pytest.raises(ConfigError, match=r'^cluster\.features is "signature", but'):
-        config_from_dict(bad)
+        check_config(config_from_dict(bad))
     # The command line says so in one line and exits 2 before it writes anything.
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "stlsynth", "run", "--config", "stlpy_reach_avoid"]

@@ -14,6 +14,7 @@ import torch
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import load_config
 from stlsynth.errors import ConfigError
+from stlsynth.experiment import load_experiment
 from stlsynth.scenarios import ReachViaTransit, Task, build_scenario
 from stlsynth.stl import robustness
 from stlsynth.systems import DoubleIntegrator
@@ -260,7 +261,7 @@ def test_bad_tasks_are_one_line_naming_the_key(tmp_path, change, message):
     path = tmp_path / "bad.toml"
     path.write_text(_config_text(**change))
     with pytest.raises(ConfigError) as err:
-        load_config(path)
+        load_experiment(path)
     text = str(err.value)
     assert message in text and "\n" not in text
 
@@ -386,7 +387,7 @@ def test_wrong_types_and_unusable_names_are_one_line_naming_the_key(options, mes
 
     scenario = {"name": "task", "specification": "F[0,5] x[0] > 1", **options}
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"scenario": scenario})
+        build_scenario(config_from_dict({"scenario": scenario}).scenario)
     assert message in str(info.value) and "\n" not in str(info.value)
 
 

@@ -12,6 +12,7 @@ import pytest
 import stlsynth.stages
 from stlsynth.config import config_from_dict, stage_key
 from stlsynth.errors import ConfigError
+from stlsynth.experiment import check_config
 from stlsynth.results import EvaluateResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import evaluate, report
@@ -130,7 +131,7 @@ def test_moving_obstacles_and_the_solver_backup_reach_the_rows_the_npz_and_the_r
 )
 def test_bad_flown_settings_are_one_line_naming_the_key(evaluate_section, message):
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"evaluate": evaluate_section})
+        check_config(config_from_dict({"evaluate": evaluate_section}))
     assert str(info.value).startswith(message)
 
 

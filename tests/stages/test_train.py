@@ -20,6 +20,7 @@ from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict, stage_key
 from stlsynth.data import atomic_write_bytes
 from stlsynth.errors import ConfigError, StlsynthError
+from stlsynth.experiment import check_config
 from stlsynth.results import TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.scenarios import build_scenario
@@ -397,7 +398,7 @@ def test_a_configuration_trains_a_controller_class_of_its_own_by_module_path(
 )
 def test_an_unknown_controller_class_is_one_line_naming_the_key(name, message):
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"train": {"controller_class": name}})
+        check_config(config_from_dict({"train": {"controller_class": name}}))
     assert str(info.value).startswith(message) and "\n" not in str(info.value)
 
 
