@@ -20,13 +20,12 @@ from stlsynth.models import (
     SimulateSelect,
     rollout,
 )
+from stlsynth.options import ClassifierOptions, ControllerOptions
 from stlsynth.stages import load_policy
 from stlsynth.stl import Box, Exact, parse, robustness
 from stlsynth.systems import DoubleIntegrator
 from stlsynth.training import (
     MAX_ROLLBACKS,
-    ClassifierOptions,
-    ControllerOptions,
     compiles_rollout,
     cpp_compiler,
     fit_classifier,
@@ -485,7 +484,7 @@ def test_fit_controller_refuses_a_controller_without_parameters():
             return {"kind": "Zero"}
 
         @classmethod
-        def for_system(cls, system, options, n_param):
+        def for_system(cls, system, options, environment):
             return cls()
 
     sc = ReachBox()
@@ -546,9 +545,10 @@ def test_training_refuses_a_non_finite_loss_before_saving_it(tmp_path):
 def test_a_cuda_device_without_one_is_one_line_naming_the_key():
     from stlsynth.config import config_from_dict
     from stlsynth.errors import ConfigError
+    from stlsynth.experiment import check_config
 
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"train": {"device": "cuda"}})
+        check_config(config_from_dict({"train": {"device": "cuda"}}))
     assert str(info.value).startswith("train.device: is 'cuda' but torch sees no CUDA device")
     assert "\n" not in str(info.value)
 

@@ -7,14 +7,15 @@ closed-loop :func:`~stlsynth.models.rollout` in :mod:`stlsynth.models`; training
 :mod:`stlsynth.stages`, their run folder in :mod:`stlsynth.rundir`; the errors bad input
 raises in :mod:`stlsynth.errors`.
 See ``docs/architecture.md`` for how the pieces fit.
+
+Importing the package imports neither torch nor CasADi: :mod:`stlsynth.stl` and
+:func:`run` are imported when first used, so that ``import stlsynth.config`` stays light.
 """
 
 from typing import Any
 
-from stlsynth import stl
 from stlsynth.errors import ConfigError, SignalError, SpecError, StlsynthError
-
-__version__ = "0.1.0"
+from stlsynth.version import __version__
 
 __all__ = [
     "ConfigError",
@@ -28,7 +29,12 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    """:func:`stlsynth.run` is :func:`stlsynth.stages.run`, imported when first used."""
+    """:mod:`stlsynth.stl` and :func:`stlsynth.run` (:func:`stlsynth.stages.run`), imported
+    when first used."""
+    if name == "stl":
+        import stlsynth.stl as stl
+
+        return stl
     if name == "run":
         from stlsynth.stages import run
 

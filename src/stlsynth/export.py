@@ -180,7 +180,7 @@ def to_onnx(
     """
     onnx = _onnx()
 
-    from stlsynth import __version__
+    from stlsynth.version import __version__
     from stlsynth.io import atomic_write_bytes
 
     step = PolicyStep(policy, n_x, n_param).eval()

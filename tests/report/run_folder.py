@@ -12,6 +12,7 @@ import numpy as np
 from stlsynth.config import config_from_dict
 from stlsynth.data import OptimalSet
 from stlsynth.rundir import write_json_artifact, write_npz_artifact
+from stlsynth.scenarios import build_scenario
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "report_run"
 
@@ -54,7 +55,7 @@ def run_folder(path: Path) -> Path:
     ``optimal.npz`` (48, all satisfied in that run); the trajectories are for the figures.
     """
     config = config_from_dict(RUN)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     for name in SUMMARIES:
         write_json_artifact(path, name, json.loads((DATA / name).read_text()))
     n, T = config.solve.n, scenario.horizon

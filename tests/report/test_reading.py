@@ -13,6 +13,7 @@ from stlsynth.config import config_from_dict
 from stlsynth.errors import StlsynthError
 from stlsynth.report import draw_figures, read_figure_inputs, read_results, write_report
 from stlsynth.rundir import write_artifact, write_npz_artifact
+from stlsynth.scenarios import build_scenario
 
 from .run_folder import RUN, run_folder
 
@@ -76,7 +77,7 @@ def test_draw_figures_refuses_a_changed_input_before_drawing(tmp_path, name):
     _flip(run / name)
     config = config_from_dict(RUN)
     with pytest.raises(StlsynthError, match="does not match the SHA-256 recorded") as info:
-        draw_figures(config, config.scenario.build(), run)
+        draw_figures(config, build_scenario(config.scenario), run)
     assert "\n" not in str(info.value)
     assert not any(run.glob("fig_*"))
 

@@ -33,6 +33,7 @@ from stlsynth.results import (
     SolveSummary,
     TrainResult,
 )
+from stlsynth.scenarios import build_scenario
 
 from .run_folder import RUN
 
@@ -249,9 +250,8 @@ def test_clusters_classifier_and_split_show_their_numbers():
 
 def test_configuration_shows_the_scenario_the_solutions_and_the_options():
     config = config_from_dict(RUN)
-    text = " ".join(
-        render_configuration(config, config.scenario.build(), SolveSummary(40, 30, 2)).split()
-    )
+    scenario = build_scenario(config.scenario)
+    text = " ".join(render_configuration(config, scenario, SolveSummary(40, 30, 2)).split())
     assert "scenario `reach_via_transit`, horizon T = 25, gamma = 0.01" in text
     assert "40 instances solved with `batched`, 75.0% satisfied" in text
     assert "clustering: `mic` on `landmark_mds` features" in text

@@ -12,6 +12,7 @@ from stlsynth.report.figures import plot_environment, plot_training, plot_trajec
 from stlsynth.report.reading import read_figure_inputs, read_results
 from stlsynth.report.sections import render_report
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 
 if TYPE_CHECKING:
     from stlsynth.config import ExperimentConfig
@@ -63,7 +64,7 @@ def write_report(config: ExperimentConfig, run_dir: str | Path | RunDir) -> Path
     """
     rundir = RunDir(run_dir)
     results = read_results(rundir, refine=config.refine.enabled)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     draw_figures(config, scenario, rundir)
     animation = ANIMATION if (rundir.path / ANIMATION).is_file() else None
     text = render_report(config, scenario, results, rundir.path.name, animation)

@@ -11,8 +11,8 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances
+from stlsynth.environment import Environment
 from stlsynth.errors import ConfigError
-from stlsynth.scenarios.environment import Environment
 from stlsynth.seeding import instance_rng
 from stlsynth.stl import Formula
 from stlsynth.systems import System

@@ -22,7 +22,7 @@ sampler and a specification over their names (``[scenario] name = "task"``).
 A predicate name in ``spec`` is a region, one object (``obstacles1``: the set's name and
 the object's number) or a whole set (``obstacles``: inside any of its objects). Each object
 set is one set of the environment schema
-(:class:`~stlsynth.scenarios.environment.Environment`).
+(:class:`~stlsynth.environment.Environment`).
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ import numpy as np
 import torch
 
 from stlsynth.data import Instances
+from stlsynth.environment import Environment
 from stlsynth.scenarios import feasibility, guesses, plotting, sampling
 from stlsynth.scenarios.base import Scenario
-from stlsynth.scenarios.environment import Environment
 from stlsynth.scenarios.object_sampler import PLACE
 from stlsynth.scenarios.shapes import centre
 from stlsynth.scenarios.task_schema import TaskLayout, build_system, lay_out

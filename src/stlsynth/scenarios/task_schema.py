@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING, Any
 import casadi
 import numpy as np
 
+from stlsynth.environment import Environment, ObjectSet
 from stlsynth.errors import ConfigError, SpecError
 from stlsynth.plugins import concrete_class
-from stlsynth.scenarios.environment import Environment, ObjectSet
 from stlsynth.scenarios.feasibility import forbidden_windows
 from stlsynth.scenarios.object_sampler import ObjectSampler
 from stlsynth.stl import AnyOf, Box, Circle, parse

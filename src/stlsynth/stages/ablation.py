@@ -18,8 +18,10 @@ import numpy as np
 from stlsynth.config import ExperimentConfig, stage_key
 from stlsynth.data import OptimalSet
 from stlsynth.models import DeepSetsClassifier
+from stlsynth.options import ImitationOptions
 from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import build_scenario
 from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.classify import fit_labels, labelled_optimal
@@ -28,7 +30,6 @@ from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import (
     Demonstrations,
-    ImitationOptions,
     require_demonstrations,
     split_by_cluster,
 )
@@ -68,7 +69,7 @@ def _ablate(
         config, rundir, (optimal.x0, optimal.params, labels), key, force, progress
     )
     cfg = config.train
-    inst = config.scenario.build().instances(cfg.seed, "train", range(cfg.n_train))
+    inst = build_scenario(config.scenario).instances(cfg.seed, "train", range(cfg.n_train))
     parts = split_by_cluster(classifier, inst.x0, inst.params)
     demos = _demonstrations(cfg.controller.imitation, optimal, labels)
     jobs = [

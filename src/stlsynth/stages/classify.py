@@ -13,6 +13,7 @@ from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
 from stlsynth.training import TrainLog, fit_classifier
@@ -89,7 +90,7 @@ def fit_labels(
             checkpoint=path,
             config_hash=key,
             progress=epoch_callback(bar),
-            environment=config.scenario.build().environment(),
+            environment=build_scenario(config.scenario).environment(),
         )
     rundir.write(rundir.log(name), log.to_json_lines().encode())
     return model, log

@@ -10,6 +10,7 @@ from stlsynth.config import load_config, stage_key
 from stlsynth.errors import StlsynthError
 from stlsynth.export import export_policy
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Folder
 from stlsynth.stages.policies import load_policy, policy_keys
 
@@ -54,7 +55,7 @@ def export_run(run: Folder, policy: str = "clustered", path: str | Path | None =
     if not first.is_file():
         raise StlsynthError(f"{first} does not exist: run the {_WRITERS[policy]} stage first")
     config = load_config(rundir.config)
-    scenario = config.scenario.build()
+    scenario = build_scenario(config.scenario)
     loaded = load_policy(rundir, policy, keys=policy_keys(config))
     target = Path(path) if path is not None else rundir.path / f"{policy}.onnx"
     return export_policy(

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from stlsynth.config import ExperimentConfig, dump_config
+from stlsynth.experiment import check_config
 from stlsynth.io import atomic_write_text
 from stlsynth.report import table_seeds
 from stlsynth.results import EvaluateResult, SeedsResult
@@ -87,6 +88,7 @@ def run_seeds(
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    check_config(config)
     return _run_seeds(config, out, seeds, force, progress)
 
 

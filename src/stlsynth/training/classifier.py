@@ -11,14 +11,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from stlsynth.environment import Environment
 from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
-from stlsynth.scenarios.environment import Environment
+from stlsynth.options import ClassifierOptions
 from stlsynth.seeding import instance_rng
 from stlsynth.training.checkpointing import Checkpointing
 from stlsynth.training.device import torch_threads
+from stlsynth.training.log import EpochLog, TrainLog
 from stlsynth.training.loop import BestEpoch, check_loss, train_epochs
-from stlsynth.training.options import ClassifierOptions, EpochLog, TrainLog
 
 __all__ = [
     "fit_classifier",

@@ -22,11 +22,12 @@ import torch
 
 from stlsynth.data import Instances
 from stlsynth.errors import SignalError
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.seeding import instance_rng
 from stlsynth.stl import Formula, robustness
 from stlsynth.systems import trajectory
-from stlsynth.trajopt.ipopt import IpoptOptions, IpoptSolver
+from stlsynth.trajopt.ipopt import IpoptSolver
 from stlsynth.trajopt.result import evaluate_controls
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 from stlsynth.validation import at_most, check_fields, option, positive
@@ -64,7 +65,7 @@ class RecedingOptions:
     ------
     FieldError
         For ``step_seconds <= 0`` (``receding.step_seconds must be > 0, ...``) or an
-        ``ipopt`` that is not :class:`~stlsynth.trajopt.IpoptOptions`.
+        ``ipopt`` that is not :class:`~stlsynth.options.IpoptOptions`.
     """
 
     step_seconds: float = option(0.05, positive(), at_most(1e6))
@@ -158,7 +159,7 @@ def plan_open_loop(
     instances
         ``x0`` (B, n_x), ``params`` (B, N_rows, width) and their numbers ``index`` (B,).
     options
-        The solver's options (default :class:`~stlsynth.trajopt.IpoptOptions`).
+        The solver's options (default :class:`~stlsynth.options.IpoptOptions`).
     seed
         Instance ``i``'s random starts come from ``instance_rng(seed, "solve-starts",
         index[i])``.

@@ -20,9 +20,10 @@ import casadi
 import numpy as np
 import torch
 
+from stlsynth.options import IpoptOptions
 from stlsynth.scenarios import Scenario
 from stlsynth.stl import Smooth, to_casadi
-from stlsynth.trajopt.ipopt import IpoptOptions, ipopt_settings
+from stlsynth.trajopt.ipopt import ipopt_settings
 
 __all__ = ["ShrinkingHorizon", "ShrinkingSolution"]
 
@@ -50,7 +51,7 @@ class ShrinkingHorizon:
         IPOPT's wall-time limit per solve; it returns its last iterate when the time is up.
     options
         The objective's temperature and control ``eps``, and IPOPT's iteration limit and
-        tolerances (default :class:`~stlsynth.trajopt.IpoptOptions`).
+        tolerances (default :class:`~stlsynth.options.IpoptOptions`).
     """
 
     def __init__(self, scenario: Scenario, seconds: float, options: IpoptOptions | None = None):
