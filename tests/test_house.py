@@ -16,6 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "stlsynth"
 MAX_FUNCTION_LINES = 60
+MAX_MODULE_LINES = 600
 
 
 def _module_name(path: Path) -> str:
@@ -80,6 +81,25 @@ def _long_functions(path: Path) -> list[str]:
 def test_no_function_in_the_library_is_longer_than_the_limit():
     offenders = [f for path in _python_files(SRC) for f in _long_functions(path)]
     assert offenders == []
+
+
+def _long_module(path: Path) -> str | None:
+    """``"path (n lines)"`` for a module of more than the limit's lines, else None."""
+    n = len(path.read_text(encoding="utf-8").splitlines())
+    shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+    return f"{shown} ({n} lines)" if n > MAX_MODULE_LINES else None
+
+
+def test_no_module_in_the_library_is_longer_than_the_limit():
+    assert [m for path in _python_files(SRC) if (m := _long_module(path))] == []
+
+
+def test_the_module_length_rule_counts_lines(tmp_path):
+    short, long = tmp_path / "short.py", tmp_path / "long.py"
+    short.write_text("x = 1\n" * MAX_MODULE_LINES)
+    long.write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
+    assert _long_module(short) is None
+    assert _long_module(long) == f"{long} ({MAX_MODULE_LINES + 1} lines)"
 
 
 @pytest.mark.parametrize(

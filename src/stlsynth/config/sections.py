@@ -1,46 +1,13 @@
-"""Typed, validated configuration of an experiment; TOML in and out; the stages' cache keys.
-
-A configuration file has one table per stage (``[scenario]``, ``[solve]`` with
-``[solve.ipopt]`` and ``[solve.batched]``, ``[cluster]``, ``[classify]``, ``[train]``,
-``[refine]``, ``[evaluate]``). Every key is checked: an unknown key, a value of the wrong
-type, not finite or out of range raises :class:`~stlsynth.errors.ConfigError` of one line
-naming the key, e.g. ``solve.ipopt.max_iter must be >= 1, got 0``. The ranges are declared
-on the fields of the option classes (see :mod:`stlsynth.validation`), torch-free schemas of
-:mod:`stlsynth.options`: reading a configuration imports neither torch nor the scenarios.
-What depends on the scenario named, the plugins or the machine is checked by
-:func:`stlsynth.experiment.check_config` where an experiment is loaded.
-
-``[train]`` holds the keys of :class:`TrainConfig` and, beside them, those of its
-``controller`` (:class:`~stlsynth.options.ControllerOptions`: ``epochs``, ``lr``, ``hidden``,
-...): the options are nested in Python (``config.train.controller.epochs``) and flat in the
-file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, see
-:func:`~stlsynth.validation.nested`).
-
-Every stage's cache key is derived from these classes by :func:`stage_key`: a stage's key
-covers the fields of its own sections and those of the stages before it, except the fields
-declared not to affect the results (where or how fast work runs: ``solve.executor``,
-``solve.workers``, ``solve.ray_address``, ``train.workers``, ``train.executor``,
-``train.ray_address``) and the options of a solver not in use. Thread counts do count:
-torch's floating-point results depend on them.
-"""
+"""The sections of an experiment's configuration: one frozen dataclass per stage, every
+field checked with the rules it declares (see :mod:`stlsynth.validation`)."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import functools
 import os
-import tomllib
-import typing
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
-import tomli_w
-
-from stlsynth.errors import ConfigError
-from stlsynth.hashing import stable_hash
 from stlsynth.options import (
     BatchedOptions,
     ClassifierOptions,
@@ -56,9 +23,6 @@ from stlsynth.validation import (
     between,
     check_fields,
     each,
-    field_key_role,
-    frozen,
-    is_inline,
     nested,
     option,
     positive,
@@ -67,7 +31,6 @@ from stlsynth.validation import (
 )
 
 __all__ = [
-    "STAGES",
     "AblationConfig",
     "ClusterConfig",
     "EvaluateConfig",
@@ -76,19 +39,7 @@ __all__ = [
     "ScenarioConfig",
     "SolveConfig",
     "TrainConfig",
-    "config_from_dict",
-    "config_to_dict",
-    "dump_config",
-    "load_config",
-    "read_config_dict",
-    "stage_key",
-    "table_keys",
-    "with_overrides",
 ]
-
-
-def _freeze(value: Any) -> Any:
-    return frozen(value)
 
 
 @dataclass(frozen=True)
@@ -468,304 +419,3 @@ class ExperimentConfig:
 # ------------------------------------------------------------------------------ parsing
 
 #: Deepest nesting of tables and lists a configuration may have (the shipped ones use 5).
-MAX_DEPTH = 16
-
-
-def _key(key: Any) -> str:
-    """A key as a message names it: short, on one line."""
-    text = show(key)
-    return text[1:-1] if isinstance(key, str) else text
-
-
-@functools.cache
-def table_keys(cls: type) -> tuple[str, ...]:
-    """The keys of the table that options ``cls`` are read from, sorted: its fields, with
-    those of its inline nested options (see :func:`~stlsynth.validation.nested`) in place
-    of the field that holds them.
-
-    Raises
-    ------
-    TypeError
-        If an inline field's key is also a key of ``cls`` (the table would be ambiguous).
-    """
-    hints = typing.get_type_hints(cls)
-    keys: list[str] = []
-    for f in (f for f in dataclasses.fields(cls) if f.init):
-        keys += table_keys(hints[f.name]) if is_inline(f) else [f.name]
-    twice = sorted({k for k in keys if keys.count(k) > 1})
-    if twice:
-        raise TypeError(f"{cls.__name__}: keys {', '.join(twice)} appear twice in its table")
-    return tuple(sorted(keys))
-
-
-def _build(cls: type, data: Any, where: str) -> Any:
-    """The options ``cls`` of table ``data`` read at ``where``: unknown keys refused,
-    nested tables built, every value checked by ``cls`` itself (naming ``where.key``)."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where} must be a table, got {show(data)}")
-    known = table_keys(cls)
-    unknown = sorted(set(data) - set(known), key=str)
-    if unknown:
-        raise ConfigError(f"{where}.{_key(unknown[0])}: unknown key (known: {', '.join(known)})")
-    hints = typing.get_type_hints(cls)
-    kwargs = {}
-    for f in (f for f in dataclasses.fields(cls) if f.init):
-        tp = hints[f.name]
-        if is_inline(f):
-            kwargs[f.name] = _build(tp, {k: data[k] for k in table_keys(tp) if k in data}, where)
-        elif f.name in data:
-            value = data[f.name]
-            nested_table = dataclasses.is_dataclass(tp)
-            kwargs[f.name] = _build(tp, value, f"{where}.{f.name}") if nested_table else value
-    try:
-        return cls(**kwargs)
-    except FieldError as exc:
-        raise exc.readdressed(where) from None
-    except ConfigError as exc:
-        msg = str(exc)
-        raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
-
-
-def _check_layout(data: Any) -> None:
-    """Refuse what is not a table of known sections, each a table, nested at most
-    :data:`MAX_DEPTH` deep."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"configuration must be a table, got {type(data).__name__}")
-    known = {f.name for f in dataclasses.fields(ExperimentConfig)}
-    unknown = sorted(set(data) - known, key=str)
-    if unknown:
-        known_list = ", ".join(sorted(known))
-        raise ConfigError(f"{_key(unknown[0])}: unknown section (known: {known_list})")
-    for name, section in data.items():
-        if not isinstance(section, dict):
-            raise ConfigError(f"{name} must be a table, got {show(section)}")
-    stack = [(v, 1) for v in data.values()]
-    while stack:
-        value, depth = stack.pop()
-        if depth > MAX_DEPTH:
-            raise ConfigError(f"configuration is nested deeper than {MAX_DEPTH} levels")
-        if isinstance(value, dict):
-            stack.extend((v, depth + 1) for v in value.values())
-        elif isinstance(value, list | tuple):
-            stack.extend((v, depth + 1) for v in value)
-
-
-def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
-    """Build and validate a configuration from nested dicts (as read from TOML).
-
-    Raises
-    ------
-    ConfigError
-        Naming the first section or ``section.key`` that is unknown, of the wrong type,
-        not finite or out of range.
-    """
-    _check_layout(data)
-    scen = dict(data.get("scenario", {}))
-    scenario_name = scen.pop("name", ScenarioConfig.name)
-    options = tuple(sorted(((k, _freeze(v)) for k, v in scen.items()), key=lambda kv: kv[0]))
-    hints = typing.get_type_hints(ExperimentConfig)
-    sections = {
-        name: _build(hints[name], data.get(name, {}), name) for name in hints if name != "scenario"
-    }
-    return ExperimentConfig(scenario=ScenarioConfig(scenario_name, options), **sections)
-
-
-def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
-    """The configuration as nested dicts (the inverse of :func:`config_from_dict`)."""
-    scenario = {"name": config.scenario.name}
-    scenario.update({k: _thaw(v) for k, v in config.scenario.options})
-    out = {"scenario": scenario}
-    for f in dataclasses.fields(config):
-        if f.name != "scenario":
-            out[f.name] = _table(getattr(config, f.name))
-    return out
-
-
-def _table(options: Any) -> dict[str, Any]:
-    """``options`` as the table a configuration file writes (inline options merged)."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(options):
-        value = getattr(options, f.name)
-        if is_inline(f):
-            out.update(_table(value))
-        else:
-            out[f.name] = _table(value) if dataclasses.is_dataclass(value) else _thaw(value)
-    return out
-
-
-def _thaw(value: Any) -> Any:
-    if isinstance(value, tuple | list):
-        return [_thaw(v) for v in value]
-    if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
-    return value
-
-
-def read_config_dict(path: str | Path) -> dict[str, Any]:
-    """The raw nested dicts of a TOML configuration file.
-
-    Only the layout is checked (UTF-8 TOML, known sections, each a table); the values are
-    checked by :func:`config_from_dict`.
-    """
-    path = Path(path)
-    if not path.is_file():
-        what = "is a directory, not a file" if path.is_dir() else "does not exist"
-        raise ConfigError(f"config file {str(path)!r} {what}")
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text (invalid byte at offset {exc.start})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: nested deeper than {MAX_DEPTH} levels") from None
-    _check_layout(data)
-    return data
-
-
-def with_overrides(data: dict[str, Any], assignments: Sequence[str]) -> dict[str, Any]:
-    """``data`` (the nested dicts of a configuration) with ``key=value`` assignments applied.
-
-    Parameters
-    ----------
-    data
-        As :func:`read_config_dict` returns it; not changed.
-    assignments
-        Each ``section.key=value`` (``solve.n=20``, ``solve.ipopt.max_iter=100``,
-        ``train.hidden_a=[16, 16]``): the key is a dotted path through the tables, the
-        value a TOML value, or, where it is not one, the text itself (``scenario.name=x``).
-
-    Returns
-    -------
-    dict
-        A new nested dict; its values are checked by :func:`config_from_dict`.
-
-    Raises
-    ------
-    ConfigError
-        For an assignment without ``=`` or a dotted key, or one whose path passes through
-        a value that is not a table.
-    """
-    out = copy.deepcopy(data)
-    for text in assignments:
-        key, sep, raw = text.partition("=")
-        path = [part.strip() for part in key.split(".")]
-        if not sep or len(path) < 2 or not all(path):
-            raise ConfigError(f"override {text!r} must be section.key=value")
-        table = out
-        for depth, part in enumerate(path[:-1]):
-            table = table.setdefault(part, {})
-            if not isinstance(table, dict):
-                where = ".".join(path[: depth + 1])
-                raise ConfigError(f"override {text!r}: {where} is not a table")
-        table[path[-1]] = _toml_value(raw.strip())
-    _check_layout(out)
-    return out
-
-
-def _toml_value(text: str) -> Any:
-    """The TOML value ``text`` stands for, else ``text`` itself (a bare word is a string)."""
-    try:
-        return tomllib.loads(f"value = {text}")["value"]
-    except (tomllib.TOMLDecodeError, RecursionError):
-        return text
-
-
-def load_config(path: str | Path) -> ExperimentConfig:
-    """Read and validate a TOML configuration file."""
-    return config_from_dict(read_config_dict(path))
-
-
-def dump_config(config: ExperimentConfig) -> str:
-    """The configuration as TOML text that :func:`load_config` reads back."""
-    return tomli_w.dumps(config_to_dict(config))
-
-
-# --------------------------------------------------------------------------- cache keys
-
-#: The stages in order, each with the sections it is the first to read. ``solve_shard`` is
-#: one shard of the solve stage (its instances' solutions, whatever ``solve.n``),
-#: ``refine_round`` one round of the refine stage (see :class:`RefineConfig`).
-STAGES: dict[str, tuple[str, ...]] = {
-    "solve_shard": ("scenario", "solve"),
-    "solve": (),
-    "cluster": ("cluster",),
-    "classify": ("classify",),
-    "train": ("train",),
-    "refine_round": ("refine",),
-    "refine": (),
-    "ablation": ("ablation",),
-    "evaluate": ("evaluate",),
-}
-
-
-def stage_key(config: ExperimentConfig, stage: str) -> str:
-    """The cache key of ``stage``'s results under ``config``: a hash of every field that
-    determines them.
-
-    A field enters the key of the first stage that reads its section, or of its declared
-    ``first_stage`` (see :class:`~stlsynth.validation.KeyRole`), and of every later stage:
-    each key after the first hashes the key before it. Fields that do not affect the
-    results and options not in use (``used_if``) enter no key.
-
-    Parameters
-    ----------
-    config
-        The configuration.
-    stage
-        One of :data:`STAGES`.
-
-    Raises
-    ------
-    ValueError
-        For a stage that is not one of :data:`STAGES`.
-    """
-    if stage not in STAGES:
-        raise ValueError(f"unknown stage {stage!r} (known: {', '.join(STAGES)})")
-    key = None
-    for name in STAGES:
-        fields = _stage_fields(config, name)
-        key = stable_hash(fields if key is None else {"after": key, "stage": name, **fields})
-        if name == stage:
-            return key
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-def _section_stage(section: str) -> str:
-    """The first stage that reads ``section``."""
-    return next(stage for stage, sections in STAGES.items() if section in sections)
-
-
-def _stage_fields(config: ExperimentConfig, stage: str) -> dict[str, Any]:
-    """The fields that enter the keys first at ``stage``, by section (nested as the
-    options are); those of the first stage are those that solved shards were keyed by."""
-    out = {}
-    for f in dataclasses.fields(config):
-        values = _counted(getattr(config, f.name), stage, _section_stage(f.name))
-        if values:
-            out[f.name] = values
-    return out
-
-
-def _counted(options: Any, stage: str, first: str) -> dict[str, Any]:
-    """The fields of ``options`` that enter the keys first at ``stage`` (``first``: where
-    a field with no ``first_stage`` of its own enters)."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(options):
-        role = field_key_role(f)
-        if not role.counts(options):
-            continue
-        value = getattr(options, role.effective or f.name)
-        if role.omit_default and value == f.default:
-            continue
-        entry = role.first_stage or first
-        if entry not in STAGES:
-            raise ValueError(f"{type(options).__name__}.{f.name}: unknown stage {entry!r}")
-        if dataclasses.is_dataclass(value):
-            if inner := _counted(value, stage, entry):
-                out[f.name] = inner
-        elif entry == stage:
-            out[f.name] = value
-    return out
