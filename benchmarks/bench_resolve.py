@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stlsynth.config import ExperimentConfig, dump_config, load_config, stage_key
+from stlsynth.config import ExperimentConfig, dump_config, load_config
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.io import atomic_write_text
@@ -41,6 +41,7 @@ from stlsynth.rundir import RunDir
 from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages import PIPELINE, load_policy
 from stlsynth.stages.common import read_optimal
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import policy_keys
 from stlsynth.trajopt import IpoptSolver
 

@@ -21,17 +21,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stlsynth.config import (
-    STAGES,
     ExperimentConfig,
     ScenarioConfig,
     config_from_dict,
     config_to_dict,
     load_config,
-    stage_key,
 )
 from stlsynth.errors import ConfigError
 from stlsynth.hashing import stable_hash
 from stlsynth.scenarios import SCENARIOS
+from stlsynth.stages.keys import key_steps, stage_key
 from stlsynth.validation import Interval, KeyRole, field_key_role, field_rules, is_inline
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -252,10 +251,11 @@ def test_the_fields_that_affect_no_result_are_those_that_say_where_work_runs():
     assert "classify.threads" in {".".join(x.path) for x in LEAVES} - marked
 
 
-def test_the_stages_are_in_pipeline_order():
-    assert list(STAGES) == ORDER
+def test_the_stages_declare_the_chain_of_keys_in_pipeline_order():
+    steps = dict(key_steps())
+    assert list(steps) == [*ORDER, "report"]
     for section, stage in SECTION_STAGE.items():
-        assert section in STAGES[stage]
+        assert section in steps[stage]
 
 
 def _old_results_hash(config: ExperimentConfig) -> str:
@@ -313,8 +313,8 @@ def test_a_key_changes_with_the_stage_it_is_for():
 
 
 def test_stage_key_refuses_an_unknown_stage():
-    with pytest.raises(ValueError, match=r"unknown stage 'report' \(known: solve_shard, solve,"):
-        stage_key(ExperimentConfig(), "report")
+    with pytest.raises(ValueError, match=r"unknown stage 'nope' \(known: solve_shard, solve,"):
+        stage_key(ExperimentConfig(), "nope")
 
 
 def test_a_key_role_used_if_without_values_is_refused():

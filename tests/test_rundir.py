@@ -18,7 +18,7 @@ from stlsynth.results import (
     RefineResult,
     TrainResult,
 )
-from stlsynth.rundir import ARRAYS, SUMMARIES, RunDir, read_json_artifact, stage_of
+from stlsynth.rundir import ARRAYS, RunDir, read_json_artifact, stage_of, summaries
 
 N_CLUSTERS, ROUNDS = 3, 2
 
@@ -41,7 +41,7 @@ def _layout(rundir: RunDir) -> dict[str, Path]:
         "log single": rundir.log("single"),
         "figure clusters": rundir.figure("clusters"),
     }
-    paths |= {f"summary {s}": rundir.summary(s) for s in SUMMARIES}
+    paths |= {f"summary {s}": rundir.summary(s) for s in summaries()}
     for c in range(1, N_CLUSTERS + 1):
         paths[f"clustered {c}"] = rundir.controller("clustered", c)
         paths[f"refined {c}"] = rundir.controller("refined", c)
@@ -93,7 +93,9 @@ def test_each_result_names_the_summary_the_run_folder_keeps_it_in(tmp_path):
 
 def test_each_artifact_belongs_to_the_stage_that_writes_it(tmp_path):
     rundir = RunDir(tmp_path)
-    assert {s: rundir.stage_of(rundir.summary(s)) for s in SUMMARIES} == {s: s for s in SUMMARIES}
+    assert {s: rundir.stage_of(rundir.summary(s)) for s in summaries()} == {
+        s: s for s in summaries()
+    }
     assert {s: stage_of(name) for s, name in ARRAYS.items()} == {s: s for s in ARRAYS}
     assert rundir.stage_of(rundir.log("classifier")) == "classify"
     assert rundir.stage_of(rundir.log("cluster-2")) == "train"

@@ -47,13 +47,41 @@ __all__ = [
 class StageResult(JsonRecord):
     """What every stage's JSON summary holds first.
 
+    A subclass declares, beside its fields, the ``stage`` that writes it and its
+    ``artifact``, the file of the run folder it is written to: the run folder finds a
+    stage's summary by them (:meth:`stlsynth.rundir.RunDir.summary`), so a new stage's
+    result needs no entry anywhere else.
+
     Attributes
     ----------
     config_hash
         The cache key of the configuration the stage computed its result for.
     """
 
+    stage: ClassVar[str] = ""
+    """The stage whose summary this is."""
+
     config_hash: str
+
+    @staticmethod
+    def of_stage(stage: str) -> type[StageResult] | None:
+        """The result type of ``stage``'s summary, None for a stage that writes none."""
+        for cls in _all_subclasses(StageResult):
+            if cls.stage == stage:
+                return cls
+        return None
+
+    @staticmethod
+    def summaries() -> dict[str, str]:
+        """Every stage with a summary: its name to the summary's file."""
+        return {cls.stage: cls.artifact for cls in _all_subclasses(StageResult) if cls.stage}
+
+
+def _all_subclasses(cls: type) -> list[type]:
+    out = []
+    for sub in cls.__subclasses__():
+        out += [sub, *_all_subclasses(sub)]
+    return out
 
 
 @dataclass(frozen=True)
@@ -109,6 +137,7 @@ class ClusterResult(StageResult):
         ``features = "signature"``, the distinct signatures and the clusters.
     """
 
+    stage: ClassVar[str] = "cluster"
     artifact: ClassVar[str] = "clusters.json"
 
     n_clusters: int
@@ -141,6 +170,7 @@ class ClassifyResult(StageResult):
         None: the last.
     """
 
+    stage: ClassVar[str] = "classify"
     artifact: ClassVar[str] = "classify.json"
 
     n_classes: int
@@ -201,6 +231,7 @@ class TrainResult(StageResult):
         Training instances the classifier sends to each cluster (Algorithm 3), (n_clusters,).
     """
 
+    stage: ClassVar[str] = "train"
     artifact: ClassVar[str] = "train.json"
 
     controllers: dict[str, ControllerTraining]
@@ -224,6 +255,7 @@ class AblationResult(StageResult):
         nothing).
     """
 
+    stage: ClassVar[str] = "ablation"
     artifact: ClassVar[str] = "ablation.json"
 
     controllers: dict[str, ControllerTraining]
@@ -300,6 +332,7 @@ class RefineResult(StageResult):
         in the whole stage.
     """
 
+    stage: ClassVar[str] = "refine"
     artifact: ClassVar[str] = "refine.json"
 
     rounds: tuple[RefineRound, ...]
@@ -481,6 +514,7 @@ class EvaluateResult(StageResult):
         (``evaluate.flown`` instances), None when none were.
     """
 
+    stage: ClassVar[str] = "evaluate"
     artifact: ClassVar[str] = "evaluate.json"
 
     n_test: int

@@ -21,7 +21,7 @@ rules, and stores the normalised value. The first failure raises a :class:`Field
 key by where it read it (:meth:`FieldError.readdressed`).
 
 A field also states, once, how it enters the cache keys of the stages that use it (a
-:class:`KeyRole`, read by :func:`stlsynth.config.stage_key`)::
+:class:`KeyRole`, read by :func:`stlsynth.stages.keys.stage_key`)::
 
     workers: int = option(0, at_least(0), affects_results=False)  # where work runs
     rounds: int = option(2, at_least(0), first_stage="refine")
@@ -290,7 +290,7 @@ def each(*rules: Rule) -> Each:
 
 @dataclass(frozen=True)
 class KeyRole:
-    """How a field enters the cache keys of the stages (see :func:`stlsynth.config.stage_key`).
+    """How a field enters the cache keys of the stages (see :func:`stlsynth.stages.keys.stage_key`).
 
     Parameters
     ----------

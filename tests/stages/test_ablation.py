@@ -11,10 +11,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import stlsynth.stages
-from stlsynth.config import config_from_dict, stage_key
+from stlsynth.config import config_from_dict
 from stlsynth.rundir import RunDir
 from stlsynth.stages import ablation, load_policy
 from stlsynth.stages.ablation import random_labels
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import policy_keys
 
 from .tiny import FULL, copy_folder

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 import stlsynth.stages
-from stlsynth.config import config_from_dict, stage_key
+from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError
 from stlsynth.experiment import check_config
 from stlsynth.results import EvaluateResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import evaluate, report
+from stlsynth.stages.keys import stage_key
 
 from .tiny import FULL, copy_folder
 

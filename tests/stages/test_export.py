@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from stlsynth.config import config_from_dict, stage_key
+from stlsynth.config import config_from_dict
 from stlsynth.models import rollout
 from stlsynth.scenarios import build_scenario
 from stlsynth.stages import classify, cluster, load_policy, train
+from stlsynth.stages.keys import stage_key
 
 from .tiny import STLSYNTH, TINY, copy_folder
 

@@ -14,7 +14,6 @@ import stlsynth
 import stlsynth.cli
 import stlsynth.stages
 from stlsynth.cli import build_parser, main
-from stlsynth.config import STAGES as KEYED_STAGES
 from stlsynth.config import config_from_dict, dump_config
 from stlsynth.errors import StlsynthError
 from stlsynth.results import (
@@ -37,6 +36,7 @@ from stlsynth.stages import (
     stage,
     train,
 )
+from stlsynth.stages.keys import key_steps
 
 from .tiny import FULL, STLSYNTH, copy_folder
 
@@ -44,8 +44,8 @@ from .tiny import FULL, STLSYNTH, copy_folder
 
 
 def test_the_pipeline_runs_the_keyed_stages_in_their_order_then_the_report():
-    keyed = [s for s in KEYED_STAGES if s in ORDER]  # less solve_shard and refine_round
-    assert [s.name for s in PIPELINE] == [*keyed, "report"] == list(ORDER)
+    keyed = [name for name, _ in key_steps() if name in ORDER]  # less the stages' parts
+    assert [s.name for s in PIPELINE] == keyed == list(ORDER)
     assert [s.name for s in PIPELINE] == [stlsynth.stages.__dict__[n].STAGE.name for n in ORDER]
     assert stage("train") is train.STAGE
     with pytest.raises(ValueError, match=r"unknown stage 'nope' \(known: solve, cluster,"):

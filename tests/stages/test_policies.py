@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from stlsynth.checkpoints import load_module, save_module
-from stlsynth.config import config_from_dict, stage_key
+from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import ClassifierSwitch, RNNController, SimulateSelect, SinglePolicy
 from stlsynth.options import ClassifierOptions
 from stlsynth.rundir import RunDir
 from stlsynth.stages import POLICIES, evaluate, load_policy, train
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import round_controllers
 from stlsynth.training import fit_classifier
 

@@ -14,11 +14,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 from safetensors.torch import load_file
 
-from stlsynth.config import config_from_dict, load_config, stage_key
+from stlsynth.config import config_from_dict, load_config
 from stlsynth.report import table_seeds
 from stlsynth.results import SeedsResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages import run_seeds
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.seeds import SEED_STRIDE, SHARED, seeded
 
 from .tiny import FULL, STLSYNTH, copy_folder

@@ -17,7 +17,7 @@ import torch
 from safetensors.torch import load_file
 
 from stlsynth.checkpoints import load_module
-from stlsynth.config import config_from_dict, stage_key
+from stlsynth.config import config_from_dict
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.experiment import check_config
 from stlsynth.io import atomic_write_bytes
@@ -26,6 +26,7 @@ from stlsynth.rundir import RunDir
 from stlsynth.scenarios import build_scenario
 from stlsynth.stages import classify, cluster, load_policy, train, training
 from stlsynth.stages.common import cluster_demonstrations
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.training import ControllerJob, ShippedJob, train_controller, train_shipped
 from stlsynth.stl import Exact, robustness
 from stlsynth.training import best_epoch_path

@@ -16,7 +16,8 @@ What depends on the scenario named, the plugins or the machine is checked by
 file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, see
 :func:`~stlsynth.validation.nested`).
 
-Every stage's cache key is derived from these classes by :func:`stage_key`: a stage's key
+Every stage's cache key is derived from these classes by :func:`chained_key`, along the
+sections each stage declares (:func:`stlsynth.stages.stage_key`): a stage's key
 covers the fields of its own sections and those of the stages before it, except the fields
 declared not to affect the results (where or how fast work runs: ``solve.executor``,
 ``solve.workers``, ``solve.ray_address``, ``train.workers``, ``train.executor``,
@@ -33,7 +34,7 @@ from stlsynth.config.files import (
     table_keys,
     with_overrides,
 )
-from stlsynth.config.keys import STAGES, stage_key
+from stlsynth.config.keys import KeyStep, chained_key
 from stlsynth.config.sections import (
     AblationConfig,
     ClusterConfig,
@@ -46,21 +47,21 @@ from stlsynth.config.sections import (
 )
 
 __all__ = [
-    "STAGES",
     "AblationConfig",
     "ClusterConfig",
     "EvaluateConfig",
     "ExperimentConfig",
+    "KeyStep",
     "RefineConfig",
     "ScenarioConfig",
     "SolveConfig",
     "TrainConfig",
+    "chained_key",
     "config_from_dict",
     "config_to_dict",
     "dump_config",
     "load_config",
     "read_config_dict",
-    "stage_key",
     "table_keys",
     "with_overrides",
 ]

@@ -4,6 +4,7 @@ before it, except those declared not to affect the results."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 from stlsynth.config.sections import ExperimentConfig
@@ -12,71 +13,59 @@ from stlsynth.validation import (
     field_key_role,
 )
 
-__all__ = ["STAGES", "stage_key"]
+__all__ = ["KeyStep", "chained_key"]
+
+KeyStep = tuple[str, tuple[str, ...]]
+"""One link of the chain of cache keys: a name (a stage, or a part of one that is keyed on
+its own, such as a shard of the solve stage) and the configuration sections whose fields
+enter the chain there first."""
 
 
-STAGES: dict[str, tuple[str, ...]] = {
-    "solve_shard": ("scenario", "solve"),
-    "solve": (),
-    "cluster": ("cluster",),
-    "classify": ("classify",),
-    "train": ("train",),
-    "refine_round": ("refine",),
-    "refine": (),
-    "ablation": ("ablation",),
-    "evaluate": ("evaluate",),
-}
+def chained_key(config: ExperimentConfig, steps: Sequence[KeyStep], step: str) -> str:
+    """The cache key of ``step`` under ``config``: a hash of every field that determines
+    its results, along the chain ``steps`` (in the order the stages run; the stages
+    declare theirs, :func:`stlsynth.stages.stage_key`).
 
-
-def stage_key(config: ExperimentConfig, stage: str) -> str:
-    """The cache key of ``stage``'s results under ``config``: a hash of every field that
-    determines them.
-
-    A field enters the key of the first stage that reads its section, or of its declared
-    ``first_stage`` (see :class:`~stlsynth.validation.KeyRole`), and of every later stage:
+    A field enters the key of the first step that names its section, or of its declared
+    ``first_stage`` (see :class:`~stlsynth.validation.KeyRole`), and of every later step:
     each key after the first hashes the key before it. Fields that do not affect the
     results and options not in use (``used_if``) enter no key.
-
-    Parameters
-    ----------
-    config
-        The configuration.
-    stage
-        One of :data:`STAGES`.
 
     Raises
     ------
     ValueError
-        For a stage that is not one of :data:`STAGES`.
+        For a ``step`` that is not one of ``steps``, or a field whose ``first_stage``
+        is not.
     """
-    if stage not in STAGES:
-        raise ValueError(f"unknown stage {stage!r} (known: {', '.join(STAGES)})")
+    names = [name for name, _ in steps]
+    if step not in names:
+        raise ValueError(f"unknown stage {step!r} (known: {', '.join(names)})")
     key = None
-    for name in STAGES:
-        fields = _stage_fields(config, name)
+    for name, _ in steps:
+        fields = _step_fields(config, steps, name)
         key = stable_hash(fields if key is None else {"after": key, "stage": name, **fields})
-        if name == stage:
+        if name == step:
             return key
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _section_stage(section: str) -> str:
-    """The first stage that reads ``section``."""
-    return next(stage for stage, sections in STAGES.items() if section in sections)
+def _section_step(steps: Sequence[KeyStep], section: str) -> str:
+    """The first step that reads ``section``."""
+    return next(name for name, sections in steps if section in sections)
 
 
-def _stage_fields(config: ExperimentConfig, stage: str) -> dict[str, Any]:
+def _step_fields(config: ExperimentConfig, steps: Sequence[KeyStep], stage: str) -> dict[str, Any]:
     """The fields that enter the keys first at ``stage``, by section (nested as the
     options are); those of the first stage are those that solved shards were keyed by."""
     out = {}
     for f in dataclasses.fields(config):
-        values = _counted(getattr(config, f.name), stage, _section_stage(f.name))
+        values = _counted(getattr(config, f.name), steps, stage, _section_step(steps, f.name))
         if values:
             out[f.name] = values
     return out
 
 
-def _counted(options: Any, stage: str, first: str) -> dict[str, Any]:
+def _counted(options: Any, steps: Sequence[KeyStep], stage: str, first: str) -> dict[str, Any]:
     """The fields of ``options`` that enter the keys first at ``stage`` (``first``: where
     a field with no ``first_stage`` of its own enters)."""
     out: dict[str, Any] = {}
@@ -88,10 +77,10 @@ def _counted(options: Any, stage: str, first: str) -> dict[str, Any]:
         if role.omit_default and value == f.default:
             continue
         entry = role.first_stage or first
-        if entry not in STAGES:
+        if entry not in [name for name, _ in steps]:
             raise ValueError(f"{type(options).__name__}.{f.name}: unknown stage {entry!r}")
         if dataclasses.is_dataclass(value):
-            if inner := _counted(value, stage, entry):
+            if inner := _counted(value, steps, stage, entry):
                 out[f.name] = inner
         elif entry == stage:
             out[f.name] = value

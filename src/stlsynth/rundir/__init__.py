@@ -45,7 +45,7 @@ lock is an advisory ``flock`` on ``.lock`` in the folder, which the system relea
 its holder dies: a lock file left by a killed process is taken over.
 """
 
-from stlsynth.rundir.artifacts import ARRAYS, SUMMARIES, stage_of
+from stlsynth.rundir.artifacts import ARRAYS, stage_of, summaries
 from stlsynth.rundir.layout import RunDir
 from stlsynth.rundir.ledger import (
     LEDGER,
@@ -63,7 +63,6 @@ __all__ = [
     "ARRAYS",
     "LEDGER",
     "LOCK",
-    "SUMMARIES",
     "RunDir",
     "locked",
     "read_artifact",
@@ -71,6 +70,7 @@ __all__ = [
     "read_npz_artifact",
     "run_lock",
     "stage_of",
+    "summaries",
     "verify_artifact",
     "write_artifact",
     "write_json_artifact",

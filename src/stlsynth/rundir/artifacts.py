@@ -1,22 +1,13 @@
-"""Which stage writes which artifact of a run folder."""
+"""Which stage writes which artifact of a run folder: the JSON summaries as the stages' result
+types declare them, the arrays and the logs by their names."""
 
 from __future__ import annotations
 
 from types import MappingProxyType
 
-__all__ = ["ARRAYS", "SUMMARIES", "stage_of"]
+from stlsynth.results import StageResult
 
-SUMMARIES = MappingProxyType(
-    {
-        "cluster": "clusters.json",
-        "classify": "classify.json",
-        "train": "train.json",
-        "refine": "refine.json",
-        "ablation": "ablation.json",
-        "evaluate": "evaluate.json",
-    }
-)
-"""The JSON summary (the result, see :mod:`stlsynth.results`) each stage writes."""
+__all__ = ["ARRAYS", "stage_of", "summaries"]
 
 ARRAYS = MappingProxyType(
     {"solve": "optimal.npz", "cluster": "clusters.npz", "evaluate": "evaluate.npz"}
@@ -24,9 +15,15 @@ ARRAYS = MappingProxyType(
 """The ``.npz`` artifact each stage that has one writes."""
 
 
+def summaries() -> dict[str, str]:
+    """Every stage that writes a JSON summary, to its file: the ``stage`` and ``artifact``
+    that its result type declares (:class:`~stlsynth.results.StageResult`)."""
+    return StageResult.summaries()
+
+
 def stage_of(name: str) -> str:
     """The stage that writes the artifact ``name`` (a path relative to the run folder)."""
-    for table in (SUMMARIES, ARRAYS):
+    for table in (summaries(), ARRAYS):
         for stage, file in table.items():
             if name == file:
                 return stage

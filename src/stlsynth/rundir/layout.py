@@ -11,7 +11,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from stlsynth.rundir.artifacts import ARRAYS, SUMMARIES, stage_of
+from stlsynth.rundir.artifacts import ARRAYS, stage_of, summaries
 from stlsynth.rundir.ledger import (
     LEDGER,
     artifact_name,
@@ -137,11 +137,12 @@ class RunDir:
         ValueError
             For a stage that writes no summary.
         """
-        if stage not in SUMMARIES:
+        files = summaries()
+        if stage not in files:
             raise ValueError(
-                f"stage {stage!r} writes no summary (those that do: {', '.join(SUMMARIES)})"
+                f"stage {stage!r} writes no summary (those that do: {', '.join(files)})"
             )
-        return self.path / SUMMARIES[stage]
+        return self.path / files[stage]
 
     def figure(self, name: str) -> Path:
         """``fig_<name>.png``: a figure of the report (``"clusters"``, ``"training"``...)."""

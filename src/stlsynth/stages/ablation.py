@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.data import OptimalSet
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.options import ImitationOptions
@@ -26,6 +26,7 @@ from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.classify import fit_labels, labelled_optimal
 from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import (
@@ -171,6 +172,8 @@ STAGE = Stage(
     describe=describe,
     folder_help="run folder with trained controllers",
     force_help="retrain from scratch",
+    sections=("ablation",),
+    result=AblationResult,
 )
 
 

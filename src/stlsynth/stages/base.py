@@ -22,6 +22,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from stlsynth.config import KeyStep
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.rundir import RunDir
 
@@ -97,6 +98,17 @@ class Stage:
     creates_folder
         Whether the stage starts a run folder (the first stage): its sub-command takes
         the folder as ``--out`` and a configuration file, not the folder's own.
+    sections
+        The configuration's sections that the stage reads first: their fields enter the
+        cache keys from this stage on (:func:`stlsynth.stages.stage_key`).
+    part
+        The name of a part of the stage keyed on its own before the stage (a shard of
+        the solve stage, a round of the refine stage): the ``sections`` enter the keys
+        there, and the stage's key follows it. None: no such part.
+    result
+        The type of the stage's result, a :class:`~stlsynth.results.StageResult` whose
+        ``artifact`` is the summary it writes (see :meth:`stlsynth.rundir.RunDir.summary`);
+        None for a stage that writes none.
     """
 
     name: str
@@ -108,6 +120,20 @@ class Stage:
     force_help: str | None = "recompute even if up to date"
     arguments: tuple[Argument, ...] = ()
     creates_folder: bool = False
+    sections: tuple[str, ...] = ()
+    part: str | None = None
+    result: type | None = None
+
+    def __post_init__(self) -> None:
+        stage = getattr(self.result, "stage", self.name)
+        if stage != self.name:
+            raise ValueError(f"stage {self.name!r} declares the result of stage {stage!r}")
+
+    def key_steps(self) -> tuple[KeyStep, ...]:
+        """The links of the chain of cache keys that this stage adds, in order."""
+        if self.part is None:
+            return ((self.name, self.sections),)
+        return ((self.part, self.sections), (self.name, ()))
 
 
 @contextmanager

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.models import DeepSetsClassifier
@@ -16,6 +16,7 @@ from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
+from stlsynth.stages.keys import stage_key
 from stlsynth.training import TrainLog, fit_classifier
 
 __all__ = ["STAGE", "describe", "fit_labels", "labelled_optimal", "run"]
@@ -127,4 +128,6 @@ STAGE = Stage(
     describe=describe,
     folder_help="run folder with clusters.npz",
     force_help="retrain from scratch",
+    sections=("classify",),
+    result=ClassifyResult,
 )

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stlsynth.config import ClusterConfig, ExperimentConfig, stage_key
+from stlsynth.config import ClusterConfig, ExperimentConfig
 from stlsynth.errors import StlsynthError
 from stlsynth.report import plot_clusters
 from stlsynth.results import ClusterResult
@@ -14,6 +14,7 @@ from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.common import current_result, read_optimal
+from stlsynth.stages.keys import stage_key
 from stlsynth.stl import Formula
 
 __all__ = ["STAGE", "describe", "run"]
@@ -157,4 +158,6 @@ STAGE = Stage(
     run=run,
     describe=describe,
     folder_help="run folder written by the solve stage",
+    sections=("cluster",),
+    result=ClusterResult,
 )

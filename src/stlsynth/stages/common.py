@@ -12,12 +12,13 @@ from typing import TypeVar
 import numpy as np
 
 from stlsynth.checkpoints import load_module
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Model
 from stlsynth.results import StageResult
 from stlsynth.rundir import RunDir
+from stlsynth.stages.keys import stage_key
 from stlsynth.training import Demonstrations, best_epoch_path
 
 __all__ = [

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from stlsynth.config import EvaluateConfig, ExperimentConfig, stage_key
+from stlsynth.config import EvaluateConfig, ExperimentConfig
 from stlsynth.data import Instances
 from stlsynth.evaluate import PolicyRollouts, compare, evaluate_policy, score
 from stlsynth.models import Policy, SimulateSelect, selection_rule
@@ -33,6 +33,7 @@ from stlsynth.runtime import (
 from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, progress_bar
 from stlsynth.stages.common import current_result
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import load_policy, policy_keys
 from stlsynth.trajopt.shrinking import ShrinkingHorizon
 
@@ -298,4 +299,6 @@ STAGE = Stage(
     run=run,
     describe=describe,
     force_help="recompute",
+    sections=("evaluate",),
+    result=EvaluateResult,
 )

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from stlsynth.config import load_config, stage_key
+from stlsynth.config import load_config
 from stlsynth.errors import StlsynthError
 from stlsynth.export import export_policy
 from stlsynth.rundir import RunDir
 from stlsynth.scenarios import build_scenario
 from stlsynth.stages.base import Folder
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import load_policy, policy_keys
 
 __all__ = ["EXPORTABLE", "export_run"]

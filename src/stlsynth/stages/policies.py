@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
     ClassifierSwitch,
@@ -35,6 +35,7 @@ from stlsynth.models import (
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Folder
 from stlsynth.stages.common import load_trained
+from stlsynth.stages.keys import stage_key
 
 __all__ = [
     "POLICIES",

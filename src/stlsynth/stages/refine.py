@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from stlsynth.checkpoints import checkpoint_meta
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.data import Instances
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Controller, DeepSetsClassifier, best_controllers
@@ -27,6 +27,7 @@ from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, load_trained, require
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
 from stlsynth.stages.robustness import robustness_matrix
 from stlsynth.stages.training import ControllerJob, local_workers, train_controllers
@@ -264,4 +265,7 @@ STAGE = Stage(
     describe=describe,
     folder_help="run folder with trained cluster controllers",
     force_help="redo from scratch",
+    sections=("refine",),
+    part="refine_round",
+    result=RefineResult,
 )

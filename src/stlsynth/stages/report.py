@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.errors import StlsynthError
 from stlsynth.report import write_report
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.keys import stage_key
 
 __all__ = ["STAGE", "describe", "run"]
 

@@ -23,8 +23,8 @@ from stlsynth.config import ExperimentConfig, dump_config
 from stlsynth.experiment import check_config
 from stlsynth.io import atomic_write_text
 from stlsynth.report import table_seeds
-from stlsynth.results import EvaluateResult, SeedsResult
-from stlsynth.rundir import ARRAYS, SUMMARIES, RunDir, locked
+from stlsynth.results import ClusterResult, EvaluateResult, SeedsResult
+from stlsynth.rundir import ARRAYS, RunDir, locked
 from stlsynth.shards import SHARD_MANIFEST
 from stlsynth.stages.base import Bars, Folder
 
@@ -128,7 +128,7 @@ def _share(source: RunDir, target: RunDir) -> None:
     if source.shards.is_dir() and not _same_file(*manifests):
         shutil.rmtree(target.shards, ignore_errors=True)
         shutil.copytree(source.shards, target.shards)
-    for name in (SUMMARIES["cluster"], ARRAYS["cluster"]):
+    for name in (ClusterResult.artifact, ARRAYS["cluster"]):
         target.write(name, source.read(name), source.verify(name))
 
 

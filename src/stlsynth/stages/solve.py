@@ -14,7 +14,7 @@ import shutil
 
 import numpy as np
 
-from stlsynth.config import ExperimentConfig, dump_config, stage_key
+from stlsynth.config import ExperimentConfig, dump_config
 from stlsynth.data import OptimalSet
 from stlsynth.errors import ConfigError
 from stlsynth.io import atomic_write_text
@@ -24,6 +24,7 @@ from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario, check_sampling
 from stlsynth.shards import ShardStore
 from stlsynth.stages.base import Argument, Bars, Folder, Stage, progress_bar
+from stlsynth.stages.keys import stage_key
 from stlsynth.trajopt.run import solve_shard
 
 __all__ = ["STAGE", "describe", "run"]
@@ -186,4 +187,6 @@ STAGE = Stage(
         Argument("--ray-address", "Ray cluster address", overrides="solve.ray_address"),
     ),
     creates_folder=True,
+    sections=("scenario", "solve"),
+    part="solve_shard",
 )

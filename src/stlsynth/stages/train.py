@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stlsynth.config import ExperimentConfig, stage_key
+from stlsynth.config import ExperimentConfig
 from stlsynth.data import Instances
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
@@ -30,6 +30,7 @@ from stlsynth.stages.common import (
     previous_result,
     require,
 )
+from stlsynth.stages.keys import stage_key
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import require_demonstrations, split_by_cluster
 
@@ -204,4 +205,6 @@ STAGE = Stage(
             default="all",
         ),
     ),
+    sections=("train",),
+    result=TrainResult,
 )
