@@ -25,7 +25,13 @@ from stlsynth.scenarios import build_scenario
 from stlsynth.seeding import instance_rng
 from stlsynth.stages.base import Bars, Folder, Stage
 from stlsynth.stages.classify import fit_labels, labelled_optimal
-from stlsynth.stages.common import cluster_demonstrations, current_result, drop_stale, require
+from stlsynth.stages.common import (
+    cluster_demonstrations,
+    controller_lines,
+    current_result,
+    drop_stale,
+    require,
+)
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import cluster_count, policy_keys
 from stlsynth.stages.training import ControllerJob, train_controllers
@@ -155,12 +161,7 @@ def describe(result: AblationResult | None, config: ExperimentConfig, rundir: Ru
         f"random partition: {list(result.random_sizes)} training instances per part "
         f"(classifier held-out accuracy {result.classifier_val_accuracy:.3f})"
     ]
-    lines += [
-        f"{name}: {row.n_instances} instances, {row.train_time_s:.1f} s, "
-        f"satisfied {row.final_satisfied:.3f} (training sample)"
-        for name, row in result.controllers.items()
-    ]
-    return "\n".join(lines)
+    return "\n".join(lines + controller_lines(result.controllers))
 
 
 STAGE = Stage(

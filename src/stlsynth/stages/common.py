@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import TypeVar
 
@@ -16,13 +16,14 @@ from stlsynth.config import ExperimentConfig
 from stlsynth.data import OptimalSet
 from stlsynth.errors import StlsynthError
 from stlsynth.models import Model
-from stlsynth.results import StageResult
+from stlsynth.results import ControllerTraining, StageResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages.keys import stage_key
 from stlsynth.training import Demonstrations, best_epoch_path
 
 __all__ = [
     "cluster_demonstrations",
+    "controller_lines",
     "current_result",
     "drop_stale",
     "is_current",
@@ -149,3 +150,12 @@ def cluster_demonstrations(
         return Demonstrations.of(optimal.params[rows], optimal.X[rows], optimal.U[rows])
 
     return of
+
+
+def controller_lines(controllers: Mapping[str, ControllerTraining]) -> list[str]:
+    """One line per trained controller, as the command line says of a stage's result."""
+    return [
+        f"{name}: {row.n_instances} instances, {row.epochs} epochs, "
+        f"{row.train_time_s:.1f} s, satisfied {row.final_satisfied:.3f} (training sample)"
+        for name, row in controllers.items()
+    ]

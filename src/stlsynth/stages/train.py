@@ -25,6 +25,7 @@ from stlsynth.stages.base import Argument, Bars, Folder, Stage
 from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import (
     cluster_demonstrations,
+    controller_lines,
     drop_stale,
     load_trained,
     previous_result,
@@ -180,12 +181,7 @@ def _waves(jobs: list[ControllerJob], init_from_single: bool) -> list[list[Contr
 def describe(result: TrainResult, config: ExperimentConfig, rundir: RunDir) -> str:
     """What the command line says of the trained controllers."""
     lines = [f"instances per cluster (Algorithm 3): {list(result.cluster_sizes)}"]
-    lines += [
-        f"{name}: {row.n_instances} instances, {row.epochs} epochs, "
-        f"{row.train_time_s:.1f} s, satisfied {row.final_satisfied:.3f} (training sample)"
-        for name, row in result.controllers.items()
-    ]
-    return "\n".join(lines)
+    return "\n".join(lines + controller_lines(result.controllers))
 
 
 STAGE = Stage(
