@@ -46,7 +46,9 @@ class ModeConditionedController(EnvironmentRNN, Controller):
     The classifier's weights are part of the controller's (its state dict, its model
     file) but frozen (``requires_grad`` False): the controller's training leaves it as
     the classify stage trained it, and :meth:`fit_normalization` fits the RNN's inputs
-    only.
+    only. :meth:`for_system` (as :meth:`~stlsynth.models.RNNController.for_system`)
+    builds one of one mode and no classifier; :meth:`conditioned_on`, one of a mode per
+    cluster of a classifier.
 
     Parameters
     ----------
@@ -82,10 +84,9 @@ class ModeConditionedController(EnvironmentRNN, Controller):
         forced_mode: int | None = None,
         **rnn: Any,
     ):
-        super().__init__()
         if isinstance(n_modes, bool) or not isinstance(n_modes, int) or n_modes < 1:
             raise ValueError(f"n_modes must be an integer >= 1, got {n_modes!r}")
-        self.build_rnn(**rnn, extra_inputs=embed_dim)
+        super().__init__(**rnn, extra_inputs=embed_dim)
         self.n_modes, self.embed_dim = n_modes, embed_dim
         self.embedding = nn.Embedding(n_modes, embed_dim)
         self.classifier = None if classifier is None else self._frozen(classifier)
@@ -115,17 +116,6 @@ class ModeConditionedController(EnvironmentRNN, Controller):
         if isinstance(mode, bool) or not isinstance(mode, int) or not 0 <= mode < self.n_modes:
             raise ValueError(f"mode must be an integer in [0, {self.n_modes}), got {mode!r}")
         return mode
-
-    @classmethod
-    def for_system(
-        cls, system: System, options: ControllerOptions, environment: Environment | int
-    ) -> ModeConditionedController:
-        """A controller of ``system`` with one mode and no classifier (the generic
-        contract's; :meth:`conditioned_on` builds one of a classifier's clusters), sized
-        and seeded as :meth:`~stlsynth.models.RNNController.for_system`."""
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(options.seed)
-            return cls(**rnn_arguments(system, options, environment))
 
     @classmethod
     def conditioned_on(

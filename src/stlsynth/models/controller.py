@@ -4,7 +4,7 @@ layers it is made of (:class:`EnvironmentRNN`), which other controllers share.""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, final
+from typing import TYPE_CHECKING, Any, Self, final
 
 import torch
 from torch import nn
@@ -25,9 +25,9 @@ _CELLS = {"lstm": nn.LSTMCell, "gru": nn.GRUCell, "rnn": nn.RNNCell}
 def rnn_arguments(
     system: System, options: ControllerOptions, environment: Environment | int
 ) -> dict[str, Any]:
-    """The constructor arguments of an RNN controller of ``system`` (:class:`EnvironmentRNN`'s
-    :meth:`~EnvironmentRNN.build_rnn`): ``options.hidden`` units of ``options.cell``, seeing
-    the system's angles and heading.
+    """The constructor arguments of an RNN controller of ``system`` (an
+    :class:`EnvironmentRNN`'s): ``options.hidden`` units of ``options.cell``, seeing the
+    system's angles and heading.
 
     Parameters
     ----------
@@ -66,14 +66,14 @@ def rnn_arguments(
 class EnvironmentRNN:
     """The layers and the step of an RNN controller that sees the environment: a mixin of
     :class:`~stlsynth.models.Controller` subclasses (before it among the bases), whose
-    ``__init__`` calls :meth:`build_rnn`.
+    constructor it is.
 
     Its input at step k is ``[x_k, e_k]`` (:meth:`observe`) and whatever the subclass puts
     beside it (``extra_inputs`` more columns); its output is eq. (7)'s bounded control
     (:meth:`recur`). :class:`RNNController` is this alone.
     """
 
-    def build_rnn(
+    def __init__(
         self,
         n_x: int,
         n_u: int,
@@ -87,10 +87,13 @@ class EnvironmentRNN:
         angle_dims: Sequence[int] = (),
         heading_dim: int | None = None,
         environment: Sequence[Sequence[Any]] | None = None,
+        *,
         extra_inputs: int = 0,
     ) -> None:
         """Make the layers (the arguments of :class:`RNNController`); the cell's input has
-        ``extra_inputs`` columns more than :meth:`observe` gives."""
+        ``extra_inputs`` columns more than :meth:`observe` gives, for a subclass that feeds
+        them (:class:`RNNController` feeds none)."""
+        super().__init__()
         if cell not in _CELLS:
             raise ValueError(f"controller cell must be one of {', '.join(_CELLS)}, got {cell!r}")
         self.n_x, self.n_u, self.hidden, self.cell_type = n_x, n_u, hidden, cell
@@ -115,6 +118,29 @@ class EnvironmentRNN:
         n_env = obstacle_features * len(sizes)
         self.cell = _CELLS[cell](n_in + n_env + extra_inputs, hidden)
         self.out = nn.Linear(hidden, n_u)
+
+    @classmethod
+    def for_system(
+        cls, system: System, options: ControllerOptions, environment: Environment | int
+    ) -> Self:
+        """The default controller of ``system`` of this class: the arguments
+        :func:`rnn_arguments` gives (``options.hidden`` units of ``options.cell``, seeing
+        its angles and heading), initialised from ``options.seed``.
+
+        Parameters
+        ----------
+        system, options, environment
+            As :func:`rnn_arguments`; ``options.seed`` is read too.
+
+        Returns
+        -------
+        EnvironmentRNN
+            A ``cls``, untrained (its normalisation not yet fitted); the global random state
+            is left as it was.
+        """
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(options.seed)
+            return cls(**rnn_arguments(system, options, environment))
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
         """Fit input statistics on training instances: ``x0`` (N, n_x), ``params`` (N,
@@ -197,7 +223,7 @@ class EnvironmentRNN:
         return torch.maximum(torch.minimum(u, hi), lo), new_state
 
     def rnn_architecture(self) -> dict[str, Any]:
-        """The arguments of :meth:`build_rnn` (less ``extra_inputs``), with the kind."""
+        """The arguments of the constructor (less ``extra_inputs``), with the kind."""
         return {
             "kind": self.kind,
             "n_x": self.n_x,
@@ -257,56 +283,10 @@ class RNNController(EnvironmentRNN, Controller):
         The environment schema as
         :meth:`~stlsynth.environment.Environment.describe` gives it (overrides
         ``n_param``).
+    extra_inputs
+        Keyword only, 0 here: the columns that a subclass of :class:`EnvironmentRNN`
+        feeds the cell beside ``[x_k, e_k]`` (not part of :meth:`architecture`).
     """
-
-    def __init__(
-        self,
-        n_x: int,
-        n_u: int,
-        u_min: Sequence[float],
-        u_max: Sequence[float],
-        hidden: int = 32,
-        cell: str = "lstm",
-        n_param: int = 3,
-        position_dims: Sequence[int] = (0, 1),
-        obstacle_features: int = 16,
-        angle_dims: Sequence[int] = (),
-        heading_dim: int | None = None,
-        environment: Sequence[Sequence[Any]] | None = None,
-    ):
-        super().__init__()
-        self.build_rnn(
-            n_x, n_u, u_min, u_max, hidden, cell, n_param, position_dims, obstacle_features,
-            angle_dims, heading_dim, environment,
-        )  # fmt: skip
-
-    @classmethod
-    def for_system(
-        cls, system: System, options: ControllerOptions, environment: Environment | int
-    ) -> RNNController:
-        """The default controller of ``system``: ``options.hidden`` units of
-        ``options.cell``, seeing its angles and heading, initialised from ``options.seed``.
-
-        Parameters
-        ----------
-        system
-            Gives ``n_x``, ``n_u``, the control bounds, ``position_dims``, ``angle_dims`` and
-            ``heading_dim``.
-        options
-            ``hidden``, ``cell`` and ``seed`` are read.
-        environment
-            The scenario's environment schema, or the width of one set of obstacles
-            (:meth:`~stlsynth.environment.Environment.of_width`).
-
-        Returns
-        -------
-        RNNController
-            Untrained (its normalisation not yet fitted); the global random state is left
-            as it was.
-        """
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(options.seed)
-            return cls(**rnn_arguments(system, options, environment))
 
     def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Zero recurrent state (B, hidden) for ``x0`` (B, n_x): ``(h, c)`` for an LSTM,
