@@ -19,7 +19,7 @@ from stlsynth.seeding import instance_rng
 from stlsynth.training.checkpointing import Checkpointing
 from stlsynth.training.device import torch_threads
 from stlsynth.training.log import EpochLog, TrainLog
-from stlsynth.training.loop import BestEpoch, check_loss, train_epochs
+from stlsynth.training.loop import BestEpoch, descend, train_epochs
 
 __all__ = [
     "fit_classifier",
@@ -124,10 +124,7 @@ def _classifier_epoch(
     for lo in range(0, len(perm), options.batch_size):
         b = torch.as_tensor(perm[lo : lo + options.batch_size], device=X0.device)
         loss = torch.nn.functional.cross_entropy(model(X0[b], P[b]), Y[b])
-        check_loss(loss.detach(), epoch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        descend(model, opt, loss, epoch)
         total += loss.item() * len(b)
     return EpochLog(
         epoch + 1,

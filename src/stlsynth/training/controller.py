@@ -40,7 +40,7 @@ from stlsynth.training.kernel import training_kernel
 from stlsynth.training.log import SCORED_INSTANCES, EpochLog, TrainLog
 from stlsynth.training.loop import (
     BestEpoch,
-    check_loss,
+    descend,
     epoch_with_rollback,
     lr_scale,
     train_epochs,
@@ -107,9 +107,23 @@ def fit_controller(
             model.fit_normalization(*data)
         demos = _imitate_first(model, scenario, demonstrations, options, name, saving)
         opt = torch.optim.Adam(model.parameters(), lr=options.lr, betas=(0.9, options.adam_beta2))
-        run, best = _epoch_runner(model, opt, scenario, data, options, name, saving, demos)
+        run, best = _epoch_runner(_Fit(model, opt, scenario, data, options, name), saving, demos)
         log = best.finish(model, opt, train_epochs(model, opt, options.epochs, run, saving))
         return model.to("cpu"), log
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """What every epoch of one controller's training works on: the model, its optimiser,
+    the scenario, the training data ``(X0, P)`` as tensors, the options, and the name that
+    seeds the epoch shuffles."""
+
+    model: Controller
+    opt: torch.optim.Optimizer
+    scenario: Any
+    data: tuple[torch.Tensor, torch.Tensor]
+    options: ControllerOptions
+    name: str
 
 
 @dataclass(frozen=True)
@@ -185,32 +199,20 @@ def _clone(
         for lo in range(0, m, options.batch_size):
             b = torch.as_tensor(perm[lo : lo + options.batch_size], device=demos[0].device)
             loss = imitation_loss(model, *(t[b] for t in demos))
-            check_loss(loss.detach(), 0)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
-            opt.step()
+            descend(model, opt, loss, 0, options.grad_clip)
 
 
 def _epoch_runner(
-    model: Controller,
-    opt: torch.optim.Optimizer,
-    scenario: Any,
-    data: tuple[torch.Tensor, torch.Tensor],
-    options: ControllerOptions,
-    name: str,
-    saving: Checkpointing,
-    demos: _Imitated | None = None,
+    fit: _Fit, saving: Checkpointing, demos: _Imitated | None = None
 ) -> tuple[Callable[[int, tuple[EpochLog, ...]], EpochLog], BestEpoch]:
-    """``(epoch, log so far) -> entry``: one epoch of ``model``'s training, with the rollout
-    kernel ``options`` ask for and their rollbacks
+    """``(epoch, log so far) -> entry``: one epoch of ``fit.model``'s training, with the
+    rollout kernel ``fit.options`` ask for and their rollbacks
     (:func:`~stlsynth.training.loop.epoch_with_rollback`); and the keeper of its best epoch,
     which sees every entry. The first epoch's wall time includes the cloning of ``demos``."""
-    roll = training_kernel(model, scenario, options)
+    model, opt, options = fit.model, fit.opt, fit.options
+    roll = training_kernel(model, fit.scenario, options)
     imitated = None if demos is None else demos.tensors
-    one = functools.partial(
-        _controller_epoch, model, opt, scenario, data, options, name, roll, imitated
-    )
+    one = functools.partial(_controller_epoch, fit, roll, imitated)
     best = BestEpoch(options.keep_epoch == "best", saving)
 
     def run(epoch: int, log: tuple[EpochLog, ...]) -> EpochLog:
@@ -265,22 +267,18 @@ def _imitation_term(
 
 
 def _controller_epoch(
-    model: Controller,
-    opt: torch.optim.Optimizer,
-    scenario: Any,
-    data: tuple[torch.Tensor, torch.Tensor],
-    options: ControllerOptions,
-    name: str,
+    fit: _Fit,
     roll: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     demos: tuple[torch.Tensor, ...] | None,
     epoch: int,
     lr_factor: float = 1.0,
 ) -> EpochLog:
-    """One epoch of Algorithm 4 on ``data = (X0, P)``, the learning rate scaled by
+    """One epoch of Algorithm 4 on ``fit.data = (X0, P)``, the learning rate scaled by
     ``lr_factor`` besides its schedule, each batch's loss with the imitation term of
     ``demos`` at its weight (:func:`_imitation_term`); its log (exact scores after it)."""
     te = time.perf_counter()
-    X0, P = data
+    model, opt, scenario, options, name = fit.model, fit.opt, fit.scenario, fit.options, fit.name
+    X0, P = fit.data
     n = len(X0)
     ratio = options.temperature_end / options.temperature_start
     sem = Smooth(options.temperature_start * ratio ** (epoch / max(options.epochs - 1, 1)))
@@ -295,11 +293,7 @@ def _controller_epoch(
         cost = scenario.control_cost(U, options.control_eps)
         loss = -rho.mean() + scenario.gamma * cost.mean()
         loss = loss + _imitation_term(model, demos, options, name, epoch, lo, n)
-        check_loss(loss.detach(), epoch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), options.grad_clip)
-        opt.step()
+        descend(model, opt, loss, epoch, options.grad_clip)
         total += loss.item() * len(b)
     with torch.no_grad():
         x0, p = X0[:SCORED_INSTANCES], P[:SCORED_INSTANCES]

@@ -3,8 +3,8 @@ epochs left with checks that loss and weights stay finite, undo an epoch whose s
 (rollback), keep the best epoch's weights, and the learning-rate schedule (:func:`lr_scale`).
 
 :func:`train_epochs`, :func:`resume`, :func:`epoch_with_rollback`, :class:`BestEpoch`,
-:func:`check_loss` and :func:`check_finite` are shared by the classifier's and the
-controllers' training; the public API is :func:`lr_scale`.
+:func:`check_loss`, :func:`descend` and :func:`check_finite` are shared by the classifier's
+and the controllers' training; the public API is :func:`lr_scale`.
 """
 
 from __future__ import annotations
@@ -103,6 +103,24 @@ def check_loss(loss: torch.Tensor | float, epoch: int) -> None:
         raise StlsynthError(
             f"training diverged: the loss is not finite at epoch {epoch + 1}; {_DIVERGED_HINT}"
         )
+
+
+def descend(
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    loss: torch.Tensor,
+    epoch: int,
+    grad_clip: float | None = None,
+) -> None:
+    """One step of ``opt`` on a batch's ``loss``: refused where the loss is not finite
+    (:func:`check_loss`), the gradients of ``model`` clipped to norm ``grad_clip`` where
+    one is given."""
+    check_loss(loss.detach(), epoch)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
 
 
 def check_finite(model: torch.nn.Module, entry: EpochLog, epoch: int) -> None:
