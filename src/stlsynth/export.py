@@ -180,8 +180,8 @@ def to_onnx(
     """
     onnx = _onnx()
 
-    from stlsynth.version import __version__
     from stlsynth.io import atomic_write_bytes
+    from stlsynth.version import __version__
 
     step = PolicyStep(policy, n_x, n_param).eval()
     rows = 3 if n_rows is None else n_rows
