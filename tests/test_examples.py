@@ -62,10 +62,11 @@ def test_own_scenario_runs_every_stage_reports_and_exports(tmp_path, monkeypatch
 def test_a_scenario_named_by_import_path_is_checked_in_one_line(monkeypatch, scenario, message):
     from stlsynth.config import config_from_dict
     from stlsynth.errors import ConfigError
+    from stlsynth.experiment import check_config
 
     monkeypatch.syspath_prepend(str(EXAMPLES))
     with pytest.raises(ConfigError) as info:
-        config_from_dict({"scenario": scenario})
+        check_config(config_from_dict({"scenario": scenario}))
     assert str(info.value).startswith(message) or message in str(info.value)
     assert "\n" not in str(info.value)
 

@@ -98,7 +98,8 @@ from stlsynth.models import RNNController
 from stlsynth.parallel import LocalExecutor
 from stlsynth.stl import Box, parse
 from stlsynth.systems import DoubleIntegrator
-from stlsynth.training import ControllerOptions, fit_controller
+from stlsynth.options import ControllerOptions
+from stlsynth.training import fit_controller
 
 
 @dataclass(frozen=True)
