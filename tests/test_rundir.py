@@ -86,9 +86,16 @@ def test_each_result_names_the_summary_the_run_folder_keeps_it_in(tmp_path):
         "refine": RefineResult,
         "evaluate": EvaluateResult,
     }
-    assert {s: RunDir(tmp_path).summary(s).name for s in results} == {
-        s: cls.artifact for s, cls in results.items()
+    names = {s: RunDir(tmp_path).summary(s).name for s in results}
+    assert names == {s: cls.artifact for s, cls in results.items()}
+    assert names == {
+        "cluster": "clusters.json",
+        "classify": "classify.json",
+        "train": "train.json",
+        "refine": "refine.json",
+        "evaluate": "evaluate.json",
     }
+    assert RunDir(tmp_path).summary("ablation").name == "ablation.json"
 
 
 def test_each_artifact_belongs_to_the_stage_that_writes_it(tmp_path):

@@ -83,7 +83,7 @@ def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 # What numpy and zipfile raise on damaged archives (found by fuzzing truncated, scribbled and
-# random content; see tests/test_data.py).
+# random content; see tests/test_io.py).
 _UNREADABLE = (
     ValueError,
     OSError,

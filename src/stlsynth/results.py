@@ -64,14 +64,6 @@ class StageResult(JsonRecord):
     config_hash: str
 
     @staticmethod
-    def of_stage(stage: str) -> type[StageResult] | None:
-        """The result type of ``stage``'s summary, None for a stage that writes none."""
-        for cls in _all_subclasses(StageResult):
-            if cls.stage == stage:
-                return cls
-        return None
-
-    @staticmethod
     def summaries() -> dict[str, str]:
         """Every stage with a summary: its name to the summary's file."""
         return {cls.stage: cls.artifact for cls in _all_subclasses(StageResult) if cls.stage}

@@ -41,7 +41,7 @@ class ShardStore:
     folder
         Where the shards and ``manifest.json`` live (created if missing).
     config_hash
-        Hash of everything that determines the results (see :func:`stable_hash`).
+        Hash of everything that determines the results (see :func:`stlsynth.hashing.stable_hash`).
     n_items, shard_size
         How many items the stage produces and how many go in one shard.
 

@@ -214,3 +214,27 @@ def test_report_refuses_an_evaluation_of_another_configuration(full, tmp_path):
         r"recompute the evaluate stage for this one$",
     ):
         report.run(other, copy)
+
+
+@pytest.mark.parametrize("name", ORDER)
+def test_a_stage_called_from_python_checks_its_configuration_before_the_folder(tmp_path, name):
+    """Each stage's ``run`` refuses a scenario option its scenario does not have, in one line
+    naming the key, before the run folder is created or touched."""
+    from stlsynth.config import config_from_dict
+    from stlsynth.errors import ConfigError
+
+    bad = config_from_dict({"scenario": {"name": "reach_via_transit", "nope": 1}})
+    folder = tmp_path / "run"
+    with pytest.raises(ConfigError, match=r"^scenario\.nope: unknown key"):
+        stage(name).run(bad, folder)
+    assert not folder.exists()
+
+
+def test_the_pipeline_refuses_a_bad_configuration_before_the_folder(tmp_path):
+    from stlsynth.config import config_from_dict
+    from stlsynth.errors import ConfigError
+
+    bad = config_from_dict({"scenario": {"name": "reach_via_transit", "nope": 1}})
+    with pytest.raises(ConfigError, match=r"^scenario\.nope: unknown key"):
+        stlsynth.run(bad, tmp_path / "run")
+    assert not (tmp_path / "run").exists()

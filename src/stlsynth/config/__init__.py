@@ -17,7 +17,7 @@ file (``[train] epochs = 30``), as the field declares (``nested(inline=True)``, 
 :func:`~stlsynth.validation.nested`).
 
 Every stage's cache key is derived from these classes by :func:`chained_key`, along the
-sections each stage declares (:func:`stlsynth.stages.stage_key`): a stage's key
+sections each stage declares (:func:`stlsynth.stages.keys.stage_key`): a stage's key
 covers the fields of its own sections and those of the stages before it, except the fields
 declared not to affect the results (where or how fast work runs: ``solve.executor``,
 ``solve.workers``, ``solve.ray_address``, ``train.workers``, ``train.executor``,

@@ -34,6 +34,7 @@ __all__ = [
 ]
 
 
+#: Deepest nesting of tables and lists a configuration may have (the shipped ones use 5).
 MAX_DEPTH = 16
 
 
@@ -247,10 +248,3 @@ def load_config(path: str | Path) -> ExperimentConfig:
 def dump_config(config: ExperimentConfig) -> str:
     """The configuration as TOML text that :func:`load_config` reads back."""
     return tomli_w.dumps(config_to_dict(config))
-
-
-# --------------------------------------------------------------------------- cache keys
-
-#: The stages in order, each with the sections it is the first to read. ``solve_shard`` is
-#: one shard of the solve stage (its instances' solutions, whatever ``solve.n``),
-#: ``refine_round`` one round of the refine stage (see :class:`RefineConfig`).

@@ -24,7 +24,7 @@ enter the chain there first."""
 def chained_key(config: ExperimentConfig, steps: Sequence[KeyStep], step: str) -> str:
     """The cache key of ``step`` under ``config``: a hash of every field that determines
     its results, along the chain ``steps`` (in the order the stages run; the stages
-    declare theirs, :func:`stlsynth.stages.stage_key`).
+    declare theirs, :func:`stlsynth.stages.keys.stage_key`).
 
     A field enters the key of the first step that names its section, or of its declared
     ``first_stage`` (see :class:`~stlsynth.validation.KeyRole`), and of every later step:

@@ -414,8 +414,3 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, None)
-
-
-# ------------------------------------------------------------------------------ parsing
-
-#: Deepest nesting of tables and lists a configuration may have (the shipped ones use 5).

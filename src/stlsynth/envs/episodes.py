@@ -61,8 +61,9 @@ class Layout:
     """The observation of a scenario's environments, flattened into one float32 vector.
 
     ``obs = [x (n_x) | params (rows * width), row after row | k / T]``: the state, the
-    instance's object rows (laid out by ``environment``, :class:`~stlsynth.scenarios.
-    Environment`; fixed for the episode) and the step index ``k`` divided by the horizon.
+    instance's object rows (laid out by ``environment``,
+    :class:`~stlsynth.environment.Environment`; fixed for the episode) and the step index
+    ``k`` divided by the horizon.
 
     Attributes
     ----------

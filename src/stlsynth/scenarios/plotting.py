@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 
 __all__ = ["plot"]
 
-_REGION_COLORS = ["tab:green", "yellowgreen", "tab:olive", "tab:cyan", "tab:purple"]
+_REGION_COLORS = ("tab:green", "yellowgreen", "tab:olive", "tab:cyan", "tab:purple")
 
 
 def plot(task: Task, ax: Any, params: np.ndarray | None = None) -> Any:

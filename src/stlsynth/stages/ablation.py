@@ -23,7 +23,7 @@ from stlsynth.results import AblationResult, ControllerTraining
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario
 from stlsynth.seeding import instance_rng
-from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.base import Bars, Folder, Stage, checked
 from stlsynth.stages.classify import fit_labels, labelled_optimal
 from stlsynth.stages.common import (
     cluster_demonstrations,
@@ -44,6 +44,7 @@ from stlsynth.training import (
 __all__ = ["STAGE", "describe", "random_labels", "run"]
 
 
+@checked
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
 ) -> AblationResult | None:

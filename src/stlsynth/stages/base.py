@@ -16,6 +16,7 @@ the result already in the folder when it was computed for the same configuration
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from stlsynth.config import KeyStep
+from stlsynth.experiment import check_config
 from stlsynth.progress import NullProgress, Progress
 from stlsynth.rundir import RunDir
 
@@ -100,7 +102,7 @@ class Stage:
         the folder as ``--out`` and a configuration file, not the folder's own.
     sections
         The configuration's sections that the stage reads first: their fields enter the
-        cache keys from this stage on (:func:`stlsynth.stages.stage_key`).
+        cache keys from this stage on (:func:`stlsynth.stages.keys.stage_key`).
     part
         The name of a part of the stage keyed on its own before the stage (a shard of
         the solve stage, a round of the refine stage): the ``sections`` enter the keys
@@ -134,6 +136,20 @@ class Stage:
         if self.part is None:
             return ((self.name, self.sections),)
         return ((self.part, self.sections), (self.name, ()))
+
+
+def checked(run: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorate a stage's ``run(config, rundir, ...)`` to check ``config`` first
+    (:func:`stlsynth.experiment.check_config`: its scenario's options, the plugins it
+    names, this machine), so that a stage called from Python refuses what the command
+    line refuses, before it touches the run folder."""
+
+    @functools.wraps(run)
+    def wrapper(config: Any, rundir: Any, *args: Any, **kwargs: Any) -> Any:
+        check_config(config)
+        return run(config, rundir, *args, **kwargs)
+
+    return wrapper
 
 
 @contextmanager

@@ -14,7 +14,7 @@ from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ClassifyResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario
-from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
+from stlsynth.stages.base import Bars, Folder, Stage, checked, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, is_current, read_optimal
 from stlsynth.stages.keys import stage_key
 from stlsynth.training import TrainLog, fit_classifier
@@ -22,6 +22,7 @@ from stlsynth.training import TrainLog, fit_classifier
 __all__ = ["STAGE", "describe", "fit_labels", "labelled_optimal", "run"]
 
 
+@checked
 @locked()
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None

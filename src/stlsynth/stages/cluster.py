@@ -12,7 +12,7 @@ from stlsynth.results import ClusterResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario, build_scenario
 from stlsynth.seeding import instance_rng
-from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.base import Bars, Folder, Stage, checked
 from stlsynth.stages.common import current_result, read_optimal
 from stlsynth.stages.keys import stage_key
 from stlsynth.stl import Formula
@@ -20,6 +20,7 @@ from stlsynth.stl import Formula
 __all__ = ["STAGE", "describe", "run"]
 
 
+@checked
 @locked()
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None

@@ -31,7 +31,7 @@ from stlsynth.runtime import (
     fly_open_loop,
 )
 from stlsynth.scenarios import Scenario, build_scenario
-from stlsynth.stages.base import Bars, Folder, Stage, progress_bar
+from stlsynth.stages.base import Bars, Folder, Stage, checked, progress_bar
 from stlsynth.stages.common import current_result
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import load_policy, policy_keys
@@ -40,6 +40,7 @@ from stlsynth.trajopt.shrinking import ShrinkingHorizon
 __all__ = ["STAGE", "describe", "policies", "run"]
 
 
+@checked
 @locked()
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None

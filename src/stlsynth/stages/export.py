@@ -5,6 +5,7 @@ the policy's verified checkpoints loaded here, the file written by
 from __future__ import annotations
 
 from pathlib import Path
+from types import MappingProxyType
 
 from stlsynth.config import load_config
 from stlsynth.errors import StlsynthError
@@ -20,7 +21,7 @@ __all__ = ["EXPORTABLE", "export_run"]
 EXPORTABLE = ("single", "clustered", "refined")
 """The policies of a run folder that export (see :func:`export_run`)."""
 
-_WRITERS = {"single": "train", "clustered": "classify", "refined": "refine"}
+_WRITERS = MappingProxyType({"single": "train", "clustered": "classify", "refined": "refine"})
 """The stage that writes the first checkpoint of each exportable policy."""
 
 

@@ -25,7 +25,7 @@ from stlsynth.models import Controller, DeepSetsClassifier, best_controllers
 from stlsynth.results import RefineResult, RefineRound
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import Scenario, build_scenario
-from stlsynth.stages.base import Bars, Folder, Stage, epoch_callback, progress_bar
+from stlsynth.stages.base import Bars, Folder, Stage, checked, epoch_callback, progress_bar
 from stlsynth.stages.common import current_result, drop_stale, load_trained, require
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import cluster_count, load_controllers, policy_keys
@@ -39,6 +39,7 @@ Snapshot = tuple[list[Path], np.ndarray, np.ndarray]
 """A round's controller checkpoints, and their robustness and control cost matrices."""
 
 
+@checked
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None
 ) -> RefineResult | None:

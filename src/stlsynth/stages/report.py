@@ -9,12 +9,13 @@ from stlsynth.config import ExperimentConfig
 from stlsynth.errors import StlsynthError
 from stlsynth.report import write_report
 from stlsynth.rundir import RunDir, locked
-from stlsynth.stages.base import Bars, Folder, Stage
+from stlsynth.stages.base import Bars, Folder, Stage, checked
 from stlsynth.stages.keys import stage_key
 
 __all__ = ["STAGE", "describe", "run"]
 
 
+@checked
 @locked()
 def run(
     config: ExperimentConfig, rundir: Folder, *, force: bool = False, progress: Bars | None = None

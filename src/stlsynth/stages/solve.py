@@ -23,7 +23,7 @@ from stlsynth.progress import Progress
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario, check_sampling
 from stlsynth.shards import ShardStore
-from stlsynth.stages.base import Argument, Bars, Folder, Stage, progress_bar
+from stlsynth.stages.base import Argument, Bars, Folder, Stage, checked, progress_bar
 from stlsynth.stages.keys import stage_key
 from stlsynth.trajopt.run import solve_shard
 
@@ -32,6 +32,7 @@ __all__ = ["STAGE", "describe", "run"]
 log = logging.getLogger(__name__)
 
 
+@checked
 @locked(create=True)
 def run(
     config: ExperimentConfig,

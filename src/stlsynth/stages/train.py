@@ -21,7 +21,7 @@ from stlsynth.models import DeepSetsClassifier
 from stlsynth.results import ControllerTraining, TrainResult
 from stlsynth.rundir import RunDir, locked
 from stlsynth.scenarios import build_scenario
-from stlsynth.stages.base import Argument, Bars, Folder, Stage
+from stlsynth.stages.base import Argument, Bars, Folder, Stage, checked
 from stlsynth.stages.classify import labelled_optimal
 from stlsynth.stages.common import (
     cluster_demonstrations,
@@ -43,6 +43,7 @@ CONTROLLERS = ("all", "clustered", "single")
 """What the stage can train: every controller, the cluster controllers, the single one."""
 
 
+@checked
 @locked()
 def run(
     config: ExperimentConfig,
