@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from stlsynth.errors import StlsynthError
-from stlsynth.experiment import check_config
 from stlsynth.rundir import RunDir
 from stlsynth.scenarios import build_scenario
 from stlsynth.stages import PIPELINE, Stage
@@ -98,7 +97,7 @@ def _stage_config(stage: Stage, args: argparse.Namespace) -> ExperimentConfig:
         if argument.overrides and value is not None:
             section, key = argument.overrides.split(".")
             data[section] = {**data.get(section, {}), key: value}
-    return check_config(config_from_dict(data))
+    return config_from_dict(data)  # checked in full by the stage (stages.base.checked)
 
 
 def _check_folder(value: str, flag: str) -> None:
@@ -149,7 +148,7 @@ def _run(args: argparse.Namespace) -> int:
 
     _check_folder(args.out, "--out")
     data = with_overrides(read_config_dict(resolve_config(args.config)), args.set)
-    config = check_config(config_from_dict(data))
+    config = config_from_dict(data)  # checked in full by stages.run and run_seeds
     if args.seeds > 1:
         seeds = stages.run_seeds(
             config, args.out, args.seeds, force=args.force, progress=TqdmProgress

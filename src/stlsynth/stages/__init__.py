@@ -25,9 +25,8 @@ from types import MappingProxyType
 from typing import Any
 
 from stlsynth.config import ExperimentConfig
-from stlsynth.experiment import check_config
 from stlsynth.rundir import RunDir, locked
-from stlsynth.stages.base import Argument, Bars, Folder, Stage
+from stlsynth.stages.base import Argument, Bars, Folder, Stage, checked
 from stlsynth.stages.policies import POLICIES, load_policy
 from stlsynth.stages.seeds import run_seeds
 
@@ -66,6 +65,7 @@ def stage(name: str) -> Stage:
     raise ValueError(f"unknown stage {name!r} (known: {', '.join(s.name for s in PIPELINE)})")
 
 
+@checked
 @locked(create=True)
 def run(
     config: ExperimentConfig, out: Folder, *, force: bool = False, progress: Bars | None = None
@@ -89,7 +89,6 @@ def run(
     Mapping
         Stage name to its result, in order (``"report"``: the report's path).
     """
-    check_config(config)
     rundir = RunDir(out)
     results = {s.name: s.run(config, rundir, force=force, progress=progress) for s in PIPELINE}
     return MappingProxyType(results)
