@@ -264,6 +264,9 @@ class ControllerOptions:
     epoch's or ``"best"``: those of the epoch with the highest scored satisfaction (the first
     of equals; kept beside the checkpoint while it trains,
     :func:`~stlsynth.training.best_epoch_path`; see :attr:`stlsynth.training.TrainLog.kept`).
+    ``pooling``: how the controller reads each object set, ``"sum"`` of its rows' codes
+    (invariant to their order) or ``"rows"``, the codes side by side in the rows' order (see
+    :class:`~stlsynth.models.RNNController`).
     ``imitation``: beyond the paper, the optimal controls imitated first and beside the STL loss
     (:class:`ImitationOptions`; off by default).
     """
@@ -273,6 +276,7 @@ class ControllerOptions:
     batch_size: int = option(8, at_least(1))
     hidden: int = option(32, at_least(1), at_most(65536))
     cell: Literal["lstm", "gru", "rnn"] = "lstm"
+    pooling: Literal["sum", "rows"] = option("sum", omit_default=True)
     grad_clip: float = option(1.0, positive(), at_most(1e6))
     temperature_start: float = option(5.0, positive(), at_most(1e6))
     temperature_end: float = option(20.0, positive(), at_most(1e6))

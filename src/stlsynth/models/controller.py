@@ -35,7 +35,7 @@ def rnn_arguments(
         Gives ``n_x``, ``n_u``, the control bounds, ``position_dims``, ``angle_dims`` and
         ``heading_dim``.
     options
-        ``hidden`` and ``cell`` are read.
+        ``hidden``, ``cell`` and ``pooling`` are read.
     environment
         The scenario's environment schema, or the width of one set of obstacles
         (:meth:`~stlsynth.environment.Environment.of_width`).
@@ -43,7 +43,7 @@ def rnn_arguments(
     Returns
     -------
     dict
-        ``n_x``, ``n_u``, ``u_min``, ``u_max``, ``hidden``, ``cell``, ``n_param``,
+        ``n_x``, ``n_u``, ``u_min``, ``u_max``, ``hidden``, ``cell``, ``pooling``, ``n_param``,
         ``position_dims``, ``angle_dims``, ``heading_dim`` and ``environment`` (described).
     """
     if isinstance(environment, int):
@@ -55,6 +55,7 @@ def rnn_arguments(
         "u_max": system.u_max,
         "hidden": options.hidden,
         "cell": options.cell,
+        "pooling": options.pooling,
         "n_param": environment.width,
         "position_dims": system.position_dims,
         "angle_dims": system.angle_dims,
@@ -87,6 +88,7 @@ class EnvironmentRNN:
         angle_dims: Sequence[int] = (),
         heading_dim: int | None = None,
         environment: Sequence[Sequence[Any]] | None = None,
+        pooling: str = "sum",
         *,
         extra_inputs: int = 0,
     ) -> None:
@@ -108,6 +110,14 @@ class EnvironmentRNN:
         else:
             env = Environment.from_description(environment)
         self.environment, self.n_param = env, env.width
+        if pooling not in ("sum", "rows"):
+            raise ValueError(f"controller pooling must be 'sum' or 'rows', got {pooling!r}")
+        if pooling == "rows" and any(s.count == 0 for s in env.sets):
+            raise ValueError(
+                "controller pooling 'rows' needs an environment schema with a number of rows "
+                "for every set"
+            )
+        self.pooling = pooling
         n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
         self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))
@@ -115,7 +125,8 @@ class EnvironmentRNN:
         sizes = [s.encoding_size(heading_dim is not None) for s in env.sets]
         self.norm_p = nn.ModuleList(Normalizer(n) for n in sizes)
         self.phi = nn.ModuleList(mlp([n, 32, obstacle_features], activation=nn.Tanh) for n in sizes)
-        n_env = obstacle_features * len(sizes)
+        per_set = [1 if pooling == "sum" else s.count for s in env.sets]
+        n_env = obstacle_features * sum(per_set)
         self.cell = _CELLS[cell](n_in + n_env + extra_inputs, hidden)
         self.out = nn.Linear(hidden, n_u)
 
@@ -190,13 +201,16 @@ class EnvironmentRNN:
         ]
 
     def observe(self, x: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        """``[x_k, e_k]`` normalised: the state (its angles as sine and cosine) and the sums
-        of the objects' codes, per set, for ``x`` (B, n_x) and ``params`` (B, N_rows,
+        """``[x_k, e_k]`` normalised: the state (its angles as sine and cosine) and, per set,
+        the sum of the objects' codes (``pooling = "sum"``) or the codes of its rows side by
+        side in their order (``"rows"``), for ``x`` (B, n_x) and ``params`` (B, N_rows,
         width); (B, n_in + n_env)."""
         codes = [self.norm_x(self._state_features(x))]
-        seen = self.obstacle_inputs(x, params, canonical=True)
+        rows = self.pooling == "rows"
+        seen = self.obstacle_inputs(x, params, canonical=not rows)
         for phi, norm, z in zip(self.phi, self.norm_p, seen, strict=True):
-            codes.append(phi(norm(z)).sum(-2))
+            code = phi(norm(z))
+            codes.append(code.flatten(-2) if rows else code.sum(-2))
         return torch.cat(codes, -1)
 
     def zero_state(self, x0: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -232,6 +246,7 @@ class EnvironmentRNN:
             "u_max": self.u_max.tolist(),
             "hidden": self.hidden,
             "cell": self.cell_type,
+            "pooling": self.pooling,
             "n_param": self.n_param,
             "position_dims": list(self.position_dims),
             "obstacle_features": self.obstacle_features,
@@ -249,7 +264,10 @@ class RNNController(EnvironmentRNN, Controller):
     ``e_k = [sum_{j in S} phi_S(z_j)]_S`` encodes the environment relative to the current
     position: for each object set ``S`` of the scenario's environment schema
     (:class:`~stlsynth.environment.Environment`) a sum over its objects (so the
-    controller is invariant to their order within a set), the sums side by side. Without it
+    controller is invariant to their order within a set), the sums side by side. With
+    ``pooling = "rows"`` a set's codes ``phi_S(z_j)`` are side by side in the order of its
+    rows instead: the controller can tell "the first row" from the others, which a sum
+    cannot (for sets whose rows a scenario sorts, ``order = "nearest"``). Without it
     the controller could not avoid obstacles it was never told about. Per disc,
     ``z_j = [c_j - p_k, r_j, ||c_j - p_k|| - r_j]`` (offset, radius, clearance), and with a
     ``heading_dim`` also the offset in the body frame ``R(-theta_k) (c_j - p_k)`` (what is
@@ -272,7 +290,7 @@ class RNNController(EnvironmentRNN, Controller):
     position_dims
         The position components of the state (relative obstacle encoding).
     obstacle_features
-        Size of ``e_k`` per object set.
+        Size of ``e_k`` per object set (per row, with ``pooling = "rows"``).
     angle_dims
         State components that are angles: the network sees their sine and cosine instead
         of the raw value (which jumps by 2 pi for the same heading).
@@ -283,6 +301,9 @@ class RNNController(EnvironmentRNN, Controller):
         The environment schema as
         :meth:`~stlsynth.environment.Environment.describe` gives it (overrides
         ``n_param``).
+    pooling
+        ``"sum"`` (default): each set's codes summed; ``"rows"``: side by side in the
+        order of the rows (needs ``environment``: a fixed number of rows per set).
     extra_inputs
         Keyword only, 0 here: the columns that a subclass of :class:`EnvironmentRNN`
         feeds the cell beside ``[x_k, e_k]`` (not part of :meth:`architecture`).

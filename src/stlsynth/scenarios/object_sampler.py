@@ -59,6 +59,13 @@ class ObjectSampler:
     obstacle
         Whether the specification forbids entering these objects: an instance where every
         position reachable at some step lies inside one of them is provably infeasible.
+    order
+        The order of the set's rows: ``"drawn"`` (as they were drawn) or ``"nearest"``
+        (sorted by their distance from the initial position, nearest first). A set's
+        robustness is the same in any order (a max or a min over its members); sorted
+        rows give "the nearest target" a row of its own, which a controller that reads
+        the rows in order (``train.pooling = "rows"``) and a signature of the cluster stage
+        can name.
     """
 
     kind: Literal["disc", "box", "point"] = "disc"
@@ -71,6 +78,7 @@ class ObjectSampler:
     start_clearance: float = option(0.0, at_least(0), at_most(1e6))
     obstacle: bool = False
     overlap: bool = False
+    order: Literal["drawn", "nearest"] = "drawn"
 
     def __post_init__(self) -> None:
         check_fields(self, None)

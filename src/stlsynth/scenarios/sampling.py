@@ -27,7 +27,9 @@ def sample(task: Task, n: int, rng: np.random.Generator) -> Instances:
 
     Per instance: the initial state, then each object set in order, each object until
     it keeps its gaps (from its own set, from what ``clear_of`` names, from the initial
-    position); then, with ``reject_infeasible``, a proven-infeasible draw starts over.
+    position), a set of ``order = "nearest"`` sorted by distance from the initial position
+    (the nearest first, a stable sort); then, with ``reject_infeasible``, a
+    proven-infeasible draw starts over.
 
     Returns
     -------
@@ -103,6 +105,8 @@ def _place(
             f"within max_tries={task.max_tries} draws (keeping their gaps from each other, "
             f"{', '.join(sampler.clear_of) or 'nothing else'} and the initial position)"
         )
+    if sampler.order == "nearest":
+        members.sort(key=lambda m: signed_distance(start, sampler.kind, m, d))
     return members + members[:1] * (sampler.rows - wanted)
 
 
