@@ -177,8 +177,8 @@ def test_a_policy_over_several_object_sets_exports_with_torchs_controls(tmp_path
     x0 = torch.as_tensor(inst.x0, dtype=torch.float32)
     params = torch.as_tensor(inst.params, dtype=torch.float32)
     controllers = []
-    for seed in range(2):
-        options = ControllerOptions(seed=seed, hidden=8)
+    for seed, pooling in enumerate(("sum", "rows")):  # its sets summed, and read in order
+        options = ControllerOptions(seed=seed, hidden=8, pooling=pooling)
         c = RNNController.for_system(scenario.system, options, env)
         c.fit_normalization(x0, params)
         controllers.append(c.eval())

@@ -253,6 +253,9 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
             angle_dims=(2,),
             heading_dim=2,
         ),
+        RNNController(
+            4, 2, (-1.0, -1.0), (1.0, 1.0), environment=[["t", "box", 2, 2, 4]], pooling="rows"
+        ),
     ],
 )
 def test_architecture_survives_json_and_rebuilds_the_same_shapes(module):
@@ -267,3 +270,33 @@ def test_architecture_survives_json_and_rebuilds_the_same_shapes(module):
     assert rebuilt.architecture() == module.architecture()
     want = {k: (v.shape, v.dtype) for k, v in module.state_dict().items()}
     assert {k: (v.shape, v.dtype) for k, v in rebuilt.state_dict().items()} == want
+
+
+def _rows_controller(pooling):
+    torch.manual_seed(3)
+    environment = [["obstacles", "disc", 2, 2, 3], ["targets", "disc", 3, 2, 3]]
+    return RNNController(4, 2, (-1.0, -1.0), (1.0, 1.0), environment=environment, pooling=pooling)
+
+
+def test_a_controller_reading_rows_in_order_tells_rows_apart_where_the_sum_cannot():
+    by_sum, by_rows = _rows_controller("sum"), _rows_controller("rows")
+    assert by_rows.cell.input_size - by_sum.cell.input_size == 16 * (2 + 3 - 2)
+    x, p = torch.randn(6, 4), _params(n_obs=5)
+    swapped = p[:, [0, 1, 3, 2, 4]]  # two targets exchanged
+    for ctl in (by_sum, by_rows):
+        ctl.fit_normalization(x, p)
+    assert torch.equal(by_sum.observe(x, swapped), by_sum.observe(x, p))
+    seen, seen_swapped = by_rows.observe(x, p), by_rows.observe(x, swapped)
+    # The targets' codes (16 columns per row, after the state and two obstacles) swap places.
+    start = 4 + 2 * 16
+    first, second = slice(start, start + 16), slice(start + 16, start + 32)
+    torch.testing.assert_close(seen_swapped[:, first], seen[:, second], rtol=0, atol=0)
+    torch.testing.assert_close(seen_swapped[:, second], seen[:, first], rtol=0, atol=0)
+    torch.testing.assert_close(seen_swapped[:, :start], seen[:, :start], rtol=0, atol=0)
+
+
+def test_reading_rows_in_order_needs_a_number_of_rows_per_set():
+    with pytest.raises(ValueError, match="pooling 'rows' needs an environment schema"):
+        RNNController(4, 2, (-1.0, -1.0), (1.0, 1.0), pooling="rows")
+    with pytest.raises(ValueError, match="pooling must be 'sum' or 'rows'"):
+        RNNController(4, 2, (-1.0, -1.0), (1.0, 1.0), pooling="max")

@@ -518,3 +518,50 @@ def test_objects_of_a_set_may_overlap_where_it_says_so():
     lo_t, hi_t = np.swapaxes(lo, 1, 2), np.swapaxes(hi, 1, 2)
     overlapping = ((lo < hi_t) & (lo_t < hi)).all(-1) & ~np.eye(13, dtype=bool)
     assert overlapping.any()  # some stones do overlap
+
+
+def _targets(**extra):
+    """Two discs and a variable number (2 to 4) of boxes, drawn around the origin."""
+    return Task(
+        specification="F[0,10] discs & F[0,10] boxes",
+        horizon=10,
+        initial={"low": [-1.0, -1.0, 0.0, 0.0], "high": [1.0, 1.0, 0.0, 0.0]},
+        objects={
+            "discs": {"kind": "disc", "count": 2, "center": [[-5, -5], [5, 5]], **extra},
+            "boxes": {"kind": "box", "count": [2, 4], "center": [[-5, -5], [5, 5]], **extra},
+        },
+    )
+
+
+def test_a_set_sorted_nearest_first_permutes_the_drawn_rows_and_keeps_the_robustness():
+    from stlsynth.scenarios.shapes import signed_distance
+
+    drawn = _targets().sample(40, np.random.default_rng(5))
+    nearest = _targets(order="nearest").sample(40, np.random.default_rng(5))
+    np.testing.assert_array_equal(nearest.x0, drawn.x0)  # the same draws, only reordered
+    env = _targets().environment()
+    moved = 0
+    for i in range(40):
+        start = nearest.x0[i, :2]
+        for s in env.sets:
+            a, b = drawn.params[i, env.rows(s.name)], nearest.params[i, env.rows(s.name)]
+            assert set(map(tuple, a)) == set(map(tuple, b))  # padding repeats another first
+            members = list(b)
+            while len(members) > 1 and np.array_equal(members[-1], b[0]):
+                members.pop()  # the rows past a drawn count repeat the set's first object
+            gaps = [signed_distance(start, s.kind, row[: s.width], 2) for row in members]
+            assert gaps == sorted(gaps)
+            moved += not np.array_equal(a, b)
+    assert moved > 0  # some draws were not nearest first already
+    task = _targets()
+    X = torch.as_tensor(_signals(task, 40, 2))
+    r_drawn = robustness(task.spec(torch.as_tensor(drawn.params)), X)
+    r_nearest = robustness(task.spec(torch.as_tensor(nearest.params)), X)
+    torch.testing.assert_close(r_nearest, r_drawn, rtol=0, atol=0)  # a max, in any order
+
+
+def test_an_unknown_row_order_is_one_line_naming_the_key():
+    with pytest.raises(ConfigError) as err:
+        _targets(order="farthest")
+    text = str(err.value)
+    assert "objects.discs.order" in text and "nearest" in text and "\n" not in text
