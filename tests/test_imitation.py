@@ -14,7 +14,8 @@ import torch
 from stlsynth.builtin_configs import config_path
 from stlsynth.config import config_from_dict, load_config
 from stlsynth.errors import ConfigError, StlsynthError
-from stlsynth.models import Controller, RNNController, rollout
+from stlsynth.models import Controller, ModeConditionedController, RNNController, rollout
+from stlsynth.models.controller import rnn_arguments
 from stlsynth.options import ControllerOptions, ImitationOptions
 from stlsynth.scenarios import build_scenario
 from stlsynth.stl import Box, parse
@@ -167,3 +168,57 @@ def test_dagger_relabels_only_visited_states_within_its_budget():
         # the prefix is the learner's own: its states and controls, not the solver's
         np.testing.assert_allclose(new.X[i, : k + 1], visited[i, : k + 1].numpy(), atol=1e-4)
         np.testing.assert_allclose(new.U[i, :k], own[i, :k].numpy(), atol=1e-5)
+
+
+@dataclass(frozen=True)
+class Anywhere(Hover):
+    """Hover whose specification every trajectory in a wide box satisfies."""
+
+    def spec(self, params):
+        return parse("G[0,12] room", predicates={"room": Box((-1e3, -1e3), (1e3, 1e3))})
+
+
+@dataclass(frozen=True)
+class _Plan:
+    controls: np.ndarray
+
+
+class KeepsTheWarmStart:
+    """A stand-in for the shrinking-horizon solver: the completion is the warm start."""
+
+    def __init__(self, scenario, seconds):
+        pass
+
+    def solve(self, X, U, params, warm):
+        return _Plan(np.asarray(warm))
+
+
+def test_dagger_flies_a_mode_conditioned_learner_in_each_demonstrations_mode(monkeypatch):
+    import stlsynth.trajopt.shrinking
+
+    monkeypatch.setattr(stlsynth.trajopt.shrinking, "ShrinkingHorizon", KeepsTheWarmStart)
+    scenario, T = Anywhere(), Anywhere().horizon
+    options = ControllerOptions(hidden=8, seed=2)
+    arguments = rnn_arguments(scenario.system, options, 3)
+    model = ModeConditionedController(n_modes=2, forced_mode=0, **arguments)
+    x0 = np.random.default_rng(1).uniform(-0.5, 0.5, (6, 4))
+    demos = Demonstrations.of(
+        np.zeros((6, 1, 3)), np.repeat(x0[:, None], T + 1, 1), np.zeros((6, T, 2)), [0, 1] * 3
+    )
+    imitation = ImitationOptions(weight=1.0, dagger_rounds=1, dagger_solves=6)
+    new, solves = relabel(model, scenario, demos, imitation, np.random.default_rng(0))
+    assert solves == 6 and len(new) == 6 and sorted(new.modes.tolist()) == [0, 0, 0, 1, 1, 1]
+    for i in range(6):
+        start = torch.as_tensor(new.X[i : i + 1, 0]).float()
+        flights = [
+            rollout(model.with_mode(m), scenario.system, start, torch.zeros(1, 1, 3), T)[0]
+            for m in (0, 1)
+        ]
+        own, other = flights[new.modes[i]], flights[1 - new.modes[i]]
+        np.testing.assert_allclose(new.X[i], own[0].detach().numpy(), atol=1e-4)
+        assert np.abs(new.X[i] - other[0].detach().numpy()).max() > 1e-3
+
+
+def test_demonstrations_of_mismatched_modes_are_refused():
+    with pytest.raises(ValueError, match="modes"):
+        Demonstrations.of(np.zeros((2, 1, 3)), np.zeros((2, 4, 4)), np.zeros((2, 3, 2)), [0])

@@ -1,7 +1,8 @@
 """The mode-conditioned controller: with one mode it is a plain controller (shapes, bounds,
 rollout, model file); the mode changes its controls; a forced mode overrides the classifier
 it holds; its training leaves the classifier as it was; it steps through the export's packed
-state and ONNX, a simulate-select over its modes, and the imitation loss."""
+state and ONNX, a simulate-select over its modes, and the imitation loss, in the
+classifier's modes or in given ones."""
 
 from __future__ import annotations
 
@@ -183,6 +184,29 @@ def test_the_imitation_loss_reaches_the_embedding_of_each_instances_mode():
     grad = model.embedding.weight.grad
     used = model.mode(x0, params).unique()
     assert len(used) == 2 and (grad[used].abs().sum(-1) > 0).all()
+
+
+def test_imitation_in_given_modes_reaches_their_embedding_rows_alone():
+    x0, params = _instances(16, 5)
+    model = _conditioned(_classifier(3, x0, params), x0, params)
+    assert len(model.mode(x0, params).unique()) == 3  # the classifier would use every row
+    X, U = rollout(model.with_mode(1), SCENARIO.system, x0, params, SCENARIO.horizon)
+    X, U = X.detach(), U.detach() + 0.1
+    labelled = torch.ones(U.shape[:2], dtype=torch.bool)
+    modes = torch.tensor([1, 2] * 8)
+    imitation_loss(model, params, X, U, labelled, modes).backward()
+    used = model.embedding.weight.grad.abs().sum(-1) > 0
+    assert used.tolist() == [False, True, True]
+
+
+def test_the_initial_state_in_the_classifiers_modes_is_the_initial_state():
+    x0, params = _instances(16, 7)
+    model = _conditioned(_classifier(3, x0, params), x0, params)
+    given = model.initial_state_in(model.mode(x0, params), x0)
+    for a, b in zip(given, model.initial_state(x0, params), strict=True):
+        assert torch.equal(a, b)
+    forced = model.with_mode(2).initial_state(x0, params)
+    assert torch.equal(model.initial_state_in(torch.full((16,), 2), x0)[-1], forced[-1])
 
 
 def test_the_exported_step_carries_the_mode_in_its_packed_state():

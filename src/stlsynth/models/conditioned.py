@@ -2,13 +2,16 @@
 the cluster (its mode) by a learned embedding.
 
 The paper trains one controller per cluster and switches between them (eq. (18)). A
-:class:`ModeConditionedController` is a single RNN trained on every instance with its
-cluster: its input holds, beside the state and the environment, the embedding of the mode,
-which the classifier it holds (frozen) picks once from ``(x0, params)``. The mode travels in
+:class:`ModeConditionedController` is a single RNN trained on every instance: its input
+holds, beside the state and the environment, the embedding of the mode, which the
+classifier it holds (frozen) picks once from ``(x0, params)``. The mode travels in
 the recurrent state as its embedding, so the controller steps as any other does (the
 policies, :func:`~stlsynth.models.rollout`, the runtime and the ONNX export take it as it
 is); :meth:`~ModeConditionedController.with_mode` gives a copy forced to one mode, for a
-simulate-select policy over the modes.
+simulate-select policy over the modes. The STL loss trains it in the modes its classifier
+picks, as it runs; imitation steps it in each demonstration's own cluster
+(:meth:`~ModeConditionedController.initial_state_in`), so that each mode's embedding learns
+its cluster's behaviour whatever the classifier would have picked.
 """
 
 from __future__ import annotations
@@ -186,8 +189,13 @@ class ModeConditionedController(EnvironmentRNN, Controller):
     def initial_state(self, x0: torch.Tensor, params: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The RNN's zero state (``(h, c)`` of (B, hidden) for an LSTM, ``(h,)``
         otherwise) and the embedding (B, embed_dim) of each instance's :meth:`mode`."""
-        code = self.embedding(self.mode(x0, params)).to(x0.dtype)
-        return (*self.zero_state(x0), code)
+        return self.initial_state_in(self.mode(x0, params), x0)
+
+    def initial_state_in(self, modes: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """As :meth:`initial_state`, in the given ``modes`` (B,) (integers in
+        ``0 .. n_modes - 1``) instead of the controller's own choice: how a demonstration
+        of a known mode is imitated."""
+        return (*self.zero_state(x0), self.embedding(modes).to(x0.dtype))
 
     def step(
         self, x: torch.Tensor, params: torch.Tensor, state: tuple[torch.Tensor, ...]

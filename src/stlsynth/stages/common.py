@@ -143,11 +143,13 @@ def cluster_demonstrations(
     optimal: OptimalSet, labels: np.ndarray
 ) -> Callable[[int | None], Demonstrations]:
     """``cluster -> Demonstrations``: the satisfied optimal trajectories labelled ``cluster``
-    (numbered from 1), or every satisfied one for ``None`` (the single controller)."""
+    (numbered from 1), or every satisfied one for ``None`` (the single controller); each of
+    the mode of its cluster (its label, from 0: a satisfied trajectory is never left out)."""
 
     def of(cluster: int | None) -> Demonstrations:
         rows = optimal.satisfied & ((labels == cluster - 1) if cluster else True)
-        return Demonstrations.of(optimal.params[rows], optimal.X[rows], optimal.U[rows])
+        arrays = (optimal.params[rows], optimal.X[rows], optimal.U[rows], labels[rows])
+        return Demonstrations.of(*arrays)
 
     return of
 

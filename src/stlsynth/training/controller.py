@@ -126,9 +126,13 @@ class _Fit:
     name: str
 
 
+_DEMO_ARRAYS = ("params", "X", "U", "labelled", "modes")
+"""The arrays of :class:`Demonstrations`, in order, by their names in a demonstrations file."""
+
+
 @dataclass(frozen=True)
 class _Imitated:
-    """The demonstrations a training imitates, as tensors ``(params, X, U, labelled)`` on
+    """The demonstrations a training imitates, as tensors ``(params, X, U, labelled, modes)`` on
     the model's device, and the seconds its cloning took (added to the first epoch's)."""
 
     tensors: tuple[torch.Tensor, ...]
@@ -160,7 +164,7 @@ def _imitate_first(
         if r < imitation.dagger_rounds:
             demos = demos.join(relabel(model, scenario, demonstrations, imitation, rng)[0])
     if side is not None and imitation.dagger_rounds:
-        arrays = dict(zip(("params", "X", "U", "labelled"), demos.arrays(), strict=True))
+        arrays = dict(zip(_DEMO_ARRAYS, demos.arrays(), strict=True))
         save_npz(side, {**arrays, "config_hash": np.array(saving.config_hash)})
     return _Imitated(_as_tensors(model, demos), time.perf_counter() - t0)
 
@@ -173,14 +177,16 @@ def _gathered(path: Path | None, key: str) -> Demonstrations:
             f"{path}: the demonstrations of the checkpoint beside it are missing or of another "
             f"configuration; delete the checkpoint to train afresh"
         )
-    return Demonstrations(arrays["params"], arrays["X"], arrays["U"], arrays["labelled"])
+    return Demonstrations(*(arrays[name] for name in _DEMO_ARRAYS))
 
 
 def _as_tensors(model: Controller, demos: Demonstrations) -> tuple[torch.Tensor, ...]:
-    """``demos`` as tensors of the model's dtype and device (``labelled`` bool)."""
+    """``demos`` as tensors of the model's dtype and device (``labelled`` bool, ``modes``
+    integer)."""
     like = next(model.parameters())
     out = [torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in demos.arrays()[:3]]
-    return (*out, torch.as_tensor(demos.labelled, dtype=torch.bool, device=like.device))
+    labelled = torch.as_tensor(demos.labelled, dtype=torch.bool, device=like.device)
+    return (*out, labelled, torch.as_tensor(demos.modes, dtype=torch.long, device=like.device))
 
 
 def _clone(

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from stlsynth.errors import StlsynthError
-from stlsynth.models import Controller, rollout
+from stlsynth.models import Controller, ModeConditionedController, rollout
 from stlsynth.options import ImitationOptions
 from stlsynth.stl import Exact, robustness
 
@@ -55,29 +55,38 @@ class Demonstrations:
         Which steps' controls are to be imitated (M, T), bool: every step of an optimal
         trajectory; from the relabelled step on for a learner's prefix completed by the
         solver.
+    modes
+        The cluster (from 0) of each demonstration (M,), int: the mode a
+        :class:`~stlsynth.models.ModeConditionedController` imitates it in (other
+        controllers ignore it).
     """
 
     params: np.ndarray
     X: np.ndarray
     U: np.ndarray
     labelled: np.ndarray
+    modes: np.ndarray
 
     def __post_init__(self) -> None:
         m, t = self.U.shape[:2]
-        shapes = (self.params.shape[0], *self.X.shape[:2], *self.labelled.shape)
-        if shapes != (m, m, t + 1, m, t):
+        shapes = (self.params.shape[0], *self.X.shape[:2], *self.labelled.shape, *self.modes.shape)
+        if shapes != (m, m, t + 1, m, t, m):
             raise ValueError(
                 f"demonstrations of mismatched shapes: params {self.params.shape}, X "
-                f"{self.X.shape}, U {self.U.shape}, labelled {self.labelled.shape}"
+                f"{self.X.shape}, U {self.U.shape}, labelled {self.labelled.shape}, modes "
+                f"{self.modes.shape}"
             )
 
     def __len__(self) -> int:
         return len(self.U)
 
     @classmethod
-    def of(cls, params: np.ndarray, X: np.ndarray, U: np.ndarray) -> Demonstrations:
-        """Whole trajectories, every step labelled."""
-        return cls(params, X, U, np.ones(U.shape[:2], dtype=bool))
+    def of(
+        cls, params: np.ndarray, X: np.ndarray, U: np.ndarray, modes: np.ndarray | None = None
+    ) -> Demonstrations:
+        """Whole trajectories, every step labelled, of ``modes`` (all 0 where None)."""
+        modes = np.zeros(len(U), dtype=np.int64) if modes is None else np.asarray(modes)
+        return cls(params, X, U, np.ones(U.shape[:2], dtype=bool), modes.astype(np.int64))
 
     def join(self, other: Demonstrations) -> Demonstrations:
         """These rows, then ``other``'s."""
@@ -86,8 +95,8 @@ class Demonstrations:
         )
 
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """``(params, X, U, labelled)``."""
-        return self.params, self.X, self.U, self.labelled
+        """``(params, X, U, labelled, modes)``."""
+        return self.params, self.X, self.U, self.labelled, self.modes
 
 
 def imitation_loss(
@@ -96,6 +105,7 @@ def imitation_loss(
     X: torch.Tensor,
     U: torch.Tensor,
     labelled: torch.Tensor,
+    modes: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The teacher-forced imitation loss: the controller stepped along the demonstrated
     states (its recurrent state carried), its controls compared with the demonstrated
@@ -105,9 +115,11 @@ def imitation_loss(
     ----------
     model
         Any controller with ``u_min`` and ``u_max`` buffers or attributes (n_u,).
-    params, X, U, labelled
+    params, X, U, labelled, modes
         A batch of :class:`Demonstrations` as tensors: (B, N_rows, width), (B, T+1, n_x),
-        (B, T, n_u), (B, T) bool.
+        (B, T, n_u), (B, T) bool, (B,) integer or None. A
+        :class:`~stlsynth.models.ModeConditionedController` is stepped in ``modes`` where
+        they are given, in its own choice otherwise.
 
     Returns
     -------
@@ -116,7 +128,10 @@ def imitation_loss(
         the control range (0 where no step is labelled).
     """
     half = (torch.as_tensor(model.u_max) - torch.as_tensor(model.u_min)).to(U) / 2
-    state = model.initial_state(X[:, 0], params)
+    if modes is not None and isinstance(model, ModeConditionedController):
+        state = model.initial_state_in(modes, X[:, 0])
+    else:
+        state = model.initial_state(X[:, 0], params)
     errors = []
     for k in range(U.shape[1]):
         u, state = model.step(X[:, k], params, state)
@@ -155,13 +170,9 @@ def relabel(
     T = scenario.horizon
     rows = rng.choice(len(demonstrations), min(options.dagger_solves, len(demonstrations)), False)
     params = demonstrations.params[rows]
-    like = next(model.parameters())
-    with torch.no_grad():
-        x0 = torch.as_tensor(demonstrations.X[rows, 0], dtype=like.dtype, device=like.device)
-        P = torch.as_tensor(params, dtype=like.dtype, device=like.device)
-        Xl, Ul = (a.double().cpu().numpy() for a in rollout(model, scenario.system, x0, P, T))
+    Xl, Ul = _learner(model, scenario, demonstrations, rows)
     solver = ShrinkingHorizon(scenario, options.dagger_seconds)
-    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    kept: list[tuple[np.ndarray, ...]] = []
     for i in range(len(rows)):
         k = int(rng.integers(1, T)) if T > 1 else 0
         plan = solver.solve(Xl[i, : k + 1], Ul[i, :k], params[i], Ul[i, k:])
@@ -170,11 +181,33 @@ def relabel(
         spec = scenario.spec(torch.as_tensor(params[i : i + 1], dtype=torch.float64))
         if float(robustness(spec, torch.as_tensor(X[None]), Exact())[0]) > 0:
             mask = np.arange(T) >= k
-            kept.append((params[i], X, U, mask))
+            kept.append((params[i], X, U, mask, demonstrations.modes[rows[i]]))
     if not kept:
         empty = demonstrations.arrays()
         return Demonstrations(*(a[:0] for a in empty)), len(rows)
     return Demonstrations(*(np.stack(a) for a in zip(*kept, strict=True))), len(rows)
+
+
+def _learner(
+    model: Controller, scenario: Any, demonstrations: Demonstrations, rows: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The learner's states (R, T+1, n_x) and controls (R, T, n_u) from the demonstrated
+    instances ``rows``, in float64; a mode-conditioned learner flies each in its
+    demonstration's mode."""
+    T, system, like = scenario.horizon, scenario.system, next(model.parameters())
+    modes = demonstrations.modes[rows]
+    conditioned = isinstance(model, ModeConditionedController)
+    X, U = np.zeros((len(rows), T + 1, system.n_x)), np.zeros((len(rows), T, system.n_u))
+    for m in np.unique(modes) if conditioned else [None]:
+        at = np.ones(len(rows), dtype=bool) if m is None else modes == m
+        flier = model.with_mode(int(m)) if conditioned else model
+        with torch.no_grad():
+            x0, P = (
+                torch.as_tensor(a[rows[at]], dtype=like.dtype, device=like.device)
+                for a in (demonstrations.X[:, 0], demonstrations.params)
+            )
+            X[at], U[at] = (a.double().cpu().numpy() for a in rollout(flier, system, x0, P, T))
+    return X, U
 
 
 def _rolled(scenario: Any, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
