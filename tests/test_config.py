@@ -100,6 +100,8 @@ def test_defaults_round_trip_through_toml(tmp_path):
             r'^classify\.keep_epoch must be "last" without a held-out split \(val_fraction = 0\)',
         ),
         ({"train": {"cell": "transformer"}}, r"train\.cell must be lstm, gru or rnn"),
+        ({"train": {"pooling": "max"}}, r"^train\.pooling must be sum or rows, got"),
+        ({"classify": {"pooling": "max"}}, r"^classify\.pooling must be sum or rows, got"),
         ({"train": {"compile": "yes"}}, r"^train\.compile must be true or false, or auto, got "),
         ({"evaluate": {"n_test": 0}}, r"evaluate\.n_test must be >= 1"),
         ({"cluster": {"criterion": "gap"}}, r"cluster\.criterion must be bic, aic, mic or"),
@@ -110,6 +112,29 @@ def test_defaults_round_trip_through_toml(tmp_path):
 def test_bad_values_name_the_key(data, match):
     with pytest.raises(ConfigError, match=match):
         checked_config(data)
+
+
+@pytest.mark.parametrize("section", ["train", "classify"])
+def test_reading_rows_in_order_is_refused_where_a_set_has_no_fixed_number(monkeypatch, section):
+    import stlsynth.experiment
+    from stlsynth.environment import Environment
+    from stlsynth.scenarios import build_scenario
+
+    class Unsized:  # the paper's scenario, its discs of no fixed number
+        def __init__(self, scenario):
+            self.scenario = scenario
+
+        def __getattr__(self, name):
+            return getattr(self.scenario, name)
+
+        def environment(self):
+            return Environment.of_width(3)
+
+    monkeypatch.setattr(stlsynth.experiment, "build_scenario", lambda c: Unsized(build_scenario(c)))
+    checked_config({section: {"pooling": "sum"}})
+    problem = rf"^{section}\.pooling is \"rows\", but the object set 'obstacles' of the scenario"
+    with pytest.raises(ConfigError, match=problem):
+        checked_config({section: {"pooling": "rows"}})
 
 
 def test_missing_and_malformed_files(tmp_path):

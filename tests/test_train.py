@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from stlsynth.checkpoints import load_module, save_module
+from stlsynth.environment import Environment
 from stlsynth.errors import ConfigError, StlsynthError
 from stlsynth.models import (
     ClassifierSwitch,
@@ -110,6 +111,21 @@ def test_classifier_learns_a_planted_rule():
     parts = split_by_cluster(clf, x0, params)
     assert sorted(np.concatenate(parts).tolist()) == list(range(1000))
     assert np.mean(labels[parts[1]] == 1) > 0.95
+
+
+def test_a_classifier_reading_rows_learns_which_row_is_which_where_the_sum_cannot():
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(-1, 1, (1000, 5))
+    params = rng.uniform(0, 10, (1000, 2, 3))
+    labels = (params[:, 0, 0] > params[:, 1, 0]).astype(int)  # is the first row to the right
+    env = Environment.from_description([["obstacles", "disc", 2, 2, 3]])
+    fitted = {}
+    for pooling in ("sum", "rows"):
+        opts = ClassifierOptions(epochs=15, seed=0, pooling=pooling)
+        fitted[pooling] = fit_classifier(x0, params, labels, opts, environment=env)[1]
+    assert fitted["rows"].epochs[-1].val_accuracy > 0.9
+    # Swapping the rows flips the label and leaves a sum's every input unchanged: chance.
+    assert fitted["sum"].epochs[-1].val_accuracy < 0.65
 
 
 class _Kill(Exception):

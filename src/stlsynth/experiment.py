@@ -32,8 +32,9 @@ def check_config(config: ExperimentConfig) -> ExperimentConfig:
         One line naming ``section.key``: a scenario option the scenario class does not have
         or refuses, ``evaluate.noise_std`` or ``cluster.weights`` of a length that is not
         the scenario's state dimension, ``cluster.features = "signature"`` for a
-        specification without a choice, a ``train.controller_class`` that cannot be
-        imported, ``device = "cuda"`` where torch sees no CUDA device.
+        specification without a choice, ``train.pooling`` or ``classify.pooling`` ``"rows"``
+        where an object set has no fixed number of rows, a ``train.controller_class`` that
+        cannot be imported, ``device = "cuda"`` where torch sees no CUDA device.
     """
     scenario = build_scenario(config.scenario)
     n_x = scenario.system.n_x
@@ -49,6 +50,11 @@ def check_config(config: ExperimentConfig) -> ExperimentConfig:
             raise FieldError(key, problem, section)
     if config.cluster.features == "signature":
         _check_choice(scenario)
+    for section, pooling in (
+        ("train", config.train.controller.pooling),
+        ("classify", config.classify.pooling),
+    ):
+        _check_rows(scenario, pooling, section)
     try:
         controller_class(config.train.controller.controller_class)
     except ValueError as exc:
@@ -56,6 +62,18 @@ def check_config(config: ExperimentConfig) -> ExperimentConfig:
     check_device(config.train.controller.device, "train")
     check_device(config.evaluate.device, "evaluate")
     return config
+
+
+def _check_rows(scenario: Scenario, pooling: str, section: str) -> None:
+    """Refuse ``pooling = "rows"`` where an object set of the scenario has no fixed number
+    of rows: a :class:`FieldError` naming ``section.pooling``."""
+    unsized = [s.name for s in scenario.environment().sets if s.count == 0]
+    if pooling == "rows" and unsized:
+        problem = (
+            f'is "rows", but the object set {unsized[0]!r} of the scenario has no fixed '
+            "number of rows to read in order"
+        )
+        raise FieldError("pooling", problem, section)
 
 
 def _check_choice(scenario: Scenario) -> None:

@@ -208,6 +208,9 @@ class ClassifierOptions:
     epoch's (the paper) or ``"best"``: those of the epoch with the highest held-out accuracy
     (the first of equals; needs a held-out split, ``val_fraction`` > 0). Its held-out
     accuracy then no longer estimates unseen instances', since it chose the epoch.
+    ``pooling``: how the classifier reads each object set, the paper's ``"sum"`` of its
+    rows' codes or ``"rows"``, the codes side by side in the rows' order (see
+    :class:`~stlsynth.models.DeepSetsClassifier`).
     """
 
     lr: float = option(1e-3, positive(), at_most(1e6))
@@ -219,6 +222,7 @@ class ClassifierOptions:
     seed: int = seed_option()
     threads: int | None = option(1, at_least(1), at_most(1024))
     keep_epoch: Literal["last", "best"] = option("last", omit_default=True)
+    pooling: Literal["sum", "rows"] = option("sum", omit_default=True)
 
     def __post_init__(self) -> None:
         check_fields(self, "classify")

@@ -256,6 +256,7 @@ def test_obstacle_inputs_by_hand_and_invariant_to_rotating_the_scene():
         RNNController(
             4, 2, (-1.0, -1.0), (1.0, 1.0), environment=[["t", "box", 2, 2, 4]], pooling="rows"
         ),
+        DeepSetsClassifier(4, 3, environment=[["t", "box", 2, 2, 4]], pooling="rows"),
     ],
 )
 def test_architecture_survives_json_and_rebuilds_the_same_shapes(module):
@@ -300,3 +301,37 @@ def test_reading_rows_in_order_needs_a_number_of_rows_per_set():
         RNNController(4, 2, (-1.0, -1.0), (1.0, 1.0), pooling="rows")
     with pytest.raises(ValueError, match="pooling must be 'sum' or 'rows'"):
         RNNController(4, 2, (-1.0, -1.0), (1.0, 1.0), pooling="max")
+
+
+def _rows_classifier(pooling):
+    torch.manual_seed(5)
+    environment = [["obstacles", "disc", 2, 2, 3], ["targets", "disc", 3, 2, 3]]
+    return DeepSetsClassifier(4, 3, hidden_a=(8, 6), environment=environment, pooling=pooling)
+
+
+def test_a_classifier_reading_rows_is_the_sum_one_when_its_weights_are_tied_across_rows():
+    by_sum, by_rows = _rows_classifier("sum"), _rows_classifier("rows")
+    x, p = torch.randn(6, 4), _params(n_obs=5)
+    for clf in (by_sum, by_rows):
+        clf.fit_normalization(x, p)
+    by_rows.nn_a.load_state_dict(by_sum.nn_a.state_dict())
+    by_rows.nn_b[1:].load_state_dict(by_sum.nn_b[1:].state_dict())
+    W = by_sum.nn_b[0].weight  # columns: the state (4), then a code of 6 per set
+    tied = [W[:, :4], W[:, 4:10], W[:, 4:10], W[:, 10:16], W[:, 10:16], W[:, 10:16]]
+    with torch.no_grad():
+        by_rows.nn_b[0].weight.copy_(torch.cat(tied, 1))
+        by_rows.nn_b[0].bias.copy_(by_sum.nn_b[0].bias)
+    # W (sum_j phi_j) = sum_j W phi_j: equal logits, up to the order of the sums' rounding
+    torch.testing.assert_close(by_rows(x, p), by_sum(x, p), rtol=1e-5, atol=1e-5)
+    swapped = p[:, [0, 1, 3, 2, 4]]  # two targets exchanged
+    torch.testing.assert_close(by_sum(x, swapped), by_sum(x, p), rtol=0, atol=0)
+    free = _rows_classifier("rows")
+    free.fit_normalization(x, p)
+    assert not torch.allclose(free(x, swapped), free(x, p))
+
+
+def test_a_classifier_reading_rows_needs_a_number_of_rows_per_set():
+    with pytest.raises(ValueError, match="classifier pooling 'rows' needs an environment schema"):
+        DeepSetsClassifier(4, 3, pooling="rows")
+    with pytest.raises(ValueError, match="classifier pooling must be 'sum' or 'rows'"):
+        DeepSetsClassifier(4, 3, pooling="mean")

@@ -11,7 +11,7 @@ from torch import nn
 
 from stlsynth.environment import Environment, object_inputs
 from stlsynth.models.base import Controller
-from stlsynth.models.deepsets import Normalizer, canonical_order, mlp
+from stlsynth.models.deepsets import Normalizer, canonical_order, checked_pooling, mlp
 
 if TYPE_CHECKING:
     from stlsynth.options import ControllerOptions
@@ -110,14 +110,7 @@ class EnvironmentRNN:
         else:
             env = Environment.from_description(environment)
         self.environment, self.n_param = env, env.width
-        if pooling not in ("sum", "rows"):
-            raise ValueError(f"controller pooling must be 'sum' or 'rows', got {pooling!r}")
-        if pooling == "rows" and any(s.count == 0 for s in env.sets):
-            raise ValueError(
-                "controller pooling 'rows' needs an environment schema with a number of rows "
-                "for every set"
-            )
-        self.pooling = pooling
+        self.pooling = checked_pooling(pooling, env, "controller")
         n_in = n_x + len(self.angle_dims)  # each angle becomes (sin, cos)
         self.register_buffer("u_min", torch.as_tensor(u_min, dtype=torch.float32))
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float32))

@@ -11,7 +11,7 @@ from torch import nn
 from stlsynth.environment import Environment
 from stlsynth.models.base import Model
 
-__all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "mlp"]
+__all__ = ["DeepSetsClassifier", "Normalizer", "canonical_order", "checked_pooling", "mlp"]
 
 
 def mlp(
@@ -42,6 +42,25 @@ def canonical_order(params: torch.Tensor) -> torch.Tensor:
         idx = torch.sort(out[..., j], dim=-1, stable=True).indices
         out = torch.gather(out, -2, idx[..., None].expand_as(out))
     return out
+
+
+def checked_pooling(pooling: str, environment: Environment, owner: str) -> str:
+    """``pooling`` where it is ``"sum"``, or ``"rows"`` with a number of rows for every set
+    of ``environment``.
+
+    Raises
+    ------
+    ValueError
+        Otherwise, naming ``owner`` (the kind of network).
+    """
+    if pooling not in ("sum", "rows"):
+        raise ValueError(f"{owner} pooling must be 'sum' or 'rows', got {pooling!r}")
+    if pooling == "rows" and any(s.count == 0 for s in environment.sets):
+        raise ValueError(
+            f"{owner} pooling 'rows' needs an environment schema with a number of rows for "
+            "every set"
+        )
+    return pooling
 
 
 class Normalizer(nn.Module):
@@ -80,7 +99,10 @@ class DeepSetsClassifier(Model):
 
     Each object set ``S`` of the environment schema has its own ``NN_A^S``, summed over its
     objects, so the classifier is invariant to the order of the objects within a set by
-    construction and tells the sets apart (a target is not an obstacle).
+    construction and tells the sets apart (a target is not an obstacle). Beyond the paper,
+    ``pooling = "rows"`` puts each set's codes side by side in the order of its rows
+    instead of summing them, for sets a scenario sorts (a cluster that names a set's member
+    by its row is then a property the classifier can see).
 
     Parameters
     ----------
@@ -96,6 +118,14 @@ class DeepSetsClassifier(Model):
         The environment schema as
         :meth:`~stlsynth.environment.Environment.describe` gives it (overrides
         ``n_param``).
+    pooling
+        ``"sum"`` (the paper) or ``"rows"``; ``"rows"`` needs a number of rows for every
+        set of the schema.
+
+    Raises
+    ------
+    ValueError
+        For another ``pooling``, or ``"rows"`` with a set of no fixed number of rows.
     """
 
     def __init__(
@@ -106,12 +136,14 @@ class DeepSetsClassifier(Model):
         hidden_a: Sequence[int] = (128, 128),
         hidden_b: Sequence[int] = (64, 64),
         environment: Sequence[Sequence[Any]] | None = None,
+        pooling: str = "sum",
     ):
         super().__init__()
         if environment is None:
             env = Environment.of_width(n_param)
         else:
             env = Environment.from_description(environment)
+        self.pooling = checked_pooling(pooling, env, "classifier")
         self.n_x, self.n_classes, self.environment = n_x, n_classes, env
         self.n_param = env.width
         self.hidden_a, self.hidden_b = tuple(hidden_a), tuple(hidden_b)
@@ -120,7 +152,8 @@ class DeepSetsClassifier(Model):
         self.nn_a = nn.ModuleList(
             mlp([s.width, *self.hidden_a], last_activation=True) for s in env.sets
         )
-        n_in = n_x + self.hidden_a[-1] * len(env.sets)
+        per_set = [1 if pooling == "sum" else s.count for s in env.sets]
+        n_in = n_x + self.hidden_a[-1] * sum(per_set)
         self.nn_b = mlp([n_in, *self.hidden_b, n_classes])
 
     def fit_normalization(self, x0: torch.Tensor, params: torch.Tensor) -> None:
@@ -134,7 +167,10 @@ class DeepSetsClassifier(Model):
         codes = [self.norm_x(x0)]
         parts = self.environment.split(params)
         for nn_a, norm, part in zip(self.nn_a, self.norm_p, parts, strict=True):
-            codes.append(nn_a(norm(canonical_order(part))).sum(-2))
+            if self.pooling == "rows":
+                codes.append(nn_a(norm(part)).flatten(-2))
+            else:
+                codes.append(nn_a(norm(canonical_order(part))).sum(-2))
         return self.nn_b(torch.cat(codes, -1))
 
     @torch.no_grad()
@@ -152,4 +188,5 @@ class DeepSetsClassifier(Model):
             "hidden_a": list(self.hidden_a),
             "hidden_b": list(self.hidden_b),
             "environment": self.environment.describe(),
+            **({"pooling": self.pooling} if self.pooling != "sum" else {}),
         }

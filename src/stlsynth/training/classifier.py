@@ -68,11 +68,7 @@ def fit_classifier(
     saving = Checkpointing(checkpoint, config_hash, {}, progress, ("val_acc", "val_accuracy"))
     with torch_threads(options.threads):
         torch.manual_seed(options.seed)
-        described = environment.describe() if environment is not None else None
-        sizes = (X0.shape[1], int(labels.max()) + 1, P.shape[2])
-        model = DeepSetsClassifier(
-            *sizes, options.hidden_a, options.hidden_b, environment=described
-        )
+        model = _classifier(X0, P, labels, options, environment)
         data = (X0, P, torch.as_tensor(labels), order[n_val:], order[:n_val])
         model.fit_normalization(X0[data[3]], P[data[3]])
         opt = torch.optim.Adam(model.parameters(), lr=options.lr)
@@ -84,6 +80,20 @@ def fit_classifier(
             return entry
 
         return model, best.finish(model, opt, train_epochs(model, opt, options.epochs, run, saving))
+
+
+def _classifier(
+    X0: torch.Tensor,
+    P: torch.Tensor,
+    labels: np.ndarray,
+    options: ClassifierOptions,
+    environment: Environment | None,
+) -> DeepSetsClassifier:
+    """A fresh classifier for instances ``X0``, ``P`` and ``labels``, as ``options`` set."""
+    described = environment.describe() if environment is not None else None
+    sizes = (X0.shape[1], int(labels.max()) + 1, P.shape[2])
+    hidden = (options.hidden_a, options.hidden_b)
+    return DeepSetsClassifier(*sizes, *hidden, environment=described, pooling=options.pooling)
 
 
 def _held_out(labels: np.ndarray, options: ClassifierOptions) -> tuple[np.ndarray, int]:
