@@ -222,3 +222,33 @@ def test_dagger_flies_a_mode_conditioned_learner_in_each_demonstrations_mode(mon
 def test_demonstrations_of_mismatched_modes_are_refused():
     with pytest.raises(ValueError, match="modes"):
         Demonstrations.of(np.zeros((2, 1, 3)), np.zeros((2, 4, 4)), np.zeros((2, 3, 2)), [0])
+
+
+def test_a_resumed_training_refuses_gathered_demonstrations_without_their_modes(
+    monkeypatch, tmp_path
+):
+    import stlsynth.trajopt.shrinking
+    from stlsynth.io import load_npz, save_npz
+
+    monkeypatch.setattr(stlsynth.trajopt.shrinking, "ShrinkingHorizon", KeepsTheWarmStart)
+    scenario, T = Anywhere(), Anywhere().horizon
+    imitation = ImitationOptions(weight=1.0, pretrain_passes=2, dagger_rounds=1, dagger_solves=2)
+    options = ControllerOptions(epochs=1, batch_size=4, hidden=4, imitation=imitation)
+    x0 = np.random.default_rng(3).uniform(-0.5, 0.5, (4, 4))
+    demos = Demonstrations.of(
+        np.zeros((4, 1, 3)), np.repeat(x0[:, None], T + 1, 1), np.zeros((4, T, 2))
+    )
+    ckpt = tmp_path / "c.safetensors"
+
+    def fit():
+        model = RNNController.for_system(scenario.system, options, 3)
+        args = (model, scenario, x0, demos.params, options)
+        fit_controller(*args, checkpoint=ckpt, config_hash="k", demonstrations=demos)
+
+    fit()
+    side = tmp_path / "c.safetensors.demos.npz"
+    assert len(load_npz(side)["modes"]) == 4 + 2  # the demonstrations and 2 relabelled
+    fit()  # resumes from the finished checkpoint, reading the same file
+    save_npz(side, {k: v for k, v in load_npz(side).items() if k != "modes"})
+    with pytest.raises(StlsynthError, match=r"demonstrations of the checkpoint beside it are"):
+        fit()

@@ -199,14 +199,15 @@ def test_imitation_in_given_modes_reaches_their_embedding_rows_alone():
     assert used.tolist() == [False, True, True]
 
 
-def test_the_initial_state_in_the_classifiers_modes_is_the_initial_state():
+def test_the_initial_state_in_given_modes_holds_their_embedding_rows():
     x0, params = _instances(16, 7)
     model = _conditioned(_classifier(3, x0, params), x0, params)
-    given = model.initial_state_in(model.mode(x0, params), x0)
-    for a, b in zip(given, model.initial_state(x0, params), strict=True):
-        assert torch.equal(a, b)
+    modes = torch.tensor([2, 0, 1, 1] * 4)
+    *recurrent, code = model.initial_state_in(modes, x0)
+    assert torch.equal(code, model.embedding.weight[modes])
+    assert all(torch.equal(h, torch.zeros(16, model.hidden)) for h in recurrent)
     forced = model.with_mode(2).initial_state(x0, params)
-    assert torch.equal(model.initial_state_in(torch.full((16,), 2), x0)[-1], forced[-1])
+    assert torch.equal(forced[-1], model.embedding.weight[[2] * 16])
 
 
 def test_the_exported_step_carries_the_mode_in_its_packed_state():

@@ -188,5 +188,5 @@ class DeepSetsClassifier(Model):
             "hidden_a": list(self.hidden_a),
             "hidden_b": list(self.hidden_b),
             "environment": self.environment.describe(),
-            **({"pooling": self.pooling} if self.pooling != "sum" else {}),
+            "pooling": self.pooling,
         }

@@ -61,11 +61,11 @@ class ObjectSampler:
         position reachable at some step lies inside one of them is provably infeasible.
     order
         The order of the set's rows: ``"drawn"`` (as they were drawn) or ``"nearest"``
-        (sorted by their distance from the initial position, nearest first). A set's
-        robustness is the same in any order (a max or a min over its members); sorted
-        rows give "the nearest target" a row of its own, which a controller that reads
-        the rows in order (``train.pooling = "rows"``) and a signature of the cluster stage
-        can name.
+        (sorted by the signed distance of the initial position to each object's shape,
+        negative inside, nearest first). A set's robustness is the same in any order (a
+        max or a min over its members); sorted rows give "the nearest target" a row of
+        its own, which a controller that reads the rows in order (``train.pooling =
+        "rows"``) and a signature of the cluster stage can name.
     """
 
     kind: Literal["disc", "box", "point"] = "disc"

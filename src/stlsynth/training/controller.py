@@ -172,7 +172,7 @@ def _imitate_first(
 def _gathered(path: Path | None, key: str) -> Demonstrations:
     """The demonstrations a training's DAgger rounds gathered, from ``path``."""
     arrays = load_npz(path) if path is not None and path.is_file() else {}
-    if str(arrays.get("config_hash", "")) != key:
+    if str(arrays.get("config_hash", "")) != key or not set(_DEMO_ARRAYS) <= arrays.keys():
         raise StlsynthError(
             f"{path}: the demonstrations of the checkpoint beside it are missing or of another "
             f"configuration; delete the checkpoint to train afresh"

@@ -84,7 +84,8 @@ class Demonstrations:
     def of(
         cls, params: np.ndarray, X: np.ndarray, U: np.ndarray, modes: np.ndarray | None = None
     ) -> Demonstrations:
-        """Whole trajectories, every step labelled, of ``modes`` (all 0 where None)."""
+        """Whole trajectories, every step labelled, of ``modes`` (all 0 where None: a
+        mode-conditioned controller imitates them all in its first mode)."""
         modes = np.zeros(len(U), dtype=np.int64) if modes is None else np.asarray(modes)
         return cls(params, X, U, np.ones(U.shape[:2], dtype=bool), modes.astype(np.int64))
 
