@@ -14,7 +14,9 @@ robustness), one JSON line per method:
 - ``ppo`` and ``sac`` (Stable-Baselines3, ``pip install 'stlsynth[rl]'``), trained on
   :func:`stlsynth.envs.make`'s environment (reward ``--reward``, actions rescaled to
   [-1, 1], observations normalised by ``VecNormalize``) for ``--rl-seconds`` times each of
-  ``--rl-factors`` of wall time, then flown on the test instances
+  ``--rl-factors`` of wall time (``--rl-seconds`` defaults to the set-up seconds of the
+  run's best policy, so that factor 1 is equal training wall time), then flown on the test
+  instances
   (``reset(options={"instance": ...})``), timed per ``model.predict``;
 - ``ipopt_receding``: :func:`stlsynth.trajopt.receding_horizon`, the solve stage's
   multi-start IPOPT at step 0, then a re-solve of the rest of the horizon every step
@@ -47,6 +49,7 @@ from stlsynth.scenarios import build_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 RL_ALGORITHMS = ("ppo", "sac")
+DEFAULT_RL_SECONDS = 600.0  # the RL budget of a scenario without a run folder
 
 
 def _timing(seconds: np.ndarray) -> dict[str, float | None]:
@@ -206,7 +209,12 @@ def train_agent(algorithm: str, scenario: Any, reward: Any, args: Any, seconds: 
     vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=0.99)
     vec.seed(args.seed)
     cls = PPO if algorithm == "ppo" else SAC
-    model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0)
+    options = {"seed": args.seed, "device": "cpu", "verbose": 0}
+    if args.rl_learning_rate is not None:
+        options["learning_rate"] = args.rl_learning_rate
+    if args.rl_net is not None:
+        options["policy_kwargs"] = {"net_arch": list(args.rl_net)}
+    model = cls("MlpPolicy", vec, **options)
     start = time.perf_counter()
     model.learn(args.rl_max_steps, callback=_budget_callback(seconds, args.rl_max_steps))
     vec.training = False
@@ -232,19 +240,20 @@ def fly_agent(model: Any, normaliser: Any, scenario: Any, reward: Any, test: Any
     return score(scenario, np.stack(X), np.stack(U), test, np.full(len(test), -1)), seconds
 
 
-def rl_rows(name: str, scenario: Any, test: Any, args: Any) -> list[dict]:
-    """PPO and SAC, each for every budget of ``args``, on ``test``."""
+def rl_rows(name: str, scenario: Any, test: Any, args: Any, unit_s: float) -> list[dict]:
+    """PPO and SAC, each for ``unit_s`` seconds times every factor of ``args``, on ``test``."""
     from stlsynth.envs import Reward
 
     reward = Reward(args.reward, control_cost=args.control_cost)
     rows = []
     for algorithm in args.rl:
         for factor in args.rl_factors:
-            budget = args.rl_seconds * factor
+            budget = unit_s * factor
             model, norm, trained_s, steps = train_agent(algorithm, scenario, reward, args, budget)
             rollouts, seconds = fly_agent(model, norm, scenario, reward, test)
             extra = {"budget_s": budget, "setup_s": trained_s, "timesteps": steps}
             extra |= {"reward": args.reward, "control_cost": args.control_cost}
+            extra |= {"learning_rate": args.rl_learning_rate, "net_arch": args.rl_net}
             extra |= {"n_timed": len(seconds), **_timing(seconds)}
             method = f"{algorithm}_x{factor:g}"
             rows.append(_row(name, method, rollouts, scenario.gamma, **extra))
@@ -318,7 +327,10 @@ def scenario_rows(name: str, args: argparse.Namespace) -> list[dict]:
     test = scenario.instances(config.evaluate.seed, "test", range(n_test))
     rows = stlsynth_rows(name, folder, test, args.n_timed) if folder else []
     if args.rl:
-        rows += rl_rows(name, scenario, test, args)
+        seconds = args.rl_seconds
+        if seconds is None:  # equal training wall time: the best policy's (the last row)
+            seconds = rows[-1]["setup_s"] if rows else DEFAULT_RL_SECONDS
+        rows += rl_rows(name, scenario, test, args, seconds)
     if not args.no_ipopt:
         rows += ipopt_rows(name, config, scenario, test, args)
     return rows
@@ -342,10 +354,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--n-test", type=int, default=None, help="default: evaluate.n_test")
     p.add_argument("--n-timed", type=int, default=100, help="stlsynth episodes timed")
     p.add_argument("--rl", nargs="*", default=list(RL_ALGORITHMS), choices=RL_ALGORITHMS)
-    p.add_argument("--rl-seconds", type=float, default=600.0)
+    p.add_argument("--rl-seconds", type=float, default=None, help="default: the best's set-up")
     p.add_argument("--rl-factors", type=float, nargs="+", default=[1.0, 4.0])
     p.add_argument("--rl-max-steps", type=int, default=10**9)
     p.add_argument("--ppo-envs", type=int, default=4)
+    p.add_argument("--rl-learning-rate", type=float, default=None, help="default: SB3's")
+    p.add_argument("--rl-net", type=int, nargs="+", default=None, help="hidden layer sizes")
     p.add_argument("--reward", choices=("sparse", "increments"), default="increments")
     p.add_argument("--control-cost", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--receding-seconds", type=float, default=0.05)

@@ -60,13 +60,16 @@ def _check(rows, out: Path, n: int) -> None:
 def test_rl_and_ipopt_rows_at_smoke_size(tmp_path, capsys):
     out = tmp_path / "peers.jsonl"
     argv = ["--configs", "stlpy_reach_avoid", "--n-test", "8", "--out", str(out)]
-    argv += ["--rl-seconds", "20", "--rl-factors", "1", "--rl-max-steps", "300"]
-    argv += ["--receding-seconds", "0.005", "--ipopt-starts", "2"]
+    argv += ["--rl-factors", "1", "--rl-max-steps", "300", "--rl-learning-rate", "1e-3"]
+    argv += ["--rl-net", "16", "16", "--receding-seconds", "0.005", "--ipopt-starts", "2"]
     rows = _bench().main(argv)
     methods = [r["method"] for r in rows]
     assert methods == ["ppo_x1", "sac_x1", "ipopt_open_loop", "ipopt_receding"]
     _check(rows, out, 8)
     assert all(r["timesteps"] <= 300 + 4 for r in rows[:2])  # PPO steps 4 copies at once
+    for row in rows[:2]:  # no run folder: the default budget; the options are recorded
+        assert row["budget_s"] == _bench().DEFAULT_RL_SECONDS
+        assert row["learning_rate"] == 1e-3 and row["net_arch"] == [16, 16]
     by = {r["method"]: r for r in rows}
     assert by["ipopt_open_loop"]["median_step_ms"] is None
     assert by["ipopt_receding"]["median_step_ms"] > 0
@@ -93,10 +96,14 @@ def test_the_stlsynth_rows_of_a_run_are_its_own_evaluation(tmp_path):
     metrics = json.loads((run / "evaluate.json").read_text())["metrics"]
     out = tmp_path / "peers.jsonl"
     argv = ["--configs", "stlpy_reach_avoid", "--run", f"stlpy_reach_avoid={run}"]
-    rows = _bench().main([*argv, "--rl", "--no-ipopt", "--n-timed", "4", "--out", str(out)])
+    argv += ["--rl", "ppo", "--rl-factors", "1", "2", "--rl-max-steps", "40"]
+    rows = _bench().main([*argv, "--no-ipopt", "--n-timed", "4", "--out", str(out)])
     _check(rows, out, 16)
     best = max(metrics, key=lambda k: (metrics[k]["accuracy"], metrics[k]["mean_robustness"]))
+    rows, agents = rows[:-2], rows[-2:]
     assert [r["policy"] for r in rows] == list(dict.fromkeys(["single", best]))
+    # the RL budget defaults to the best policy's set-up seconds, times each factor
+    assert [r["budget_s"] for r in agents] == [rows[-1]["setup_s"], 2 * rows[-1]["setup_s"]]
     for row in rows:
         assert row["satisfaction"] == metrics[row["policy"]]["accuracy"]
         assert row["mean_robustness"] == pytest.approx(metrics[row["policy"]]["mean_robustness"])
