@@ -27,9 +27,9 @@ def sample(task: Task, n: int, rng: np.random.Generator) -> Instances:
 
     Per instance: the initial state, then each object set in order, each object until
     it keeps its gaps (from its own set, from what ``clear_of`` names, from the initial
-    position), a set of ``order = "nearest"`` sorted by distance from the initial position
-    (the nearest first, a stable sort); then, with ``reject_infeasible``, a
-    proven-infeasible draw starts over.
+    position), a set of ``order = "nearest"`` sorted by the signed distance from the
+    initial position to each object's shape (the nearest first, a stable sort); then, with
+    ``reject_infeasible``, a proven-infeasible draw starts over.
 
     Returns
     -------
