@@ -1,15 +1,22 @@
 """Every built-in scenario of the stlpy family through the whole pipeline, at a quick scale.
 
-For each ``configs/stlpy_*.toml``: ``stlsynth run`` from an empty run folder, then one JSON
-line with the wall seconds, the fraction of optimal trajectories that satisfy the
-specification, the number of clusters, and accuracy / mean robustness / mean control cost
-of the single RNN, the paper's clustering-based policy and the refined policies (plain and
-simulate-select), on the run's 1 000 test instances. The lines are also written to
+For each ``configs/stlpy_*.toml`` (or each name of ``--only``, any built-in configuration):
+``stlsynth run`` from an empty run folder, then one JSON line with the wall seconds, the
+fraction of optimal trajectories that satisfy the specification, the number of clusters,
+and accuracy / mean robustness / mean control cost of the single RNN, the paper's
+clustering-based policy and the refined policies (plain and simulate-select), on the run's
+1 000 test instances. With ``--seeds N`` the stages after clustering run again for N
+training seeds (:func:`stlsynth.stages.run_seeds`); each policy's figures are then the
+means over the seeds, with ``accuracy_seeds`` and ``mean_robustness_seeds`` per seed, and
+every policy the run evaluated (the ablation's and the conditioned controller's too) is
+recorded. ``--set section.key=value`` changes every configuration (repeatable). The lines
+of a full run with the shipped configurations are also written to
 ``docs/results/scenarios/table.json`` (with the command, commit and machine), from which the
 README's scenario table is printed by ``--table``.
 
-Run: ``python benchmarks/bench_scenarios.py [--out runs/scenarios] [--only NAME ...]``;
-``python benchmarks/bench_scenarios.py --table`` prints the markdown table of the record.
+Run: ``python benchmarks/bench_scenarios.py [--out runs/scenarios] [--only NAME ...]
+[--seeds 3] [--set train.imitation.weight=1.0 ...]``; ``python
+benchmarks/bench_scenarios.py --table`` prints the markdown table of the record.
 """
 
 from __future__ import annotations
@@ -22,6 +29,9 @@ import shutil
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "docs" / "results" / "scenarios" / "table.json"
@@ -38,39 +48,65 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in (ROOT / "configs").glob("stlpy_*.toml"))
 
 
-def run_one(name: str, out: Path) -> dict:
-    """``stlsynth run`` of one built-in configuration from an empty folder; its row."""
-    import stlsynth
+def configuration(name: str, assignments: list[str]) -> Any:
+    """Built-in configuration ``name`` with the ``section.key=value`` ``assignments``."""
     from stlsynth.builtin_configs import config_path
-    from stlsynth.config import load_config
-    from stlsynth.data import OptimalSet
-    from stlsynth.rundir import RunDir
+    from stlsynth.config import config_from_dict, read_config_dict, with_overrides
 
-    folder = out / name
-    shutil.rmtree(folder, ignore_errors=True)
+    return config_from_dict(with_overrides(read_config_dict(config_path(name)), assignments))
+
+
+def run_one(name: str, out: Path, seeds: int = 1, assignments: list[str] | None = None) -> dict:
+    """``stlsynth run`` of one built-in configuration from an empty folder, over ``seeds``
+    training seeds; its row."""
+    from stlsynth.data import OptimalSet
+    from stlsynth.results import ClusterResult, EvaluateResult
+    from stlsynth.rundir import RunDir
+    from stlsynth.stages import run_seeds
+
+    folder = RunDir(out / name)
+    shutil.rmtree(folder.path, ignore_errors=True)
     start = time.perf_counter()
-    results = stlsynth.run(load_config(config_path(name)), folder)
+    run_seeds(configuration(name, assignments or []), folder.path, seeds)
     seconds = time.perf_counter() - start
-    optimal = OptimalSet.load(RunDir(folder).optimal)
-    evaluate = results["evaluate"]
-    proven = evaluate.proven_infeasible
+    folders = [folder, *(RunDir(folder.seed_folder(s)) for s in range(2, seeds + 1))]
+    evaluations = [EvaluateResult.from_json(f.read_json(f.summary("evaluate"))) for f in folders]
+    clusters = ClusterResult.from_json(folder.read_json(folder.summary("cluster")))
+    proven = evaluations[0].proven_infeasible
     row = {
         "scenario": name,
         "wall_s": round(seconds, 1),
-        "optimal_satisfied": float(optimal.satisfied.mean()),
-        "clusters": int(results["cluster"].n_clusters),
-        "n_test": int(evaluate.n_test),
+        "optimal_satisfied": float(OptimalSet.load(folder.optimal).satisfied.mean()),
+        "clusters": int(clusters.n_clusters),
+        "n_test": int(evaluations[0].n_test),
         "proven_infeasible": proven.n_proven if proven else 0,
     }
-    for key in POLICIES:
-        m = evaluate.metrics[key]
-        row[key] = {
+    if seeds > 1:
+        row["seeds"] = seeds
+    keys = POLICIES if seeds == 1 else evaluations[0].metrics
+    return row | {key: _figures([e.metrics[key] for e in evaluations]) for key in keys}
+
+
+def _figures(metrics: list[Any]) -> dict:
+    """One policy's figures: those of its one run, or their means over several seeds."""
+    if len(metrics) == 1:
+        m = metrics[0]
+        return {
             "accuracy": m.accuracy,
             "ci": [m.accuracy_ci_low, m.accuracy_ci_high],
             "mean_robustness": m.mean_robustness,
             "mean_control_cost": m.mean_control_cost,
         }
-    return row
+    accuracy = [m.accuracy for m in metrics]
+    robustness = [m.mean_robustness for m in metrics]
+    costs = [m.mean_control_cost for m in metrics]
+    return {
+        "accuracy": float(np.mean(accuracy)),
+        "accuracy_seeds": accuracy,
+        "mean_robustness": float(np.mean(robustness)),
+        "mean_robustness_seeds": robustness,
+        "mean_control_cost": float(np.nanmean(costs)) if np.isfinite(costs).any() else None,
+    }
 
 
 def table(record: dict) -> str:
@@ -82,10 +118,18 @@ def table(record: dict) -> str:
         for key in POLICIES:
             m = row[key]
             rho, cost = m["mean_robustness"], m["mean_control_cost"]
-            cells.append(f"{m['accuracy']:.3f} / {rho:.3f} / {cost:.2f}")
+            accuracy = f"{m['accuracy']:.3f}"
+            if "accuracy_seeds" in m:
+                accuracy += " [{:.3f}, {:.3f}]".format(*_range(m["accuracy_seeds"]))
+            cost = "-" if cost is None or not np.isfinite(cost) else f"{cost:.2f}"
+            cells.append(f"{accuracy} / {rho:.3f} / {cost}")
         cells.append(f"{row['wall_s'] / 60:.1f} min")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _range(values: list[float]) -> tuple[float, float]:
+    return min(values), max(values)
 
 
 def _commit() -> str:
@@ -98,32 +142,42 @@ def _commit() -> str:
         return "unknown"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> list[dict]:
+    """Run the benchmark; its rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "scenarios")
     parser.add_argument("--only", nargs="*", default=None)
+    parser.add_argument("--seeds", type=int, default=1, help="training seeds (default: 1)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     parser.add_argument("--table", action="store_true", help="print the recorded table")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.table:
         print(table(json.loads(RECORD.read_text())))
-        return
-    names = args.only or scenario_names()
+        return []
     rows = []
-    for name in names:
-        row = run_one(name, args.out)
+    for name in args.only or scenario_names():
+        row = run_one(name, args.out, args.seeds, args.set)
         print(json.dumps(row), flush=True)
         rows.append(row)
     threads = os.environ.get("OMP_NUM_THREADS")
     prefix = f"OMP_NUM_THREADS={threads} " if threads else ""
+    options = "".join(f" {flag}" for flag in _flags(args))
     record = {
-        "command": prefix + "python benchmarks/bench_scenarios.py",
+        "command": prefix + "python benchmarks/bench_scenarios.py" + options,
         "commit": _commit(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "rows": rows,
     }
-    if args.only is None:
+    if args.only is None and not args.set:
         RECORD.parent.mkdir(parents=True, exist_ok=True)
         RECORD.write_text(json.dumps(record, indent=1) + "\n")
+    return rows
+
+
+def _flags(args: argparse.Namespace) -> list[str]:
+    """The options of ``args`` that change the record, as on the command line."""
+    seeds = [f"--seeds {args.seeds}"] if args.seeds > 1 else []
+    return seeds + [f"--set {assignment}" for assignment in args.set]
 
 
 if __name__ == "__main__":

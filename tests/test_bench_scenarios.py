@@ -1,0 +1,65 @@
+"""benchmarks/bench_scenarios.py over two training seeds at smoke size: each policy's
+figures are the means of its seed folders' own evaluations, and the table shows the range."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "solve.n=12",
+    "solve.workers=1",
+    "solve.ipopt.max_starts=2",
+    "solve.ipopt.max_iter=100",
+    "cluster.n_landmarks=8",
+    "cluster.mds_dims=4",
+    "classify.epochs=5",
+    "train.n_train=24",
+    "train.epochs=2",
+    "train.batch_size=8",
+    "train.hidden=8",
+    "refine.rounds=1",
+    "refine.epochs=1",
+    "refine.classifier_epochs=3",
+    "evaluate.n_test=16",
+    "evaluate.cases=2",
+]
+
+
+def _bench():
+    path = ROOT / "benchmarks" / "bench_scenarios.py"
+    spec = importlib.util.spec_from_file_location("bench_scenarios", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_two_seeds_are_the_means_of_the_seed_folders(tmp_path, capsys):
+    bench = _bench()
+    recorded = bench.RECORD.read_bytes()
+    argv = ["--only", "stlpy_reach_avoid", "--out", str(tmp_path), "--seeds", "2"]
+    argv += [item for assignment in TINY for item in ("--set", assignment)]
+    (row,) = bench.main(argv)
+    assert json.loads(capsys.readouterr().out.splitlines()[-1]) == row
+    run = tmp_path / "stlpy_reach_avoid"
+    folders = [run, run / "seeds" / "seed-2"]
+    metrics = [json.loads((f / "evaluate.json").read_text())["metrics"] for f in folders]
+    assert row["seeds"] == 2 and row["n_test"] == 16
+    assert set(metrics[0]) <= set(row) and set(bench.POLICIES) <= set(metrics[0])
+    for key in metrics[0]:
+        seeds = [m[key]["accuracy"] for m in metrics]
+        assert row[key]["accuracy_seeds"] == seeds
+        assert row[key]["accuracy"] == pytest.approx(np.mean(seeds))
+        robustness = [m[key]["mean_robustness"] for m in metrics]
+        assert row[key]["mean_robustness"] == pytest.approx(np.mean(robustness))
+    single = row["single"]["accuracy_seeds"]
+    cell = f"{np.mean(single):.3f} [{min(single):.3f}, {max(single):.3f}] / "
+    assert cell in bench.table({"rows": [row]})
+    # a run with --set is not the shipped configurations: the record is left alone
+    assert bench.RECORD.read_bytes() == recorded
