@@ -67,9 +67,9 @@ def run_one(name: str, out: Path, seeds: int = 1, assignments: list[str] | None 
     folder = RunDir(out / name)
     shutil.rmtree(folder.path, ignore_errors=True)
     start = time.perf_counter()
-    run_seeds(configuration(name, assignments or []), folder.path, seeds)
+    gathered = run_seeds(configuration(name, assignments or []), folder.path, seeds)
     seconds = time.perf_counter() - start
-    folders = [folder, *(RunDir(folder.seed_folder(s)) for s in range(2, seeds + 1))]
+    folders = [RunDir(folder.path / relative) for relative in gathered.folders]
     evaluations = [EvaluateResult.from_json(f.read_json(f.summary("evaluate"))) for f in folders]
     clusters = ClusterResult.from_json(folder.read_json(folder.summary("cluster")))
     proven = evaluations[0].proven_infeasible
@@ -120,16 +120,13 @@ def table(record: dict) -> str:
             rho, cost = m["mean_robustness"], m["mean_control_cost"]
             accuracy = f"{m['accuracy']:.3f}"
             if "accuracy_seeds" in m:
-                accuracy += " [{:.3f}, {:.3f}]".format(*_range(m["accuracy_seeds"]))
+                seeds = m["accuracy_seeds"]
+                accuracy += f" [{min(seeds):.3f}, {max(seeds):.3f}]"
             cost = "-" if cost is None or not np.isfinite(cost) else f"{cost:.2f}"
             cells.append(f"{accuracy} / {rho:.3f} / {cost}")
         cells.append(f"{row['wall_s'] / 60:.1f} min")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
-
-
-def _range(values: list[float]) -> tuple[float, float]:
-    return min(values), max(values)
 
 
 def _commit() -> str:
