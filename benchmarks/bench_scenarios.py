@@ -9,9 +9,12 @@ clustering-based policy and the refined policies (plain and simulate-select), on
 training seeds (:func:`stlsynth.stages.run_seeds`); each policy's figures are then the
 means over the seeds, with ``accuracy_seeds`` and ``mean_robustness_seeds`` per seed, and
 every policy the run evaluated (the ablation's and the conditioned controller's too) is
-recorded. ``--set section.key=value`` changes every configuration (repeatable). The lines
-of a full run with the shipped configurations are also written to
-``docs/results/scenarios/table.json`` (with the command, commit and machine), from which the
+recorded. ``--set section.key=value`` changes every configuration (repeatable). Each row is
+also kept as ``<out>/<name>.row.json`` with the options that made it, and a later run with
+the same options reads it back instead of running that scenario again, so an interrupted
+benchmark resumes (and scenarios run with ``--only`` in separate processes join one record).
+The lines of a run of every scenario are also written to ``docs/results/scenarios/table.json``
+(with the command, its ``--seeds`` and ``--set`` options, commit and machine), from which the
 README's scenario table is printed by ``--table``.
 
 Run: ``python benchmarks/bench_scenarios.py [--out runs/scenarios] [--only NAME ...]
@@ -153,7 +156,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         return []
     rows = []
     for name in args.only or scenario_names():
-        row = run_one(name, args.out, args.seeds, args.set)
+        row = kept_row(args.out, name, _flags(args))
+        if row is None:
+            row = run_one(name, args.out, args.seeds, args.set)
+            keep_row(args.out, name, _flags(args), row)
         print(json.dumps(row), flush=True)
         rows.append(row)
     threads = os.environ.get("OMP_NUM_THREADS")
@@ -165,10 +171,31 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "rows": rows,
     }
-    if args.only is None and not args.set:
+    if args.only is None:
         RECORD.parent.mkdir(parents=True, exist_ok=True)
         RECORD.write_text(json.dumps(record, indent=1) + "\n")
     return rows
+
+
+def kept_row(out: Path, name: str, flags: list[str]) -> dict | None:
+    """The row of scenario ``name`` kept under ``out`` by a run with the same ``flags``, or
+    None (none kept, other options, or a file that does not read as one)."""
+    try:
+        kept = json.loads((out / f"{name}.row.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(kept, dict) or kept.get("flags") != flags:
+        return None
+    row = kept.get("row")
+    return row if isinstance(row, dict) and row.get("scenario") == name else None
+
+
+def keep_row(out: Path, name: str, flags: list[str], row: dict) -> None:
+    """Keep ``row`` of scenario ``name`` under ``out``, with the ``flags`` that made it."""
+    from stlsynth.io import atomic_write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / f"{name}.row.json", json.dumps({"flags": flags, "row": row}) + "\n")
 
 
 def _flags(args: argparse.Namespace) -> list[str]:

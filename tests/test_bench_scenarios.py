@@ -61,5 +61,34 @@ def test_two_seeds_are_the_means_of_the_seed_folders(tmp_path, capsys):
     single = row["single"]["accuracy_seeds"]
     cell = f"{np.mean(single):.3f} [{min(single):.3f}, {max(single):.3f}] / "
     assert cell in bench.table({"rows": [row]})
-    # a run with --set is not the shipped configurations: the record is left alone
+    # a run of one scenario only leaves the record alone
     assert bench.RECORD.read_bytes() == recorded
+
+
+def test_a_kept_row_is_read_back_only_for_the_same_options(tmp_path, monkeypatch, capsys):
+    bench = _bench()
+    row = {"scenario": "stlpy_reach_avoid", "wall_s": 1.0}
+    bench.keep_row(tmp_path, "stlpy_reach_avoid", ["--seeds 3"], row)
+    assert bench.kept_row(tmp_path, "stlpy_reach_avoid", ["--seeds 3"]) == row
+    assert bench.kept_row(tmp_path, "stlpy_reach_avoid", ["--seeds 2"]) is None
+    assert bench.kept_row(tmp_path, "stlpy_either_or", ["--seeds 3"]) is None
+    ran = []
+
+    def run_one(name, out, seeds, assignments):
+        ran.append((name, seeds))
+        return {"scenario": name, "wall_s": 2.0}
+
+    monkeypatch.setattr(bench, "run_one", run_one)
+    argv = ["--only", "stlpy_reach_avoid", "stlpy_either_or", "--out", str(tmp_path)]
+    rows = bench.main([*argv, "--seeds", "3"])
+    assert rows == [row, {"scenario": "stlpy_either_or", "wall_s": 2.0}]
+    assert ran == [("stlpy_either_or", 3)]
+    assert bench.main([*argv, "--seeds", "3"]) == rows and len(ran) == 1
+    capsys.readouterr()
+
+
+def test_a_kept_row_that_does_not_read_is_run_again(tmp_path):
+    bench = _bench()
+    for text in ["{not json", "[1, 2]", '{"flags": [], "row": {"scenario": "other"}}']:
+        (tmp_path / "stlpy_reach_avoid.row.json").write_text(text)
+        assert bench.kept_row(tmp_path, "stlpy_reach_avoid", []) is None
