@@ -95,30 +95,6 @@ def _row(scenario_name: str, method: str, rollouts: Any, gamma: float, **extra: 
 # --- stlsynth's policies -------------------------------------------------------------------
 
 
-def _setup_seconds(rundir: Any, name: str) -> float:
-    """The train (and refine, classify, ablation) seconds behind policy ``name`` of a run."""
-    from stlsynth.results import AblationResult, ClassifyResult, RefineResult, TrainResult
-
-    def summary(stage: str, cls: Any) -> Any:
-        path = rundir.summary(stage)
-        return cls.from_json(rundir.read_json(path)) if path.is_file() else None
-
-    train = summary("train", TrainResult)
-    if name == "single":
-        return train.controllers["single"].train_time_s
-    seconds = sum(c.train_time_s for k, c in train.controllers.items() if k != "single")
-    classify = summary("classify", ClassifyResult)
-    seconds += classify.wall_time_s if classify is not None else 0.0
-    if "refined" in name and (refine := summary("refine", RefineResult)) is not None:
-        seconds += refine.wall_time_s
-    if name.startswith(("ensemble", "random")):
-        ablation = summary("ablation", AblationResult)
-        seconds += sum(c.train_time_s for c in ablation.controllers.values())
-        if name.startswith("ensemble"):
-            seconds += train.controllers["single"].train_time_s
-    return seconds
-
-
 def _runtime_seconds(policy: Any, scenario: Any, instances: Any) -> np.ndarray:
     """Step seconds (N, T) of ``policy`` flown through a Runtime; step 0 includes building
     the runtime (a simulate-select policy's choice)."""
@@ -148,6 +124,7 @@ def stlsynth_rows(name: str, folder: Path, test: Any, n_timed: int) -> list[dict
     from stlsynth.evaluate import evaluate_policy
     from stlsynth.results import EvaluateResult
     from stlsynth.rundir import RunDir
+    from stlsynth.stages import training_seconds
     from stlsynth.stages.evaluate import policies
 
     rundir = RunDir(folder)
@@ -162,7 +139,7 @@ def stlsynth_rows(name: str, folder: Path, test: Any, n_timed: int) -> list[dict
         policy = chosen[policy_name]
         rollouts = evaluate_policy(scenario, policy, test)
         seconds = _runtime_seconds(policy, scenario, test[: min(n_timed, len(test))])
-        extra = {"policy": policy_name, "setup_s": _setup_seconds(rundir, policy_name)}
+        extra = {"policy": policy_name, "setup_s": training_seconds(rundir, policy_name)}
         extra |= {"solve_s": solve_s, "n_timed": len(seconds), **_timing(seconds)}
         rows.append(_row(name, f"stlsynth:{policy_name}", rollouts, scenario.gamma, **extra))
     return rows

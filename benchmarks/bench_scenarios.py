@@ -3,7 +3,8 @@
 For each ``configs/stlpy_*.toml`` (or each name of ``--only``, any built-in configuration):
 ``stlsynth run`` from an empty run folder, then one JSON line with the wall seconds, the
 fraction of optimal trajectories that satisfy the specification, the number of clusters,
-and accuracy / mean robustness / mean control cost of the single RNN, the paper's
+and accuracy / mean robustness / mean control cost / training seconds
+(:func:`stlsynth.stages.training_seconds`) of the single RNN, the paper's
 clustering-based policy and the refined policies (plain and simulate-select), on the run's
 1 000 test instances. With ``--seeds N`` the stages after clustering run again for N
 training seeds (:func:`stlsynth.stages.run_seeds`); each policy's figures are then the
@@ -65,7 +66,7 @@ def run_one(name: str, out: Path, seeds: int = 1, assignments: list[str] | None 
     from stlsynth.data import OptimalSet
     from stlsynth.results import ClusterResult, EvaluateResult
     from stlsynth.rundir import RunDir
-    from stlsynth.stages import run_seeds
+    from stlsynth.stages import run_seeds, training_seconds
 
     folder = RunDir(out / name)
     shutil.rmtree(folder.path, ignore_errors=True)
@@ -87,7 +88,10 @@ def run_one(name: str, out: Path, seeds: int = 1, assignments: list[str] | None 
     if seeds > 1:
         row["seeds"] = seeds
     keys = POLICIES if seeds == 1 else evaluations[0].metrics
-    return row | {key: _figures([e.metrics[key] for e in evaluations]) for key in keys}
+    for key in keys:
+        row[key] = _figures([e.metrics[key] for e in evaluations])
+        row[key]["training_s"] = float(np.mean([training_seconds(f, key) for f in folders]))
+    return row
 
 
 def _figures(metrics: list[Any]) -> dict:

@@ -58,6 +58,9 @@ def test_two_seeds_are_the_means_of_the_seed_folders(tmp_path, capsys):
         assert row[key]["accuracy"] == pytest.approx(np.mean(seeds))
         robustness = [m[key]["mean_robustness"] for m in metrics]
         assert row[key]["mean_robustness"] == pytest.approx(np.mean(robustness))
+    trained = [json.loads((f / "train.json").read_text())["controllers"] for f in folders]
+    seconds = [t["single"]["train_time_s"] for t in trained]
+    assert row["single"]["training_s"] == pytest.approx(np.mean(seconds))
     single = row["single"]["accuracy_seeds"]
     cell = f"{np.mean(single):.3f} [{min(single):.3f}, {max(single):.3f}] / "
     assert cell in bench.table({"rows": [row]})

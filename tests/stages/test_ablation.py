@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 import stlsynth.stages
 from stlsynth.config import config_from_dict
 from stlsynth.rundir import RunDir
-from stlsynth.stages import ablation, load_policy
+from stlsynth.stages import ablation, load_policy, training_seconds
 from stlsynth.stages.ablation import random_labels
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import policy_keys
@@ -86,6 +86,12 @@ def test_the_evaluation_shows_the_ablation_beside_the_paper_and_the_ensemble_nev
     assert np.all((ensemble > 0) | (single <= 1e-4))
     text = (path / "report.md").read_text()
     assert "ensemble of single RNNs, simulate-select" in text and "random partition" in text
+    seconds = {n: c.train_time_s for n, c in results["ablation"].controllers.items()}
+    single = results["train"].controllers["single"].train_time_s
+    rundir = RunDir(path)
+    assert training_seconds(rundir, "ensemble_simulate") == single + seconds["ensemble-2"]
+    random = seconds["random-cluster-1"] + seconds["random-cluster-2"]
+    assert training_seconds(rundir, "random_partition") == pytest.approx(random)
 
 
 def test_without_the_ablation_nothing_is_trained_and_no_row_appears(solved, tmp_path):

@@ -15,7 +15,7 @@ from stlsynth.errors import ConfigError
 from stlsynth.experiment import check_config
 from stlsynth.results import EvaluateResult
 from stlsynth.rundir import RunDir
-from stlsynth.stages import evaluate, report
+from stlsynth.stages import evaluate, report, training_seconds
 from stlsynth.stages.keys import stage_key
 
 from .tiny import FULL, copy_folder
@@ -171,3 +171,29 @@ def test_the_mode_conditioned_controller_is_evaluated_and_reported_when_trained(
     text = (copy / "report.md").read_text()
     assert "mode-conditioned RNN" in text and "mode-conditioned RNN, simulate-select" in text
     assert "| conditioned |" in text  # its row of the training table
+    train = json.loads((copy / "train.json").read_text())["controllers"]
+    classify = json.loads((copy / "classify.json").read_text())["wall_time_s"]
+    want = classify + train["conditioned"]["train_time_s"]
+    assert training_seconds(RunDir(copy), "conditioned_simulate") == pytest.approx(want)
+
+
+def test_each_evaluated_policy_s_training_seconds_add_up_its_stages_records(full):
+    def seconds(stage):
+        return json.loads((full / f"{stage}.json").read_text())
+
+    train, classify, refine = seconds("train"), seconds("classify"), seconds("refine")
+    by_name = {n: c["train_time_s"] for n, c in train["controllers"].items()}
+    clusters = sum(t for n, t in by_name.items() if n.startswith("cluster-"))
+    expected = {
+        "single": by_name["single"],
+        "clustered": classify["wall_time_s"] + clusters,
+        "clustered_refined": classify["wall_time_s"] + clusters + refine["wall_time_s"],
+    }
+    metrics = EvaluateResult.from_json(seconds("evaluate")).metrics
+    assert set(expected) <= set(metrics)
+    for name in metrics:
+        want = expected[name.removesuffix("_simulate")]
+        assert training_seconds(RunDir(full), name) == pytest.approx(want, rel=1e-12)
+        assert want > 0
+    with pytest.raises(ConfigError, match="no evaluated policy 'bogus'"):
+        training_seconds(RunDir(full), "bogus")

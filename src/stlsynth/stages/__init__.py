@@ -11,7 +11,8 @@ only compose them. A new stage is a module that declares its ``STAGE``, and its 
 
 Shared pieces: :mod:`~stlsynth.stages.training` (a set of controllers trained, in worker
 processes or not), :mod:`~stlsynth.stages.robustness` (every controller on every
-instance), :mod:`~stlsynth.stages.policies` (:func:`load_policy`),
+instance), :mod:`~stlsynth.stages.policies` (:func:`load_policy`,
+:func:`training_seconds`),
 :mod:`~stlsynth.stages.common` (artifacts and results of earlier stages),
 :mod:`~stlsynth.stages.seeds` (:func:`run_seeds`: the experiment over several training
 seeds).
@@ -27,7 +28,7 @@ from typing import Any
 from stlsynth.config import ExperimentConfig
 from stlsynth.rundir import RunDir, locked
 from stlsynth.stages.base import Argument, Bars, Folder, Stage, checked
-from stlsynth.stages.policies import POLICIES, load_policy
+from stlsynth.stages.policies import POLICIES, load_policy, training_seconds
 from stlsynth.stages.seeds import run_seeds
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "run",
     "run_seeds",
     "stage",
+    "training_seconds",
 ]
 
 ORDER = ("solve", "cluster", "classify", "train", "refine", "ablation", "evaluate", "report")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 
@@ -32,6 +33,13 @@ from stlsynth.models import (
     SinglePolicy,
     selection_rule,
 )
+from stlsynth.results import (
+    AblationResult,
+    ClassifyResult,
+    RefineResult,
+    StageResult,
+    TrainResult,
+)
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Folder
 from stlsynth.stages.common import load_trained
@@ -44,6 +52,7 @@ __all__ = [
     "load_policy",
     "policy_keys",
     "round_controllers",
+    "training_seconds",
 ]
 
 POLICIES = (
@@ -57,6 +66,8 @@ POLICIES = (
 )
 """The names :func:`load_policy` knows."""
 
+
+R = TypeVar("R", bound=StageResult)
 
 _WRITERS = {"clustered": "classify", "refined": "refine", "random": "ablation"}
 """The stage that writes the classifier of each policy that has one."""
@@ -243,3 +254,53 @@ def _conditioned(rundir: RunDir, select: str, rule: SelectionRule, keys: set[str
     if select == "simulate":
         return SimulateSelect([model.with_mode(m) for m in range(model.n_modes)], rule)
     return SinglePolicy(model)
+
+
+def training_seconds(rundir: RunDir, evaluated: str) -> float:
+    """Wall seconds of the training behind a policy the evaluate stage reports.
+
+    Parameters
+    ----------
+    rundir
+        A run folder whose stages up to the evaluate stage are done.
+    evaluated
+        A policy's name in :attr:`stlsynth.results.EvaluateResult.metrics`.
+
+    Returns
+    -------
+    float
+        The single RNN's training for ``"single"``; the classifier's (Algorithm 2) and the
+        cluster controllers' for ``"clustered"``, and the refine stage's besides for
+        ``"clustered_refined"``; the classifier's and the conditioned controller's for
+        ``"conditioned"``; the single RNN's and the ensemble's controllers' for the
+        ensemble; the random parts' controllers' for the random partition (its classifier's
+        seconds are not recorded). Simulate-select adds no training.
+    """
+    base = evaluated.removesuffix("_simulate")
+    train = _summary(rundir, "train", TrainResult)
+    controllers = train.controllers
+
+    def trained(prefix: str, result: TrainResult | AblationResult) -> float:
+        return sum(c.train_time_s for n, c in result.controllers.items() if n.startswith(prefix))
+
+    if base == "single":
+        return controllers["single"].train_time_s
+    if base in ("ensemble", "random_partition"):
+        ablation = _summary(rundir, "ablation", AblationResult)
+        if base == "random_partition":
+            return trained("random-", ablation)
+        return controllers["single"].train_time_s + trained("ensemble-", ablation)
+    classifier = _summary(rundir, "classify", ClassifyResult).wall_time_s
+    if base == "conditioned":
+        return classifier + controllers["conditioned"].train_time_s
+    clustered = classifier + trained("cluster-", train)
+    if base == "clustered":
+        return clustered
+    if base == "clustered_refined":
+        return clustered + _summary(rundir, "refine", RefineResult).wall_time_s
+    raise ConfigError(f"no evaluated policy {evaluated!r}")
+
+
+def _summary(rundir: RunDir, stage: str, cls: type[R]) -> R:
+    """The summary of ``stage`` in ``rundir``, read as a ``cls``."""
+    return cls.from_json(rundir.read_json(rundir.summary(stage)))
