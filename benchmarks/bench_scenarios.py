@@ -16,11 +16,12 @@ the same options reads it back instead of running that scenario again, so an int
 benchmark resumes (and scenarios run with ``--only`` in separate processes join one record).
 The lines of a run of every scenario are also written to ``docs/results/scenarios/table.json``
 (with the command, its ``--seeds`` and ``--set`` options, commit and machine), from which the
-README's scenario table is printed by ``--table``.
+README's scenario table is printed by ``--table`` (and the results page's, with every figure, by
+``--table --detail``).
 
 Run: ``python benchmarks/bench_scenarios.py [--out runs/scenarios] [--only NAME ...]
 [--seeds 3] [--set train.imitation.weight=1.0 ...]``; ``python
-benchmarks/bench_scenarios.py --table`` prints the markdown table of the record.
+benchmarks/bench_scenarios.py --table [--detail]`` prints the markdown table of the record.
 """
 
 from __future__ import annotations
@@ -44,7 +45,10 @@ POLICIES = {
     "clustered": "paper's clustering",
     "clustered_refined": "refined",
     "clustered_refined_simulate": "refined, simulate-select",
+    "conditioned": "mode-conditioned",
+    "conditioned_simulate": "mode-conditioned, simulate-select",
 }
+"""The policies of the table, each with its column's heading (those the run evaluated)."""
 
 
 def scenario_names() -> list[str]:
@@ -87,7 +91,11 @@ def run_one(name: str, out: Path, seeds: int = 1, assignments: list[str] | None 
     }
     if seeds > 1:
         row["seeds"] = seeds
-    keys = POLICIES if seeds == 1 else evaluations[0].metrics
+    keys = (
+        evaluations[0].metrics
+        if seeds > 1
+        else [k for k in POLICIES if k in evaluations[0].metrics]
+    )
     for key in keys:
         row[key] = _figures([e.metrics[key] for e in evaluations])
         row[key]["training_s"] = float(np.mean([training_seconds(f, key) for f in folders]))
@@ -116,24 +124,33 @@ def _figures(metrics: list[Any]) -> dict:
     }
 
 
-def table(record: dict) -> str:
-    """The README's markdown table of a record."""
-    head = "| scenario | optimal satisfied | clusters | " + " | ".join(POLICIES.values())
-    lines = [head + " | run time |", "|---" * (4 + len(POLICIES)) + "|"]
+def table(record: dict, detail: bool = False) -> str:
+    """The markdown table of a record: each policy's accuracy (the mean and, over several
+    seeds, the range); with ``detail`` also its mean robustness, mean control cost and
+    training seconds. A column for each policy of :data:`POLICIES` that every row holds."""
+    keys = [k for k in POLICIES if all(k in row for row in record["rows"])]
+    head = "| scenario | optimal satisfied | clusters | " + " | ".join(POLICIES[k] for k in keys)
+    lines = [head + " | run time |", "|---" * (4 + len(keys)) + "|"]
     for row in record["rows"]:
         cells = [f"`{row['scenario']}`", f"{row['optimal_satisfied']:.3f}", str(row["clusters"])]
-        for key in POLICIES:
-            m = row[key]
-            rho, cost = m["mean_robustness"], m["mean_control_cost"]
-            accuracy = f"{m['accuracy']:.3f}"
-            if "accuracy_seeds" in m:
-                seeds = m["accuracy_seeds"]
-                accuracy += f" [{min(seeds):.3f}, {max(seeds):.3f}]"
-            cost = "-" if cost is None or not np.isfinite(cost) else f"{cost:.2f}"
-            cells.append(f"{accuracy} / {rho:.3f} / {cost}")
+        cells += [_cell(row[key], detail) for key in keys]
         cells.append(f"{row['wall_s'] / 60:.1f} min")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _cell(figures: dict, detail: bool) -> str:
+    """One policy's cell of :func:`table`."""
+    accuracy = f"{figures['accuracy']:.3f}"
+    if "accuracy_seeds" in figures:
+        seeds = figures["accuracy_seeds"]
+        accuracy += f" [{min(seeds):.3f}, {max(seeds):.3f}]"
+    if not detail:
+        return accuracy
+    cost = figures["mean_control_cost"]
+    cost = "-" if cost is None or not np.isfinite(cost) else f"{cost:.2f}"
+    rho, seconds = figures["mean_robustness"], figures["training_s"]
+    return f"{accuracy} / {rho:.3f} / {cost} / {seconds:.0f} s"
 
 
 def _commit() -> str:
@@ -154,9 +171,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--seeds", type=int, default=1, help="training seeds (default: 1)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     parser.add_argument("--table", action="store_true", help="print the recorded table")
+    parser.add_argument("--detail", action="store_true", help="the table with every figure")
     args = parser.parse_args(argv)
     if args.table:
-        print(table(json.loads(RECORD.read_text())))
+        print(table(json.loads(RECORD.read_text()), detail=args.detail))
         return []
     rows = []
     for name in args.only or scenario_names():

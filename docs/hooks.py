@@ -18,13 +18,13 @@ BENCH = Path(__file__).parents[1] / "benchmarks" / "bench_scenarios.py"
 
 def scenario_table() -> str:
     """The table of the built-in scenarios' runs, as ``benchmarks/bench_scenarios.py
-    --table`` prints it from its record."""
+    --table --detail`` prints it from its record."""
     spec = importlib.util.spec_from_file_location("bench_scenarios", BENCH)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     record = json.loads(bench.RECORD.read_text(encoding="utf-8"))
     how = f"`{record['command']}` at commit `{record['commit']}` on {record['machine']}:"
-    return how + "\n\n" + bench.table(record)
+    return how + "\n\n" + bench.table(record, detail=True)
 
 
 def records() -> dict[str, dict]:

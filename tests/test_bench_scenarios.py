@@ -62,8 +62,11 @@ def test_two_seeds_are_the_means_of_the_seed_folders(tmp_path, capsys):
     seconds = [t["single"]["train_time_s"] for t in trained]
     assert row["single"]["training_s"] == pytest.approx(np.mean(seconds))
     single = row["single"]["accuracy_seeds"]
-    cell = f"{np.mean(single):.3f} [{min(single):.3f}, {max(single):.3f}] / "
-    assert cell in bench.table({"rows": [row]})
+    cell = f"{np.mean(single):.3f} [{min(single):.3f}, {max(single):.3f}]"
+    assert f"| {cell} |" in bench.table({"rows": [row]})
+    rho, training = row["single"]["mean_robustness"], row["single"]["training_s"]
+    assert f"| {cell} / {rho:.3f} / " in bench.table({"rows": [row]}, detail=True)
+    assert f" / {training:.0f} s |" in bench.table({"rows": [row]}, detail=True)
     # a run of one scenario only leaves the record alone
     assert bench.RECORD.read_bytes() == recorded
 

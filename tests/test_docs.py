@@ -137,7 +137,7 @@ def test_the_readme_scenario_table_is_the_recorded_bench_of_every_built_in_scena
     for how in ("command", "machine"):
         assert " ".join(record[how].split()) in _readme_prose(), how
     rendered = hooks.on_page_markdown("<!-- scenario table -->", _Page("results.md"), None, None)
-    assert bench.table(record) in rendered and record["commit"] in rendered
+    assert bench.table(record, detail=True) in rendered and record["commit"] in rendered
 
 
 def test_the_readme_is_a_front_page():
