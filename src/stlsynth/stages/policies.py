@@ -16,7 +16,6 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TypeVar
 
 import torch
 
@@ -33,16 +32,10 @@ from stlsynth.models import (
     SinglePolicy,
     selection_rule,
 )
-from stlsynth.results import (
-    AblationResult,
-    ClassifyResult,
-    RefineResult,
-    StageResult,
-    TrainResult,
-)
+from stlsynth.results import AblationResult, ClassifyResult, RefineResult, TrainResult
 from stlsynth.rundir import RunDir
 from stlsynth.stages.base import Folder
-from stlsynth.stages.common import load_trained
+from stlsynth.stages.common import R, load_trained, previous_result, require
 from stlsynth.stages.keys import stage_key
 
 __all__ = [
@@ -66,8 +59,6 @@ POLICIES = (
 )
 """The names :func:`load_policy` knows."""
 
-
-R = TypeVar("R", bound=StageResult)
 
 _WRITERS = {"clustered": "classify", "refined": "refine", "random": "ablation"}
 """The stage that writes the classifier of each policy that has one."""
@@ -302,5 +293,6 @@ def training_seconds(rundir: RunDir, evaluated: str) -> float:
 
 
 def _summary(rundir: RunDir, stage: str, cls: type[R]) -> R:
-    """The summary of ``stage`` in ``rundir``, read as a ``cls``."""
-    return cls.from_json(rundir.read_json(rundir.summary(stage)))
+    """The verified summary of ``stage`` in ``rundir``, read as a ``cls`` (refused if missing)."""
+    require(rundir.summary(stage), stage)
+    return previous_result(rundir, stage, cls, force=False)
