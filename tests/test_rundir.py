@@ -122,7 +122,7 @@ def test_each_artifact_belongs_to_the_stage_that_writes_it(tmp_path):
         (lambda r: r.controller("clustered", 1, round=1), "only refined controllers have"),
         (lambda r: r.controller("refined", 1, round=0), "round must be an integer >= 1"),
         (lambda r: r.controller("switching", 1), r"unknown policy 'switching' \(known: single"),
-        (lambda r: r.classifier("clustered", partial=True), "only the refined classifier"),
+        (lambda r: r.classifier("clustered", partial=True), "only a refined classifier"),
         (lambda r: r.summary("solve"), "stage 'solve' writes no summary"),
         (lambda r: r.log("../config"), "a log name must be a plain file name"),
         (lambda r: r.figure(""), "a figure name must be a plain file name"),

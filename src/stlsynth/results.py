@@ -245,6 +245,9 @@ class AblationResult(StageResult):
     classifier_val_accuracy
         The random classifier's held-out accuracy on its labels (chance, if it learns
         nothing).
+    refined
+        The random partition's controllers refined as the refine stage refines the
+        clusters' (with ``refine.enabled``; None without).
     """
 
     stage: ClassVar[str] = "ablation"
@@ -254,6 +257,7 @@ class AblationResult(StageResult):
     random_sizes: tuple[int, ...]
     random_label_counts: tuple[int, ...]
     classifier_val_accuracy: float
+    refined: RefineResult | None
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """The ablation stage: an ensemble of single RNNs from other seeds and a random partition
-of the instances, each of as many controllers as there are clusters, evaluated on the
-paper's test set beside the clustering."""
+of the instances, each of as many controllers as there are clusters, the random
+partition refined as the clusters are, evaluated on the paper's test set beside the
+clustering."""
 
 from __future__ import annotations
 
@@ -11,12 +12,16 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import stlsynth.stages
+from stlsynth.checkpoints import load_module
 from stlsynth.config import config_from_dict
+from stlsynth.models import SinglePolicy, rollout
 from stlsynth.rundir import RunDir
+from stlsynth.scenarios import build_scenario
 from stlsynth.stages import ablation, load_policy, training_seconds
 from stlsynth.stages.ablation import random_labels
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import policy_keys
+from stlsynth.stl import robustness
 
 from .tiny import FULL, copy_folder
 
@@ -92,6 +97,58 @@ def test_the_evaluation_shows_the_ablation_beside_the_paper_and_the_ensemble_nev
     assert training_seconds(rundir, "ensemble_simulate") == single + seconds["ensemble-2"]
     random = seconds["random-cluster-1"] + seconds["random-cluster-2"]
     assert training_seconds(rundir, "random_partition") == pytest.approx(random)
+
+
+def test_the_random_partition_is_refined_from_its_own_controllers(ablated):
+    path, results = ablated
+    cfg = config_from_dict(ABLATION)
+    keys = policy_keys(cfg)
+    refined = results["ablation"].refined
+    assert [r.round for r in refined.rounds] == [0, 1] and refined.kept_round == 1  # "last"
+    assert all(sum(r.label_counts) == cfg.train.n_train for r in refined.rounds)
+    # Round 0 is the random parts' own controllers: its best one satisfies the instances
+    # that some random controller satisfies, recomputed here one controller at a time (an
+    # instance within 1e-4 of robustness 0 may fall either way).
+    random = load_policy(path, "random", keys=keys)
+    sc = build_scenario(cfg.scenario)
+    inst = sc.instances(cfg.train.seed, "train", range(cfg.train.n_train))
+    spec = sc.spec(torch.as_tensor(inst.params, dtype=torch.float32))
+    with torch.no_grad():
+        rho = torch.stack(
+            [
+                robustness(
+                    spec, rollout(SinglePolicy(c), sc.system, inst.x0, inst.params, sc.horizon)[0]
+                )
+                for c in random.controllers
+            ],
+            -1,
+        ).amax(-1)
+    best = round(refined.rounds[0].best_satisfied * cfg.train.n_train)
+    assert int((rho > 1e-4).sum()) <= best <= int((rho > -1e-4).sum())
+    # The refined policy keeps round 1: a part's fine-tuned controller where it served
+    # instances, the random part's own where it served none; beside it, its classifier.
+    rundir = RunDir(path)
+    kept = load_policy(path, "random_refined", keys=keys)
+    for c, served in enumerate(refined.rounds[0].label_counts, start=1):
+        source = rundir.controller("random_refined", c, round=1) if served else None
+        source = source or rundir.controller("random", c)
+        want = load_module(source)[0].state_dict()
+        got = kept.controllers[c - 1].state_dict()
+        assert all(torch.equal(got[n], w) for n, w in want.items())
+    assert kept.classifier.n_classes == len(random.controllers)
+    assert "random partition, refined" in (path / "report.md").read_text()
+    assert "random_partition_refined" in results["evaluate"].metrics
+    seconds = sum(
+        c.train_time_s
+        for n, c in results["ablation"].controllers.items()
+        if n.startswith("random-")
+    )
+    assert training_seconds(rundir, "random_partition_refined") == pytest.approx(
+        seconds + refined.wall_time_s
+    )
+    assert "random partition refined: round 1 kept" in ablation.describe(
+        results["ablation"], cfg, rundir
+    )
 
 
 def test_without_the_ablation_nothing_is_trained_and_no_row_appears(solved, tmp_path):

@@ -83,7 +83,7 @@ def test_a_missing_checkpoint_is_named(tmp_path):
     with pytest.raises(StlsynthError, match=r"single\.safetensors.*does not exist"):
         load_policy(tmp_path, "single")
     known = ("single", "clustered", "refined", "refined_rounds", "ensemble", "random")
-    assert POLICIES == (*known, "conditioned")
+    assert POLICIES == (*known, "random_refined", "conditioned")
 
 
 def _classifier(folder):

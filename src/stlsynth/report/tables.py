@@ -33,6 +33,7 @@ LABELS = MappingProxyType(
         "ensemble_simulate": "ensemble of single RNNs, simulate-select",
         "random_partition": "random partition",
         "random_partition_simulate": "random partition, simulate-select",
+        "random_partition_refined": "random partition, refined",
         "conditioned": "mode-conditioned RNN",
         "conditioned_simulate": "mode-conditioned RNN, simulate-select over its modes",
     }

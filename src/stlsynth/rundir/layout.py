@@ -33,8 +33,12 @@ _POLICY_FOLDERS = MappingProxyType(
         "refined": "models/refined",
         "ensemble": "models/ensemble",
         "random": "models/random",
+        "random_refined": "models/random/refined",
     }
 )
+
+_REFINED = ("refined", "random_refined")
+"""The policies whose controllers go through refinement rounds."""
 
 
 @dataclass(frozen=True)
@@ -168,14 +172,15 @@ class RunDir:
             train stage's mode-conditioned controller, ``train.conditioned``; no
             ``cluster``), ``"clustered"`` (the train stage's controller of a cluster),
             ``"refined"`` (the refine stage's),
-            ``"ensemble"`` or ``"random"`` (the ablation stage's, see
-            :class:`~stlsynth.config.AblationConfig`).
+            ``"ensemble"``, ``"random"`` or ``"random_refined"`` (the ablation stage's, see
+            :class:`~stlsynth.config.AblationConfig`; the last the random partition's
+            controllers refined as the refine stage refines the clusters').
         cluster
             The 1-based cluster number (cluster 1 is the largest); for ``"ensemble"`` the
             member's number.
         round
-            ``"refined"`` only: the controller after refinement round ``round`` >= 1
-            rather than the one the refined policy keeps.
+            ``"refined"`` and ``"random_refined"`` only: the controller after refinement
+            round ``round`` >= 1 rather than the one the refined policy keeps.
 
         Raises
         ------
@@ -191,17 +196,18 @@ class RunDir:
         role = "member" if policy == "ensemble" else "cluster"
         name = f"{role}-{_number(cluster, role)}"
         if round is not None:
-            if policy != "refined":
+            if policy not in _REFINED:
                 raise ValueError(f"only refined controllers have rounds, not {policy!r} ones")
             name = f"round{_number(round, 'round')}-{name}"
         return folder / f"{name}.safetensors"
 
     def classifier(self, policy: str = "clustered", *, partial: bool = False) -> Path:
         """The checkpoint of a policy's classifier (``"clustered"``: Algorithm 2's;
-        ``"refined"``: the refine stage's); ``partial``: the refined one while it trains."""
+        ``"refined"``: the refine stage's; ``"random"`` and ``"random_refined"``: the
+        ablation stage's); ``partial``: a refined one while it trains."""
         folder = self._policy_folder(policy)
-        if partial and policy != "refined":
-            raise ValueError("only the refined classifier is trained to a partial file")
+        if partial and policy not in _REFINED:
+            raise ValueError("only a refined classifier is trained to a partial file")
         return folder / ("classifier.partial.safetensors" if partial else "classifier.safetensors")
 
     def _policy_folder(self, policy: str) -> Path:

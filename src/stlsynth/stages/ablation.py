@@ -4,8 +4,10 @@ With ``ablation.enabled`` (:class:`~stlsynth.config.AblationConfig`) it trains, 
 train stage's options and as many controllers as there are clusters, an ensemble (the
 single RNN and controllers trained like it from other seeds) and a random partition (a
 classifier of random labels, with the cluster sizes, and one controller per part of the
-training instances it sends there). The evaluate stage compares both with the paper's
-policy.
+training instances it sends there). With ``refine.enabled`` the random partition's
+controllers are then refined as the refine stage refines the clusters' (the same rounds,
+labels and classifier), so that the refined policy has a counterpart without the
+clusters. The evaluate stage compares them with the paper's policy.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from stlsynth.config import ExperimentConfig
-from stlsynth.data import OptimalSet
+from stlsynth.data import Instances, OptimalSet
 from stlsynth.models import DeepSetsClassifier
 from stlsynth.options import ImitationOptions
 from stlsynth.results import AblationResult, ControllerTraining
@@ -34,6 +36,7 @@ from stlsynth.stages.common import (
 )
 from stlsynth.stages.keys import stage_key
 from stlsynth.stages.policies import cluster_count, policy_keys
+from stlsynth.stages.refine import refine_controllers
 from stlsynth.stages.training import ControllerJob, train_controllers
 from stlsynth.training import (
     Demonstrations,
@@ -52,9 +55,11 @@ def run(
     ``ablation.enabled``.
 
     Writes ``rundir.controller("ensemble", j)`` for ``j = 2..K`` (member 1 is the single
-    RNN), ``rundir.classifier("random")``, ``rundir.controller("random", c)`` and the
-    summary. Every network resumes from its checkpoint. ``progress`` makes one bar per
-    network.
+    RNN), ``rundir.classifier("random")``, ``rundir.controller("random", c)``, with
+    ``refine.enabled`` the refined random partition (``rundir.classifier("random_refined")``,
+    ``rundir.controller("random_refined", c)`` and their rounds, see
+    :func:`~stlsynth.stages.refine.refine_controllers`), and the summary. Every network
+    resumes from its checkpoint. ``progress`` makes one bar per network.
     """
     if not config.ablation.enabled:
         return None
@@ -93,35 +98,49 @@ def _ablate(
         )
         for j in range(2, n_c + 1)
     ]
-    for c, idx in enumerate(parts, start=1):
-        idx = idx if len(idx) else np.arange(cfg.n_train)  # as the train stage does
-        path = rundir.controller("random", c)
-        jobs.append(
-            ControllerJob(
-                f"random-cluster-{c}",
-                config.scenario,
-                inst.x0[idx],
-                inst.params[idx],
-                cfg.controller,
-                path,
-                key,
-                demonstrations=demos(c),
-            )
-        )
+    jobs += _random_jobs(config, rundir, inst, parts, key, demos)
     rows: dict[str, ControllerTraining] = {}
     for job in jobs:
         drop_stale(job.checkpoint, key, force=force)
     for name, row in train_controllers(rundir, jobs, cfg, progress):
         rows[name] = row
+    refined = None
+    if config.refine.enabled:  # the refine stage's refinement, from the random parts
+        start = [rundir.controller("random", c) for c in range(1, len(parts) + 1)]
+        refined = refine_controllers(config, rundir, start, "random_refined", (key, key),
+                                     force=force, progress=progress)  # fmt: skip
     result = AblationResult(
         config_hash=key,
         controllers=rows,
         random_sizes=tuple(len(p) for p in parts),
         random_label_counts=tuple(np.bincount(labels[labels >= 0], minlength=n_c).tolist()),
         classifier_val_accuracy=val_accuracy,
+        refined=refined,
     )
     rundir.write_json(rundir.summary("ablation"), result.to_json())
     return result
+
+
+def _random_jobs(
+    config: ExperimentConfig,
+    rundir: RunDir,
+    inst: Instances,
+    parts: list[np.ndarray],
+    key: str,
+    demos: Callable[[int | None], Demonstrations | None],
+) -> list[ControllerJob]:
+    """The training of one controller per random part of the training instances ``inst``
+    (``parts``: the indices the random classifier sends to each)."""
+    jobs = []
+    for c, idx in enumerate(parts, start=1):
+        idx = idx if len(idx) else np.arange(config.train.n_train)  # as the train stage does
+        x0, params = inst.x0[idx], inst.params[idx]
+        path = rundir.controller("random", c)
+        options = config.train.controller
+        job = ControllerJob(f"random-cluster-{c}", config.scenario, x0, params, options, path,
+                            key, demonstrations=demos(c))  # fmt: skip
+        jobs.append(job)
+    return jobs
 
 
 def random_labels(clusters: np.ndarray, seed: int) -> np.ndarray:
@@ -162,7 +181,15 @@ def describe(result: AblationResult | None, config: ExperimentConfig, rundir: Ru
         f"random partition: {list(result.random_sizes)} training instances per part "
         f"(classifier held-out accuracy {result.classifier_val_accuracy:.3f})"
     ]
-    return "\n".join(lines + controller_lines(result.controllers))
+    lines += controller_lines(result.controllers)
+    if (refined := result.refined) is not None:
+        served = refined.rounds[refined.kept_round].best_satisfied
+        lines.append(
+            f"random partition refined: round {refined.kept_round} kept, its best controller "
+            f"satisfies {served:.3f}; classifier held-out accuracy "
+            f"{refined.classifier_val_accuracy:.3f}"
+        )
+    return "\n".join(lines)
 
 
 STAGE = Stage(

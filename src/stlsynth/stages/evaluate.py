@@ -100,7 +100,8 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
     """The policies the stage compares, by their names in the results: ``"single"``,
     ``"clustered"`` and, as configured, ``"clustered_simulate"``, ``"clustered_refined"``,
     ``"clustered_refined_simulate"``, the ablation's ``"ensemble_simulate"``,
-    ``"random_partition"`` and ``"random_partition_simulate"``, and the mode-conditioned
+    ``"random_partition"``, ``"random_partition_simulate"`` and (with the refine stage)
+    ``"random_partition_refined"``, and the mode-conditioned
     controller's ``"conditioned"`` and ``"conditioned_simulate"``."""
     cfg = config.evaluate
     keys = policy_keys(config)
@@ -131,6 +132,8 @@ def policies(config: ExperimentConfig, rundir: RunDir, scenario: Scenario) -> di
             out["random_partition_simulate"] = load_policy(
                 rundir, "random", "simulate", rule=rule, keys=keys
             )
+        if config.refine.enabled:
+            out["random_partition_refined"] = load_policy(rundir, "random_refined", keys=keys)
     if config.train.conditioned:
         out["conditioned"] = load_policy(rundir, "conditioned", keys=keys)
         if cfg.simulate:

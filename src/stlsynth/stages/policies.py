@@ -5,8 +5,10 @@ clustering-based policy of eq. (18): Algorithm 2's classifier and the train stag
 cluster controllers), ``"refined"`` (the refine stage's classifier and controllers),
 ``"refined_rounds"`` (every controller the refine stage went through, for simulate-select
 only), the ablation stage's ``"ensemble"`` (the single RNN and the controllers
-trained like it from other seeds, for simulate-select only) and ``"random"`` (the
-classifier of random labels and its part's controllers), and ``"conditioned"`` (the train
+trained like it from other seeds, for simulate-select only), ``"random"`` (the
+classifier of random labels and its part's controllers) and ``"random_refined"`` (those
+controllers refined as the refine stage refines the clusters', with their classifier),
+and ``"conditioned"`` (the train
 stage's mode-conditioned controller, with ``train.conditioned``: its classifier picks the
 mode, or simulate-select picks among its modes).
 """
@@ -55,12 +57,18 @@ POLICIES = (
     "refined_rounds",
     "ensemble",
     "random",
+    "random_refined",
     "conditioned",
 )
 """The names :func:`load_policy` knows."""
 
 
-_WRITERS = {"clustered": "classify", "refined": "refine", "random": "ablation"}
+_WRITERS = {
+    "clustered": "classify",
+    "refined": "refine",
+    "random": "ablation",
+    "random_refined": "ablation",
+}
 """The stage that writes the classifier of each policy that has one."""
 
 
@@ -97,8 +105,8 @@ def load_controllers(
 def _trained_as(path: Path) -> str | None:
     """The names (a regular expression) the controller of file ``path`` was trained
     under: ``cluster-<c>`` by the train stage, ``refine<r>-cluster-<c>`` by round ``r``
-    (a kept refined controller is either), ``ensemble-<j>`` and ``random-cluster-<c>`` by
-    the ablation stage."""
+    (a kept refined controller is either), ``ensemble-<j>``, ``random-cluster-<c>`` and
+    ``random-refine<r>-cluster-<c>`` by the ablation stage."""
     if re.fullmatch(r"member-\d+", path.stem):
         return rf"ensemble-{path.stem.removeprefix('member-')}"
     match = re.fullmatch(r"(?:round(\d+)-)?(single|cluster-\d+)", path.stem)
@@ -107,7 +115,8 @@ def _trained_as(path: Path) -> str | None:
     number, role = match.groups()
     if path.parent.name == "random":
         return rf"random-{role}"
-    return rf"refine{number}-{role}" if number else rf"(?:refine\d+-)?{role}"
+    random = "random-" if path.parent.parts[-2:] == ("random", "refined") else ""
+    return rf"{random}refine{number}-{role}" if number else rf"{random}(?:refine\d+-)?{role}"
 
 
 def round_controllers(rundir: RunDir, rounds: int) -> list[Path]:
@@ -223,7 +232,7 @@ def _build(
     paths = [rundir.controller(name, c) for c in range(1, n_c + 1)]
     if name == "clustered":
         controllers = load_controllers(paths, train)
-    elif name == "random":
+    elif name in ("random", "random_refined"):
         controllers = load_controllers(paths, _key(keys, "ablation"), "ablation")
     else:  # the refine stage copies a round's controllers, or the train stage's
         controllers = load_controllers(paths, _key(keys, "train", "refine_round"), "refine")
@@ -265,7 +274,8 @@ def training_seconds(rundir: RunDir, evaluated: str) -> float:
         ``"clustered_refined"``; the classifier's and the conditioned controller's for
         ``"conditioned"``; the single RNN's and the ensemble's controllers' for the
         ensemble; the random parts' controllers' for the random partition (its classifier's
-        seconds are not recorded). Simulate-select adds no training.
+        seconds are not recorded), and their refinement's besides for the refined random
+        partition. Simulate-select adds no training.
     """
     base = evaluated.removesuffix("_simulate")
     train = _summary(rundir, "train", TrainResult)
@@ -276,10 +286,14 @@ def training_seconds(rundir: RunDir, evaluated: str) -> float:
 
     if base == "single":
         return controllers["single"].train_time_s
-    if base in ("ensemble", "random_partition"):
+    if base in ("ensemble", "random_partition", "random_partition_refined"):
         ablation = _summary(rundir, "ablation", AblationResult)
         if base == "random_partition":
             return trained("random-", ablation)
+        if base == "random_partition_refined":
+            if ablation.refined is None:
+                raise ConfigError(f"no evaluated policy {evaluated!r}: the ablation refined none")
+            return trained("random-", ablation) + ablation.refined.wall_time_s
         return controllers["single"].train_time_s + trained("ensemble-", ablation)
     classifier = _summary(rundir, "classify", ClassifyResult).wall_time_s
     if base == "conditioned":

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ from stlsynth.stages.robustness import robustness_matrix
 from stlsynth.stages.training import ControllerJob, local_workers, train_controllers
 from stlsynth.training import TrainLog, fit_classifier
 
-__all__ = ["STAGE", "describe", "run"]
+__all__ = ["STAGE", "describe", "refine_controllers", "run"]
 
 Snapshot = tuple[list[Path], np.ndarray, np.ndarray]
 """A round's controller checkpoints, and their robustness and control cost matrices."""
@@ -67,17 +68,56 @@ def _refine(
     if not force and rundir.classifier("refined").is_file():
         if done := current_result(rundir, "refine", RefineResult, key):
             return done
-    paths = _train_stage_controllers(config, rundir)
+    start = _train_stage_controllers(config, rundir)
+    # A round's key leaves out how many rounds follow: more rounds keep those already done.
+    keys = (stage_key(config, "refine_round"), key)
+    result = refine_controllers(
+        config, rundir, start, "refined", keys, force=force, progress=progress
+    )
+    rundir.write_json(rundir.summary("refine"), result.to_json())
+    return result
+
+
+def refine_controllers(
+    config: ExperimentConfig,
+    rundir: RunDir,
+    start: list[Path],
+    policy: str,
+    keys: tuple[str, str],
+    *,
+    force: bool = False,
+    progress: Bars | None = None,
+) -> RefineResult:
+    """Refine the controllers of the checkpoints ``start`` as ``[refine]`` says; the
+    result's ``config_hash`` is the classifier's key.
+
+    Parameters
+    ----------
+    config, rundir
+        The configuration and its run folder.
+    start
+        The checkpoints of the controllers to start from, one per cluster (or part).
+    policy
+        ``"refined"`` (the refine stage) or ``"random_refined"`` (the ablation's random
+        partition): writes ``rundir.controller(policy, c, round=r)`` for every round,
+        the kept round's ``rundir.controller(policy, c)`` and ``rundir.classifier(policy)``.
+    keys
+        The cache keys of the rounds' checkpoints and of the classifier.
+    force, progress
+        Retrain from scratch; one bar per network.
+    """
+    round_key, key = keys
     scenario = build_scenario(config.scenario)
     inst = scenario.instances(config.train.seed, "train", range(config.train.n_train))
     t0 = time.perf_counter()
-    rounds, snapshots, trained = _rounds(config, rundir, scenario, inst, paths, force, progress)
+    where = _Where(policy, round_key, force)
+    rounds, snapshots, trained = _rounds(config, rundir, scenario, inst, start, where, progress)
     kept = _kept_round(config.refine.keep, rounds)
     paths, rho, cost = snapshots[kept]
     labels = best_controllers(rho, cost, scenario.gamma, config.refine.label)
-    classifier, log = _fit_classifier(config, rundir, inst, labels, key, force, progress)
+    classifier, log = _fit_classifier(config, rundir, inst, labels, where, key, progress)
     for c, path in enumerate(paths, start=1):
-        _copy(path, rundir.controller("refined", c))
+        _copy(path, rundir.controller(policy, c))
     result = RefineResult(
         config_hash=key,
         rounds=tuple(rounds),
@@ -95,9 +135,23 @@ def _refine(
         classifier_train_time_s=float(sum(e.wall_time for e in log.epochs)),
         wall_time_s=time.perf_counter() - t0,
     )
-    rundir.classifier("refined", partial=True).replace(rundir.classifier("refined"))
-    rundir.write_json(rundir.summary("refine"), result.to_json())
+    rundir.classifier(policy, partial=True).replace(rundir.classifier(policy))
     return result
+
+
+@dataclass(frozen=True)
+class _Where:
+    """Where a refinement writes: the policy's files, the rounds' key, and whether to
+    retrain from scratch."""
+
+    policy: str
+    round_key: str
+    force: bool
+
+    @property
+    def prefix(self) -> str:
+        """The prefix of its networks' names (``"random-"`` for the random partition's)."""
+        return "random-" if self.policy == "random_refined" else ""
 
 
 def _train_stage_controllers(config: ExperimentConfig, rundir: RunDir) -> list[Path]:
@@ -123,7 +177,7 @@ def _rounds(
     scenario: Scenario,
     inst: Instances,
     paths: list[Path],
-    force: bool,
+    where: _Where,
     progress: Bars | None,
 ) -> tuple[list[RefineRound], list[Snapshot], list[Path]]:
     """Label, fine-tune, label again, ``refine.rounds`` times.
@@ -131,8 +185,8 @@ def _rounds(
     Returns
     -------
     tuple
-        Every round (0: the train stage's controllers), every round's snapshot, and the
-        checkpoints fine-tuned.
+        Every round (0: the controllers ``paths`` started from), every round's snapshot,
+        and the checkpoints fine-tuned.
     """
     cfg = config.refine
     rounds, snapshots, trained = [], [], []
@@ -145,7 +199,7 @@ def _rounds(
             snapshots.append((list(paths), rho, cost))
             if r == cfg.rounds:
                 break
-            jobs, paths = _round_jobs(config, rundir, inst, labels, paths, r + 1, force)
+            jobs, paths = _round_jobs(config, rundir, inst, labels, paths, r + 1, where)
             trained += [job.checkpoint for job in jobs]
             for _ in train_controllers(rundir, jobs, config.train, progress, workers):
                 pass
@@ -159,24 +213,23 @@ def _round_jobs(
     labels: np.ndarray,
     paths: list[Path],
     r: int,
-    force: bool,
+    where: _Where,
 ) -> tuple[list[ControllerJob], list[Path]]:
     """The fine-tuning of round ``r`` of each controller on the instances it serves best
     (one that serves none is kept as it is), and the round's controller checkpoints."""
     cfg = config.refine
-    # A round's key leaves out how many rounds follow: more rounds keep those already done.
-    key = stage_key(config, "refine_round")
+    key = where.round_key
     options = dataclasses.replace(
         config.train.finetune_options(), epochs=cfg.epochs, lr=cfg.lr, batch_size=cfg.batch_size
     )
     jobs, after = [], list(paths)
     for c, init in enumerate(paths, start=1):
         idx = np.flatnonzero(labels == c - 1)
-        path = rundir.controller("refined", c, round=r)
-        drop_stale(path, key, force=force)
+        path = rundir.controller(where.policy, c, round=r)
+        drop_stale(path, key, force=where.force)
         if len(idx) == 0:
             continue
-        name = f"refine{r}-cluster-{c}"
+        name = f"{where.prefix}refine{r}-cluster-{c}"
         x0, params = inst.x0[idx], inst.params[idx]
         jobs.append(ControllerJob(name, config.scenario, x0, params, options, path, key, init))
         after[c - 1] = path
@@ -197,8 +250,8 @@ def _fit_classifier(
     rundir: RunDir,
     inst: Instances,
     labels: np.ndarray,
+    where: _Where,
     key: str,
-    force: bool,
     progress: Bars | None,
 ) -> tuple[DeepSetsClassifier, TrainLog]:
     """Train the refined classifier on ``labels`` (N,), into its partial checkpoint."""
@@ -206,9 +259,10 @@ def _fit_classifier(
     options = dataclasses.replace(
         config.classify, epochs=cfg.classifier_epochs, batch_size=cfg.classifier_batch_size
     )
-    path = rundir.classifier("refined", partial=True)
-    drop_stale(path, key, force=force)
-    with progress_bar(progress, "refined classifier", "epoch") as bar:
+    path = rundir.classifier(where.policy, partial=True)
+    drop_stale(path, key, force=where.force)
+    name = f"{where.prefix}refined-classifier"
+    with progress_bar(progress, name.replace("-", " "), "epoch") as bar:
         classifier, log = fit_classifier(
             inst.x0,
             inst.params,
@@ -219,7 +273,7 @@ def _fit_classifier(
             progress=epoch_callback(bar),
             environment=build_scenario(config.scenario).environment(),
         )
-    rundir.write(rundir.log("refined-classifier"), log.to_json_lines().encode())
+    rundir.write(rundir.log(name), log.to_json_lines().encode())
     return classifier, log
 
 
