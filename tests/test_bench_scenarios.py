@@ -28,6 +28,7 @@ TINY = [
     "refine.classifier_epochs=3",
     "evaluate.n_test=16",
     "evaluate.cases=2",
+    "train.conditioned=true",  # the record's policies include the mode-conditioned ones
 ]
 
 
