@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -139,7 +138,7 @@ def refine_controllers(
     return result
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class _Where:
     """Where a refinement writes: the policy's files, the rounds' key, and whether to
     retrain from scratch."""
