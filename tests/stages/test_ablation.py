@@ -122,9 +122,16 @@ def test_the_random_partition_is_refined_from_its_own_controllers(ablated):
                 for c in random.controllers
             ],
             -1,
-        ).amax(-1)
+        )
     best = round(refined.rounds[0].best_satisfied * cfg.train.n_train)
-    assert int((rho > 1e-4).sum()) <= best <= int((rho > -1e-4).sum())
+    top = rho.amax(-1)
+    assert int((top > 1e-4).sum()) <= best <= int((top > -1e-4).sum())
+    # and labels each instance by the random controller of highest robustness (compared
+    # where the best two are more than 1e-4 apart, so that rounding cannot swap them).
+    two = rho.topk(2, -1).values
+    if bool(((two[:, 0] - two[:, 1]) > 1e-4).all()):
+        counts = np.bincount(rho.argmax(-1).numpy(), minlength=rho.shape[-1])
+        assert tuple(counts.tolist()) == refined.rounds[0].label_counts
     # The refined policy keeps round 1: a part's fine-tuned controller where it served
     # instances, the random part's own where it served none; beside it, its classifier.
     rundir = RunDir(path)
