@@ -134,11 +134,16 @@ def _random_jobs(
     jobs = []
     for c, idx in enumerate(parts, start=1):
         idx = idx if len(idx) else np.arange(config.train.n_train)  # as the train stage does
-        x0, params = inst.x0[idx], inst.params[idx]
-        path = rundir.controller("random", c)
-        options = config.train.controller
-        job = ControllerJob(f"random-cluster-{c}", config.scenario, x0, params, options, path,
-                            key, demonstrations=demos(c))  # fmt: skip
+        job = ControllerJob(
+            f"random-cluster-{c}",
+            config.scenario,
+            inst.x0[idx],
+            inst.params[idx],
+            config.train.controller,
+            rundir.controller("random", c),
+            key,
+            demonstrations=demos(c),
+        )
         jobs.append(job)
     return jobs
 
