@@ -32,7 +32,13 @@ from stlsynth.config import (
 )
 from stlsynth.errors import ConfigError
 from stlsynth.experiment import check_config, load_experiment
-from stlsynth.options import BatchedOptions, ClassifierOptions, ControllerOptions, IpoptOptions
+from stlsynth.options import (
+    BatchedOptions,
+    ClassifierOptions,
+    ControllerOptions,
+    ImitationOptions,
+    IpoptOptions,
+)
 from stlsynth.scenarios import SCENARIOS, ReachViaTransit, build_scenario
 from stlsynth.validation import (
     MAX_SEED,
@@ -165,40 +171,73 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
 
 # The [train] keys of every shipped file as the flat TrainConfig read them before it nested
 # ControllerOptions: the controller options they meant, written out by hand.
-SHIPPED_CONTROLLERS = {
-    "quick": ControllerOptions(
-        epochs=45, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64, compile="auto"
-    ),
-    "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
-    "paper_b64": ControllerOptions(
-        epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
-    ),
-    "paper_fast": ControllerOptions(
-        epochs=30,
-        batch_size=64,
-        lr=0.003,
-        lr_schedule="cosine",
-        hidden=32,
-        compile=True,
-        adam_beta2=0.99,
-        rollback=0.1,
-        keep_epoch="best",
-    ),
-} | {
-    name: ControllerOptions(epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64)
-    for name in (
-        "stlpy_reach_avoid",
-        "stlpy_either_or",
-        "stlpy_narrow_passage",
-        "stlpy_random_multitarget",
-        "stlpy_nonlinear_reach_avoid",
-        "hard_reach_avoid",
-        "hard_either_or",
+SHIPPED_CONTROLLERS = (
+    {
+        "quick": ControllerOptions(
+            epochs=45, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64, compile="auto"
+        ),
+        "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
+        "paper_b64": ControllerOptions(
+            epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
+        ),
+        "paper_fast": ControllerOptions(
+            epochs=30,
+            batch_size=64,
+            lr=0.003,
+            lr_schedule="cosine",
+            hidden=32,
+            compile=True,
+            adam_beta2=0.99,
+            rollback=0.1,
+            keep_epoch="best",
+        ),
+    }
+    | {
+        name: ControllerOptions(epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64)
+        for name in (
+            "stlpy_reach_avoid",
+            "stlpy_either_or",
+            "stlpy_narrow_passage",
+            "stlpy_random_multitarget",
+            "stlpy_nonlinear_reach_avoid",
+            "hard_reach_avoid",
+            "hard_either_or",
+        )
+    }
+    | {
+        "random_multitarget_long": ControllerOptions(
+            epochs=100,
+            batch_size=64,
+            lr=0.003,
+            lr_schedule="cosine",
+            hidden=64,
+            pooling="rows",
+            imitation=ImitationOptions(weight=1.0, anneal_epochs=30, pretrain_passes=100),
+        )
+    }
+)
+SHIPPED_N_TRAIN = (
+    {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fast": 48000}
+    | {name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith(("stlpy_", "hard_"))}
+    | {"random_multitarget_long": 12000}
+)
+
+
+def test_the_long_random_multitarget_config_is_the_shipped_task_with_the_stated_changes():
+    long, base = (
+        tomllib.loads((ROOT / "configs" / f"{n}.toml").read_text())
+        for n in ("random_multitarget_long", "stlpy_random_multitarget")
     )
-}
-SHIPPED_N_TRAIN = {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fast": 48000} | {
-    name: 4000 for name in SHIPPED_CONTROLLERS if name.startswith(("stlpy_", "hard_"))
-}
+    for group in ("group1", "group2", "group3"):
+        base["scenario"]["objects"][group]["order"] = "nearest"
+    base["solve"] |= {"n": 1500, "solver": "hybrid"}
+    base["cluster"] = {"features": "signature", "min_share": 0.04}
+    base["classify"]["pooling"] = "rows"
+    base["train"] |= {"n_train": 12000, "epochs": 100, "pooling": "rows"}
+    base["train"]["imitation"] = {"weight": 1.0, "anneal_epochs": 30, "pretrain_passes": 100}
+    base["refine"] = {"enabled": False}
+    del base["evaluate"]["simulate_pool"]
+    assert long == base  # sorting rows keeps each task (tests/scenarios/test_task.py)
 
 
 def test_the_fast_paper_config_keeps_the_paper_sizes_and_changes_the_solver_and_training():
