@@ -121,6 +121,34 @@ def test_table_metrics_prints_nan_for_a_mean_over_no_instance():
     assert _table_rows(table_metrics(metrics))[3] == ["mean control loss", "nan"]
 
 
+def test_table_v_leaves_out_the_distance_cost_of_a_scenario_without_one():
+    nan = float("nan")
+    metrics = {
+        "single": _metrics(0.5, 0.3, 0.7, mean_distance_cost=nan),
+        "clustered": _metrics(0.6, 0.4, 0.8, mean_distance_cost=nan),
+    }
+    labels = [row[0] for row in _table_rows(table_metrics(metrics))[1:]]
+    assert labels == [
+        "accuracy (95% CI)",
+        "mean robustness",
+        "mean control loss",
+        "mean total loss",
+    ]
+    # One policy with a number keeps the row, the other's NaN shown as such.
+    metrics["clustered"] = _metrics(0.6, 0.4, 0.8, mean_distance_cost=12.0)
+    assert _table_rows(table_metrics(metrics))[-1] == ["mean distance cost", "nan", "12.0"]
+
+
+def test_cases_leave_out_the_distance_cost_of_a_scenario_without_one():
+    nan = float("nan")
+    case = Case(3, 1, {"single": CaseCosts(0.5, 4.5, -0.45, nan)})
+    rows = _table_rows(render_cases(_evaluation(cases=(case,))))
+    assert rows == [
+        ["case", "cluster", "single RNN: rho / control / total"],
+        ["3", "1", "0.500 / 4.5 / -0.450"],
+    ]
+
+
 def test_vs_single_shows_both_policies_over_the_instances_both_satisfy():
     text = render_vs_single(_evaluation())
     assert _table_rows(text)[1] == ["clustering-based RNN", "3", "33.33 / 31.00", "-0.400 / -0.750"]

@@ -65,7 +65,10 @@ _METRIC_ROWS: tuple[tuple[str, Callable[[Metrics], str]], ...] = (
     ("mean robustness", lambda m: f"{m.mean_robustness:.3f}"),
     ("mean control loss", lambda m: f"{m.mean_control_cost:.2f}"),
     ("mean total loss", lambda m: f"{m.mean_total:.3f}"),
-    ("mean distance cost", lambda m: f"{m.mean_distance_cost:.1f}"),
+)
+_DISTANCE_ROW: tuple[str, Callable[[Metrics], str]] = (
+    "mean distance cost",
+    lambda m: f"{m.mean_distance_cost:.1f}",
 )
 
 
@@ -90,12 +93,15 @@ def table_metrics(metrics: Mapping[str, Metrics]) -> str:
     Parameters
     ----------
     metrics
-        Policy name to its metrics, in column order.
+        Policy name to its metrics, in column order. The distance cost has a row where a
+        policy's is a number (a scenario without one gives NaN throughout).
     """
     names = list(metrics)
     header = ["metric", *map(policy_label, names)]
+    has_distance = any(not np.isnan(m.mean_distance_cost) for m in metrics.values())
+    rows = _METRIC_ROWS + ((_DISTANCE_ROW,) if has_distance else ())
     return markdown_table(
-        header, ([label, *(fmt(metrics[n]) for n in names)] for label, fmt in _METRIC_ROWS)
+        header, ([label, *(fmt(metrics[n]) for n in names)] for label, fmt in rows)
     )
 
 
@@ -151,11 +157,9 @@ def table_vs_single(vs_single: Mapping[str, Mapping[str, Metrics]]) -> str:
     return markdown_table([*header, "total: single / policy"], rows)
 
 
-def _case_cell(costs: CaseCosts) -> str:
-    return (
-        f"{costs.robustness:.3f} / {costs.control_cost:.1f} / {costs.total:.3f} / "
-        f"{costs.distance_cost:.1f}"
-    )
+def _case_cell(costs: CaseCosts, distance: bool) -> str:
+    cell = f"{costs.robustness:.3f} / {costs.control_cost:.1f} / {costs.total:.3f}"
+    return cell + (f" / {costs.distance_cost:.1f}" if distance else "")
 
 
 def table_cases(cases: Sequence[Case]) -> str:
@@ -164,14 +168,18 @@ def table_cases(cases: Sequence[Case]) -> str:
     Parameters
     ----------
     cases
-        The rows; the policies of the first are the columns.
+        The rows; the policies of the first are the columns. The distance cost is shown
+        where one is a number (a scenario without one gives NaN throughout).
     """
     if not cases:
         return "(no cases)\n"
     names = list(cases[0].policies)
-    header = ["case", "cluster"]
-    header += [f"{policy_label(n)}: rho / control / total / distance" for n in names]
-    rows = ([c.case, c.cluster, *(_case_cell(c.policies[n]) for n in names)] for c in cases)
+    distance = any(not np.isnan(k.distance_cost) for c in cases for k in c.policies.values())
+    title = "rho / control / total" + (" / distance" if distance else "")
+    header = ["case", "cluster", *(f"{policy_label(n)}: {title}" for n in names)]
+    rows = (
+        [c.case, c.cluster, *(_case_cell(c.policies[n], distance) for n in names)] for c in cases
+    )
     return markdown_table(header, rows)
 
 
