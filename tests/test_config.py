@@ -235,8 +235,6 @@ def test_the_long_random_multitarget_config_is_the_shipped_task_with_the_stated_
     base["classify"]["pooling"] = "rows"
     base["train"] |= {"n_train": 12000, "epochs": 100, "pooling": "rows"}
     base["train"]["imitation"] = {"weight": 1.0, "anneal_epochs": 30, "pretrain_passes": 100}
-    base["refine"] = {"enabled": False}
-    del base["evaluate"]["simulate_pool"]
     assert long == base  # sorting rows keeps each task (tests/scenarios/test_task.py)
 
 
