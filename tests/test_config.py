@@ -171,50 +171,42 @@ def test_every_shipped_config_loads_and_the_unfiltered_ones_change_one_key():
 
 # The [train] keys of every shipped file as the flat TrainConfig read them before it nested
 # ControllerOptions: the controller options they meant, written out by hand.
-SHIPPED_CONTROLLERS = (
-    {
-        "quick": ControllerOptions(
-            epochs=45, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64, compile="auto"
-        ),
-        "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
-        "paper_b64": ControllerOptions(
-            epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
-        ),
-        "paper_fast": ControllerOptions(
-            epochs=30,
-            batch_size=64,
-            lr=0.003,
-            lr_schedule="cosine",
-            hidden=32,
-            compile=True,
-            adam_beta2=0.99,
-            rollback=0.1,
-            keep_epoch="best",
-        ),
-    }
-    | {
-        name: ControllerOptions(epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64)
-        for name in (
-            "stlpy_reach_avoid",
-            "stlpy_either_or",
-            "stlpy_narrow_passage",
-            "stlpy_random_multitarget",
-            "stlpy_nonlinear_reach_avoid",
-            "hard_reach_avoid",
-            "hard_either_or",
-        )
-    }
-    | {
-        "random_multitarget_long": ControllerOptions(
-            epochs=100,
-            batch_size=64,
-            lr=0.003,
-            lr_schedule="cosine",
-            hidden=64,
-            pooling="rows",
-            imitation=ImitationOptions(weight=1.0, anneal_epochs=30, pretrain_passes=100),
-        )
-    }
+SHIPPED_CONTROLLERS = {
+    "quick": ControllerOptions(
+        epochs=45, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64, compile="auto"
+    ),
+    "paper": ControllerOptions(epochs=30, batch_size=8, lr=0.01, hidden=32),
+    "paper_b64": ControllerOptions(
+        epochs=30, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=32
+    ),
+    "paper_fast": ControllerOptions(
+        epochs=30,
+        batch_size=64,
+        lr=0.003,
+        lr_schedule="cosine",
+        hidden=32,
+        compile=True,
+        adam_beta2=0.99,
+        rollback=0.1,
+        keep_epoch="best",
+    ),
+} | {
+    name: ControllerOptions(epochs=20, batch_size=64, lr=0.003, lr_schedule="cosine", hidden=64)
+    for name in (
+        "stlpy_reach_avoid",
+        "stlpy_either_or",
+        "stlpy_narrow_passage",
+        "stlpy_random_multitarget",
+        "stlpy_nonlinear_reach_avoid",
+        "hard_reach_avoid",
+        "hard_either_or",
+    )
+}
+SHIPPED_CONTROLLERS["random_multitarget_long"] = dataclasses.replace(
+    SHIPPED_CONTROLLERS["stlpy_random_multitarget"],
+    epochs=100,
+    pooling="rows",
+    imitation=ImitationOptions(weight=1.0, anneal_epochs=30, pretrain_passes=100),
 )
 SHIPPED_N_TRAIN = (
     {"quick": 8000, "paper": 48000, "paper_b64": 48000, "paper_fast": 48000}
