@@ -1,9 +1,9 @@
-"""Every built-in scenario of the stlpy family through the whole pipeline, at a quick scale.
+"""Every built-in stlpy-family scenario and harder variant through the pipeline, quick scale.
 
-For each ``configs/stlpy_*.toml`` (or each name of ``--only``, any built-in configuration):
-``stlsynth run`` from an empty run folder, then one JSON line with the wall seconds, the
-fraction of optimal trajectories that satisfy the specification, the number of clusters,
-and accuracy / mean robustness / mean control cost / training seconds
+For each ``configs/stlpy_*.toml`` and ``configs/hard_*.toml`` (or each name of ``--only``, any
+built-in configuration): ``stlsynth run`` from an empty run folder, then one JSON line with
+the wall seconds, the fraction of optimal trajectories that satisfy the specification, the
+number of clusters, and accuracy / mean robustness / mean control cost / training seconds
 (:func:`stlsynth.stages.training_seconds`) of the single RNN, the paper's
 clustering-based policy and the refined policies (plain and simulate-select), on the run's
 1 000 test instances. With ``--seeds N`` the stages after clustering run again for N
@@ -15,7 +15,8 @@ also kept as ``<out>/<name>.row.json`` with the options that made it, and a late
 the same options reads it back instead of running that scenario again, so an interrupted
 benchmark resumes (and scenarios run with ``--only`` in separate processes join one record).
 The lines of a run of every scenario are also written to ``docs/results/scenarios/table.json``
-(with the command, its ``--seeds`` and ``--set`` options, commit and machine), from which the
+(with the command, its ``--seeds`` and ``--set`` options, commit and machine); the rows of a run
+with ``--only`` and the record's options take the place of theirs in it. From the record the
 README's scenario table is printed by ``--table`` (and the results page's, with every figure, by
 ``--table --detail``).
 
@@ -51,9 +52,14 @@ POLICIES = {
 """The policies of the table, each with its column's heading (those the run evaluated)."""
 
 
+FAMILIES = ("stlpy", "hard")
+"""The benchmark's configurations: each ``configs/<family>_*.toml``, family by family."""
+
+
 def scenario_names() -> list[str]:
-    """The built-in stlpy-family configurations, by name."""
-    return sorted(p.stem for p in (ROOT / "configs").glob("stlpy_*.toml"))
+    """The built-in stlpy-family configurations and their harder variants, by name."""
+    configs = ROOT / "configs"
+    return [p.stem for family in FAMILIES for p in sorted(configs.glob(f"{family}_*.toml"))]
 
 
 def configuration(name: str, assignments: list[str]) -> Any:
@@ -180,23 +186,50 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for name in args.only or scenario_names():
         row = kept_row(args.out, name, _flags(args))
         if row is None:
-            row = run_one(name, args.out, args.seeds, args.set)
+            row = {**run_one(name, args.out, args.seeds, args.set), "commit": _commit()}
             keep_row(args.out, name, _flags(args), row)
         print(json.dumps(row), flush=True)
         rows.append(row)
     threads = os.environ.get("OMP_NUM_THREADS")
     prefix = f"OMP_NUM_THREADS={threads} " if threads else ""
     options = "".join(f" {flag}" for flag in _flags(args))
+    command = prefix + "python benchmarks/bench_scenarios.py" + options
+    if args.only is None:
+        write_record(command, rows)
+    else:
+        join_record(command, rows)
+    return rows
+
+
+def write_record(command: str, rows: list[dict]) -> None:
+    """Write :data:`RECORD`: ``rows``, made by ``command`` on this machine."""
+    from stlsynth.io import atomic_write_text
+
     record = {
-        "command": prefix + "python benchmarks/bench_scenarios.py" + options,
-        "commit": _commit(),
+        "command": command,
+        "commit": ", ".join(dict.fromkeys(row.get("commit", _commit()) for row in rows)),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "rows": rows,
     }
-    if args.only is None:
-        RECORD.parent.mkdir(parents=True, exist_ok=True)
-        RECORD.write_text(json.dumps(record, indent=1) + "\n")
-    return rows
+    RECORD.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(RECORD, json.dumps(record, indent=1) + "\n")
+
+
+def join_record(command: str, rows: list[dict]) -> bool:
+    """Put ``rows`` of some scenarios into :data:`RECORD` in place of theirs, when the record
+    was made by the same ``command`` (the same options) and every row is one of
+    :func:`scenario_names`; whether it did. Each row keeps the commit that made it."""
+    try:
+        record = json.loads(RECORD.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    names = scenario_names()
+    if record.get("command") != command or any(r["scenario"] not in names for r in rows):
+        return False
+    joined = {r["scenario"]: {"commit": record["commit"], **r} for r in record["rows"]}
+    joined.update({r["scenario"]: r for r in rows})
+    write_record(command, [joined[name] for name in names if name in joined])
+    return True
 
 
 def kept_row(out: Path, name: str, flags: list[str]) -> dict | None:

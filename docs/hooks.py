@@ -7,8 +7,8 @@ import importlib.util
 import json
 from pathlib import Path
 
-from stlsynth.report import table_metrics, table_vs_single
-from stlsynth.results import EvaluateResult
+from stlsynth.report import table_metrics, table_seeds, table_vs_single
+from stlsynth.results import EvaluateResult, SeedsResult
 
 RESULTS = Path(__file__).parent / "results"
 MARKER = "<!-- recorded runs -->"
@@ -55,7 +55,12 @@ def render(record: dict) -> str:
         lines += [f"{clusters['n_trajectories']} optimal trajectories in "
                   f"{clusters['n_clusters']} clusters ({sizes}).", ""]  # fmt: skip
     lines += [table_metrics(evaluate.metrics), "", "Each policy against the single RNN alone:"]
-    lines += ["", table_vs_single(evaluate.vs_single), "", "Its configuration:", ""]
+    lines += ["", table_vs_single(evaluate.vs_single), ""]
+    if "seeds" in record:
+        seeds = SeedsResult.from_json(record["seeds"])
+        lines += [f"Over {len(seeds.train_seeds)} training seeds (the first is the run above):"]
+        lines += ["", table_seeds(seeds), ""]
+    lines += ["Its configuration:", ""]
     lines += ["```toml", record["config_toml"].rstrip(), "```", ""]
     return "\n".join(lines)
 

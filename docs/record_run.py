@@ -4,8 +4,9 @@
         --wall "12 min 53 s" --machine "..." --title "..."
 
 writes ``docs/results/NAME.json``: the run's own summaries (``evaluate.json``,
-``train.json``, ``clusters.json``, ``classify.json``, ``refine.json`` where present) and its
-``config.toml``, beside how it was made. ``docs/hooks.py`` renders every record into
+``train.json``, ``clusters.json``, ``classify.json``, ``refine.json`` where present, and
+``seeds.json`` of a run over several training seeds) and its ``config.toml``, beside how it
+was made. ``docs/hooks.py`` renders every record into
 ``results.md`` when the site is built, with the library's own table renderers, so the
 page holds what the runs wrote and nothing typed by hand.
 """
@@ -16,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-SUMMARIES = ("evaluate", "train", "clusters", "classify", "refine")
+SUMMARIES = ("evaluate", "train", "clusters", "classify", "refine", "seeds")
 
 
 def record(run: Path, **how: str) -> dict:

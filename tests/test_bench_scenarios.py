@@ -86,9 +86,10 @@ def test_a_kept_row_is_read_back_only_for_the_same_options(tmp_path, monkeypatch
         return {"scenario": name, "wall_s": 2.0}
 
     monkeypatch.setattr(bench, "run_one", run_one)
+    monkeypatch.setattr(bench, "_commit", lambda: "abc1234")
     argv = ["--only", "stlpy_reach_avoid", "stlpy_either_or", "--out", str(tmp_path)]
     rows = bench.main([*argv, "--seeds", "3"])
-    assert rows == [row, {"scenario": "stlpy_either_or", "wall_s": 2.0}]
+    assert rows == [row, {"scenario": "stlpy_either_or", "wall_s": 2.0, "commit": "abc1234"}]
     assert ran == [("stlpy_either_or", 3)]
     assert bench.main([*argv, "--seeds", "3"]) == rows and len(ran) == 1
     capsys.readouterr()
@@ -99,3 +100,31 @@ def test_a_kept_row_that_does_not_read_is_run_again(tmp_path):
     for text in ["{not json", "[1, 2]", '{"flags": [], "row": {"scenario": "other"}}']:
         (tmp_path / "stlpy_reach_avoid.row.json").write_text(text)
         assert bench.kept_row(tmp_path, "stlpy_reach_avoid", []) is None
+
+
+def test_rows_of_some_scenarios_join_a_record_of_the_same_options(tmp_path, monkeypatch, capsys):
+    bench = _bench()
+    monkeypatch.setattr(bench, "RECORD", tmp_path / "table.json")
+    monkeypatch.setattr(bench, "run_one", lambda name, *_: {"scenario": name, "wall_s": 2.0})
+    monkeypatch.setattr(bench, "_commit", lambda: "1111111")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    names = bench.scenario_names()
+    assert names[0].startswith("stlpy_") and names[-1].startswith("hard_")
+    bench.main(["--out", str(tmp_path / "every"), "--seeds", "3"])
+    record = json.loads(bench.RECORD.read_text())
+    assert [r["scenario"] for r in record["rows"]] == names and record["commit"] == "1111111"
+    # other options leave the record alone
+    monkeypatch.setattr(bench, "_commit", lambda: "2222222")
+    bench.main(["--only", names[-1], "--out", str(tmp_path / "other"), "--seeds", "2"])
+    assert json.loads(bench.RECORD.read_text()) == record
+    # the same options: the new row in place of the old one, with its own commit
+    bench.main(["--only", names[-1], "--out", str(tmp_path / "again"), "--seeds", "3"])
+    joined = json.loads(bench.RECORD.read_text())
+    assert [r["scenario"] for r in joined["rows"]] == names
+    assert [r["commit"] for r in joined["rows"]] == ["1111111"] * (len(names) - 1) + ["2222222"]
+    assert joined["commit"] == "1111111, 2222222"
+    assert joined["rows"][:-1] == record["rows"][:-1]
+    # a configuration outside the benchmark's does not join
+    bench.main(["--only", "quick", "--out", str(tmp_path / "quick"), "--seeds", "3"])
+    assert json.loads(bench.RECORD.read_text()) == joined
+    capsys.readouterr()

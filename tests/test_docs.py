@@ -11,6 +11,8 @@ import pkgutil
 import re
 from pathlib import Path
 
+import numpy as np
+
 import stlsynth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,6 +97,12 @@ def test_every_recorded_run_renders_its_own_metrics_on_the_results_page():
         for name, row in record["evaluate"]["metrics"].items():
             assert f"{row['accuracy']:.3f} [{row['accuracy_ci_low']:.3f}" in rendered, name
         assert record["command"] in rendered and record["commit"] in rendered
+        for name, seeds in record.get("seeds", {}).get("accuracy", {}).items():
+            each = " / ".join(f"{a:.3f}" for a in seeds)
+            assert (
+                f"| {np.mean(seeds):.3f} | [{min(seeds):.3f}, {max(seeds):.3f}] | {each} |"
+                in rendered
+            ), name
     assert hooks.on_page_markdown(page, _Page("index.md"), None, None) == page
 
 
