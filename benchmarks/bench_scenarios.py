@@ -33,6 +33,7 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -196,19 +197,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
     command = prefix + "python benchmarks/bench_scenarios.py" + options
     if args.only is None:
         write_record(command, rows)
-    else:
-        join_record(command, rows)
+    elif not join_record(command, rows):
+        print(f"{RECORD} holds other options or another machine: left as it was", file=sys.stderr)
     return rows
 
 
+def machine() -> str:
+    """This machine, as the record names it."""
+    return f"{platform.machine()}, {os.cpu_count()} cores"
+
+
 def write_record(command: str, rows: list[dict]) -> None:
-    """Write :data:`RECORD`: ``rows``, made by ``command`` on this machine."""
+    """Write :data:`RECORD`: ``rows``, made by ``command`` on this machine; a row without the
+    commit that made it is given this checkout's."""
     from stlsynth.io import atomic_write_text
 
+    head = _commit()
+    rows = [{**row, "commit": row.get("commit") or head} for row in rows]
     record = {
         "command": command,
-        "commit": ", ".join(dict.fromkeys(row.get("commit", _commit()) for row in rows)),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "commit": ", ".join(dict.fromkeys(row["commit"] for row in rows)),
+        "machine": machine(),
         "rows": rows,
     }
     RECORD.parent.mkdir(parents=True, exist_ok=True)
@@ -217,19 +226,36 @@ def write_record(command: str, rows: list[dict]) -> None:
 
 def join_record(command: str, rows: list[dict]) -> bool:
     """Put ``rows`` of some scenarios into :data:`RECORD` in place of theirs, when the record
-    was made by the same ``command`` (the same options) and every row is one of
-    :func:`scenario_names`; whether it did. Each row keeps the commit that made it."""
+    was made by the same ``command`` (the same options) on this machine and every row is one
+    of :func:`scenario_names`; whether it did. Each row keeps the commit that made it (a
+    recorded row without one, the record's)."""
+    record = _read_record()
+    names = scenario_names()
+    if record is None or (record["command"], record["machine"]) != (command, machine()):
+        return False
+    if any(row["scenario"] not in names for row in rows):
+        return False
+    joined = {
+        r["scenario"]: {**r, "commit": r.get("commit") or record["commit"]} for r in record["rows"]
+    }
+    joined.update({row["scenario"]: row for row in rows})
+    write_record(command, [joined[name] for name in names if name in joined])
+    return True
+
+
+def _read_record() -> dict | None:
+    """:data:`RECORD`, or None where it does not read as one."""
     try:
         record = json.loads(RECORD.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return False
-    names = scenario_names()
-    if record.get("command") != command or any(r["scenario"] not in names for r in rows):
-        return False
-    joined = {r["scenario"]: {"commit": record["commit"], **r} for r in record["rows"]}
-    joined.update({r["scenario"]: r for r in rows})
-    write_record(command, [joined[name] for name in names if name in joined])
-    return True
+        return None
+    fields = isinstance(record, dict) and all(
+        isinstance(record.get(key), str) for key in ("command", "commit", "machine")
+    )
+    rows = record.get("rows") if fields else None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "scenario" in r for r in rows):
+        return None
+    return record
 
 
 def kept_row(out: Path, name: str, flags: list[str]) -> dict | None:

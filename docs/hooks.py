@@ -23,7 +23,8 @@ def scenario_table() -> str:
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     record = json.loads(bench.RECORD.read_text(encoding="utf-8"))
-    how = f"`{record['command']}` at commit `{record['commit']}` on {record['machine']}:"
+    commits = "commits" if "," in record["commit"] else "commit"
+    how = f"`{record['command']}` at {commits} `{record['commit']}` on {record['machine']}:"
     return how + "\n\n" + bench.table(record, detail=True)
 
 
@@ -52,7 +53,9 @@ def render(record: dict) -> str:
     clusters = record.get("clusters")
     if clusters:
         sizes = " / ".join(str(s) for s in clusters["sizes"])
-        lines += [f"{clusters['n_trajectories']} optimal trajectories in "
+        satisfied = record.get("optimal_satisfied")
+        share = "" if satisfied is None else f", {satisfied:.3f} of them satisfied"
+        lines += [f"{clusters['n_trajectories']} optimal trajectories{share}, in "
                   f"{clusters['n_clusters']} clusters ({sizes}).", ""]  # fmt: skip
     lines += [table_metrics(evaluate.metrics), "", "Each policy against the single RNN alone:"]
     lines += ["", table_vs_single(evaluate.vs_single), ""]

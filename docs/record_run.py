@@ -5,10 +5,11 @@
 
 writes ``docs/results/NAME.json``: the run's own summaries (``evaluate.json``,
 ``train.json``, ``clusters.json``, ``classify.json``, ``refine.json`` where present, and
-``seeds.json`` of a run over several training seeds) and its ``config.toml``, beside how it
-was made. ``docs/hooks.py`` renders every record into
-``results.md`` when the site is built, with the library's own table renderers, so the
-page holds what the runs wrote and nothing typed by hand.
+``seeds.json`` of a run over several training seeds), the fraction of its optimal
+trajectories that satisfy the specification and its ``config.toml``, beside how it was
+made. ``docs/hooks.py`` renders every record into ``results.md`` when the site is built,
+with the library's own table renderers, so the page holds what the runs wrote and nothing
+typed by hand.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ def record(run: Path, **how: str) -> dict:
             out[name] = json.loads(path.read_text(encoding="utf-8"))
     if "evaluate" not in out:
         raise SystemExit(f"{run} has no evaluate.json: finish the run first")
+    if (run / "optimal.npz").is_file():
+        from stlsynth.data import OptimalSet
+
+        out["optimal_satisfied"] = float(OptimalSet.load(run / "optimal.npz").satisfied.mean())
     return out
 
 

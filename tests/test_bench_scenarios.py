@@ -87,6 +87,7 @@ def test_a_kept_row_is_read_back_only_for_the_same_options(tmp_path, monkeypatch
 
     monkeypatch.setattr(bench, "run_one", run_one)
     monkeypatch.setattr(bench, "_commit", lambda: "abc1234")
+    monkeypatch.setattr(bench, "RECORD", tmp_path / "table.json")
     argv = ["--only", "stlpy_reach_avoid", "stlpy_either_or", "--out", str(tmp_path)]
     rows = bench.main([*argv, "--seeds", "3"])
     assert rows == [row, {"scenario": "stlpy_either_or", "wall_s": 2.0, "commit": "abc1234"}]
@@ -124,7 +125,27 @@ def test_rows_of_some_scenarios_join_a_record_of_the_same_options(tmp_path, monk
     assert [r["commit"] for r in joined["rows"]] == ["1111111"] * (len(names) - 1) + ["2222222"]
     assert joined["commit"] == "1111111, 2222222"
     assert joined["rows"][:-1] == record["rows"][:-1]
-    # a configuration outside the benchmark's does not join
+    # a configuration outside the benchmark's does not join, nor does another machine's record
     bench.main(["--only", "quick", "--out", str(tmp_path / "quick"), "--seeds", "3"])
     assert json.loads(bench.RECORD.read_text()) == joined
+    monkeypatch.setattr(bench, "machine", lambda: "elsewhere, 64 cores")
+    assert not bench.join_record(joined["command"], joined["rows"][:1])
+    assert json.loads(bench.RECORD.read_text()) == joined
     capsys.readouterr()
+
+
+def test_a_recorded_row_without_its_commit_joins_with_the_records(tmp_path, monkeypatch):
+    bench = _bench()
+    monkeypatch.setattr(bench, "RECORD", tmp_path / "table.json")
+    monkeypatch.setattr(bench, "_commit", lambda: "2222222")
+    first, last = bench.scenario_names()[0], bench.scenario_names()[-1]
+    old = {"command": "c", "commit": "1111111", "machine": bench.machine()}
+    bench.RECORD.write_text(json.dumps({**old, "rows": [{"scenario": first, "wall_s": 1.0}]}))
+    assert bench.join_record("c", [{"scenario": last, "wall_s": 2.0, "commit": "2222222"}])
+    record = json.loads(bench.RECORD.read_text())
+    assert [r["commit"] for r in record["rows"]] == ["1111111", "2222222"]
+    assert record["commit"] == "1111111, 2222222"
+    for text in ["{not json", "[1]", '{"command": "c"}', json.dumps({**old, "rows": [1]})]:
+        bench.RECORD.write_text(text)
+        assert not bench.join_record("c", [{"scenario": last}])
+        assert bench.RECORD.read_text() == text

@@ -97,6 +97,8 @@ def test_every_recorded_run_renders_its_own_metrics_on_the_results_page():
         for name, row in record["evaluate"]["metrics"].items():
             assert f"{row['accuracy']:.3f} [{row['accuracy_ci_low']:.3f}" in rendered, name
         assert record["command"] in rendered and record["commit"] in rendered
+        if "optimal_satisfied" in record:
+            assert f", {record['optimal_satisfied']:.3f} of them satisfied, in " in rendered
         for name, seeds in record.get("seeds", {}).get("accuracy", {}).items():
             each = " / ".join(f"{a:.3f}" for a in seeds)
             assert (
