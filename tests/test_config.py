@@ -449,6 +449,23 @@ def test_non_finite_numbers_are_refused_naming_the_entry(data, message):
 
 
 @pytest.mark.parametrize(
+    ("data", "where"),
+    [
+        ({"scenario": {"horizon": NAN}}, "scenario.horizon"),
+        (
+            {"scenario": {"objects": {"goal": {"center": [[0, NAN]]}}}},
+            "scenario.objects.goal.center[0][1]",
+        ),
+    ],
+)
+def test_a_nan_anywhere_is_refused_where_the_file_is_read(data, where):
+    """A nan equals nothing, itself included: the file reader refuses it before any section
+    or scenario reads its keys (a configuration must equal itself read again)."""
+    with pytest.raises(ConfigError, match=f"^{re.escape(where)} must be a finite number, got nan$"):
+        config_from_dict(data)
+
+
+@pytest.mark.parametrize(
     ("data", "message"),
     [
         ({"train": {"threads": 0}}, "train.threads must be >= 1, got 0"),

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import math
 import tomllib
 import typing
 from collections.abc import Mapping, Sequence
@@ -106,15 +107,18 @@ def _check_layout(data: Any) -> None:
     for name, section in data.items():
         if not isinstance(section, dict):
             raise ConfigError(f"{name} must be a table, got {show(section)}")
-    stack = [(v, 1) for v in data.values()]
+    stack = [(v, 1, _key(k)) for k, v in data.items()]
     while stack:
-        value, depth = stack.pop()
+        value, depth, where = stack.pop()
         if depth > MAX_DEPTH:
             raise ConfigError(f"configuration is nested deeper than {MAX_DEPTH} levels")
         if isinstance(value, dict):
-            stack.extend((v, depth + 1) for v in value.values())
+            stack.extend((v, depth + 1, f"{where}.{_key(k)}") for k, v in value.items())
         elif isinstance(value, list | tuple):
-            stack.extend((v, depth + 1) for v in value)
+            stack.extend((v, depth + 1, f"{where}[{i}]") for i, v in enumerate(value))
+        elif isinstance(value, float) and math.isnan(value):
+            # a nan equals nothing, not even itself: no configuration (or its cache key) holds one
+            raise ConfigError(f"{where} must be a finite number, got nan")
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
